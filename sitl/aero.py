@@ -1,0 +1,103 @@
+"""Polynomial aerodynamic models (seed 3.1), evaluated without dividing by airspeed.
+
+A model is a list of terms. Each term adds ``coef * prod(variables[factors])`` to one
+output coefficient. Kernel side (inside :class:`sitl.dynamics.Model`):
+- ``aero_factors`` int64 (n_terms, MAX_FACTORS): variable ids, -1 pads; a variable
+  repeated k times is raised to the power k;
+- ``aero_coef`` float64 (n_terms,): the coefficients;
+- ``aero_out`` int64 (n_terms,): the output id (``OUT_*``).
+
+Rate variables (p, q, r, alpha-dot) are the nondimensional rates of seed eq. 50-53
+with a length per model (b/2 or b for p and r, c/2 or c for q and alpha-dot: the
+vehicle states which). A term with k rate factors is evaluated as
+``0.5 rho V^(2-k) * prod(rate * length)``, which equals ``qbar * coef * prod(rate_bar)``
+and stays finite at V = 0 (the NESC brick starts at rest).
+"""
+
+import math
+
+from sitl.jit import kernel
+
+MAX_FACTORS = 6
+
+VAR_ALPHA = 0
+VAR_BETA = 1
+VAR_MACH = 2
+VAR_P = 3
+VAR_Q = 4
+VAR_R = 5
+VAR_ALPHA_DOT = 6
+N_RATE_VARS_END = 7
+"""Variables with ids in [VAR_P, N_RATE_VARS_END) are rates, scaled as described above."""
+N_VARS = 7
+
+VARIABLES = {
+    "alpha": VAR_ALPHA,
+    "beta": VAR_BETA,
+    "mach": VAR_MACH,
+    "p": VAR_P,
+    "q": VAR_Q,
+    "r": VAR_R,
+    "alpha_dot": VAR_ALPHA_DOT,
+}
+
+OUT_CX = 0
+OUT_CY = 1
+OUT_CZ = 2
+OUT_CL_ROLL = 3
+OUT_CM = 4
+OUT_CN = 5
+OUT_CD = 6
+OUT_CY_WIND = 7
+OUT_CL_LIFT = 8
+N_OUT = 9
+
+OUTPUTS = {
+    "C_X": OUT_CX,
+    "C_Y": OUT_CY,
+    "C_Z": OUT_CZ,
+    "C_l": OUT_CL_ROLL,
+    "C_m": OUT_CM,
+    "C_n": OUT_CN,
+    "C_D": OUT_CD,
+    "C_Yw": OUT_CY_WIND,
+    "C_L": OUT_CL_LIFT,
+}
+"""Body-axis force coefficients C_X, C_Y, C_Z; body-axis moment coefficients C_l, C_m,
+C_n about the aerodynamic reference point; wind-axis drag, side force and lift."""
+
+
+@kernel
+def polynomial(factors, coef, out, var, rate_len, rho_kgpm3, v_mps):
+    """Sum the terms into the nine outputs, already multiplied by qbar (Pa).
+
+    ``var`` (N_VARS,) holds the variables; rates are dimensional (rad/s), ``rate_len``
+    (N_VARS,) the length each rate is made nondimensional with (m, 0 for non-rates).
+    Returns a 9-tuple of qbar * C for ``OUT_*`` in order.
+    """
+    acc = [0.0] * N_OUT
+    half_rho = 0.5 * rho_kgpm3
+    for i in range(coef.shape[0]):
+        value = coef[i]
+        n_rate = 0
+        for k in range(MAX_FACTORS):
+            j = factors[i, k]
+            if j < 0:
+                break
+            if j >= VAR_P and j < N_RATE_VARS_END:
+                value *= var[j] * rate_len[j]
+                n_rate += 1
+            else:
+                value *= var[j]
+        if n_rate == 0:
+            value *= half_rho * v_mps * v_mps
+        elif n_rate == 1:
+            value *= half_rho * v_mps
+        elif n_rate == 2:
+            value *= half_rho
+        elif v_mps > 0.0:
+            value *= half_rho * math.pow(v_mps, 2 - n_rate)
+        else:
+            value = 0.0
+        acc[out[i]] += value
+    return (acc[0], acc[1], acc[2], acc[3], acc[4], acc[5], acc[6], acc[7], acc[8])

@@ -1,0 +1,398 @@
+"""Equations of motion of a rigid airplane (seed 2), flat or rotating round Earth.
+
+One equation set serves both Earth models. With P the reference frame (local NED on a
+flat Earth, ECEF on a round one), omega_ie the Earth's rate (zero when flat), and the
+state of ``sitl.state``:
+
+    pos'   = C_b2p v_b                                   (seed eq. 33-35)
+    v_b'   = F_b / m + g_b - (omega_bi + omega_ie_b) x v_b    (eq. 10-12 + Coriolis)
+    J omega_bi' = M_cg - omega_bi x (J omega_bi)             (eq. 13-15, full tensor)
+    q_b2p' = 0.5 q_b2p * (omega_bi - omega_ie_b)            (eq. 22-25)
+
+where g_b is gravitation plus the centrifugal term, -omega_ie x (omega_ie x r). The
+options are Euler-angle kinematics (eq. 17-19, flat Earth) and geocentric spherical
+position (eq. 36-38, round Earth).
+
+A vehicle is a :class:`Model` of arrays; ``params`` is laid out by the ``VP_*``
+offsets (SI, body axes FRD about the body reference point, which is fixed in the
+airframe; the CG is given relative to it, seed 1.2.1).
+"""
+
+import math
+from collections import namedtuple
+
+import numpy as np
+
+from sitl import aero, environment, frames, geodesy, wind
+from sitl import state as S
+from sitl.environment import (
+    E_A_M,
+    E_ATTITUDE,
+    E_EARTH,
+    E_F,
+    E_G_FLAT_MPS2,
+    E_H0_M,
+    E_J2,
+    E_LAT0_RAD,
+    E_LON0_RAD,
+    E_MU_M3PS2,
+    E_OMEGA_RADPS,
+    E_POSITION,
+    EARTH_ROUND,
+    POSITION_SPHERICAL,
+)
+from sitl.jit import kernel
+
+Model = namedtuple("Model", ["params", "aero_factors", "aero_coef", "aero_out"])
+
+VP_MASS_KG = 0
+VP_CG_B_M = 1
+"""CG position in body axes relative to the body reference point (3), m."""
+VP_IXX = 4
+VP_IYY = 5
+VP_IZZ = 6
+VP_IXY = 7
+VP_IXZ = 8
+VP_IYZ = 9
+"""Inertia about the CG, body axes, kg m^2; products are +integral(x y dm) etc."""
+VP_S_M2 = 10
+VP_B_M = 11
+VP_C_M = 12
+"""Reference area, span and mean aerodynamic chord."""
+VP_AERO_REF_B_M = 13
+"""Aerodynamic moment reference point in body axes (3), m."""
+VP_RATE_LENGTH_FACTOR = 16
+"""0.5 for rates made nondimensional with b/2V and c/2V, 1.0 for b/V and c/V."""
+VP_AERO_RATES_INERTIAL = 17
+"""1 when the aerodynamic model takes body rates relative to inertial space, 0 (the
+default) when relative to the air, which turns with the Earth."""
+N_VP = 18
+
+O_LAT_DEG = 0
+O_LON_DEG = 1
+O_H_MSL_M = 2
+O_X_ECEF_M = 3
+O_Y_ECEF_M = 4
+O_Z_ECEF_M = 5
+O_VN_MPS = 6
+O_VE_MPS = 7
+O_VD_MPS = 8
+O_ROLL_DEG = 9
+O_PITCH_DEG = 10
+O_YAW_DEG = 11
+O_P_RADPS = 12
+O_Q_RADPS = 13
+O_R_RADPS = 14
+O_P_I_RADPS = 15
+O_Q_I_RADPS = 16
+O_R_I_RADPS = 17
+O_T_K = 18
+O_P_STATIC_PA = 19
+O_RHO_KGPM3 = 20
+O_A_MPS = 21
+O_AIRSPEED_MPS = 22
+O_ALPHA_DEG = 23
+O_BETA_DEG = 24
+O_QBAR_PA = 25
+O_MACH = 26
+O_N_M = 27
+O_E_M = 28
+O_D_M = 29
+O_WIND_N_MPS = 30
+O_WIND_E_MPS = 31
+O_WIND_D_MPS = 32
+O_FX_B_N = 33
+O_FY_B_N = 34
+O_FZ_B_N = 35
+O_L_B_NM = 36
+O_M_B_NM = 37
+O_N_B_NM = 38
+O_ACC_X_B_MPS2 = 39
+O_ACC_Y_B_MPS2 = 40
+O_ACC_Z_B_MPS2 = 41
+N_OUT = 42
+
+OUTPUT_COLUMNS = (
+    "lat_deg",
+    "lon_deg",
+    "h_msl_m",
+    "x_ecef_m",
+    "y_ecef_m",
+    "z_ecef_m",
+    "vn_mps",
+    "ve_mps",
+    "vd_mps",
+    "roll_deg",
+    "pitch_deg",
+    "yaw_deg",
+    "p_radps",
+    "q_radps",
+    "r_radps",
+    "p_i_radps",
+    "q_i_radps",
+    "r_i_radps",
+    "T_K",
+    "p_static_pa",
+    "rho_kgpm3",
+    "a_mps",
+    "airspeed_mps",
+    "alpha_deg",
+    "beta_deg",
+    "qbar_pa",
+    "mach",
+    "n_m",
+    "e_m",
+    "d_m",
+    "wind_n_mps",
+    "wind_e_mps",
+    "wind_d_mps",
+    "fx_b_n",
+    "fy_b_n",
+    "fz_b_n",
+    "l_b_nm",
+    "m_b_nm",
+    "n_b_nm",
+    "ax_b_mps2",
+    "ay_b_mps2",
+    "az_b_mps2",
+)
+"""Names (with units) of the ``O_*`` outputs, in order. Body rates p, q, r are relative to
+the Earth; p_i, q_i, r_i relative to inertial space; ax..az is the specific force
+(non-gravitational acceleration) at the CG in body axes."""
+
+EULER_SINGULAR_COS = 1e-6
+"""|cos(theta)| below which the Euler kinematics are treated as singular."""
+
+
+@kernel
+def _inverse_inertia(p):
+    """Inverse of the inertia tensor J about the CG as a row-major 9-tuple."""
+    a, b, c = p[VP_IXX], -p[VP_IXY], -p[VP_IXZ]
+    e, f, i = p[VP_IYY], -p[VP_IYZ], p[VP_IZZ]
+    # J = [[a, b, c], [b, e, f], [c, f, i]] is symmetric.
+    A = e * i - f * f
+    B = c * f - b * i
+    C = b * f - c * e
+    E = a * i - c * c
+    F = b * c - a * f
+    I = a * e - b * b
+    det = a * A + b * B + c * C
+    k = 1.0 / det
+    return (A * k, B * k, C * k, B * k, E * k, F * k, C * k, F * k, I * k)
+
+
+@kernel
+def evaluate(x, model, env, dx, out):
+    """Derivatives of one vehicle's continuous state, and optionally its outputs.
+
+    x (NX,) state; dx (NX,) receives d/dt of the continuous block [0, N_CONT);
+    out receives the ``O_*`` outputs when out.shape[0] >= N_OUT (pass an empty array
+    to skip them). Returns (status, airspeed_mps, h_msl_m): the ``STATUS_*`` bits raised
+    by this evaluation, and the airspeed and altitude it found.
+    """
+    p = model.params
+    ep = env.params
+    status = 0
+    round_earth = ep[E_EARTH] == EARTH_ROUND
+    omega_e = ep[E_OMEGA_RADPS] if round_earth else 0.0
+
+    # Attitude: body -> P rotation.
+    if ep[E_ATTITUDE] == environment.ATTITUDE_EULER:
+        c_b2p = frames.euler_to_dcm(x[S.ATT], x[S.ATT + 1], x[S.ATT + 2])
+    else:
+        c_b2p = frames.quat_to_dcm(x[S.ATT], x[S.ATT + 1], x[S.ATT + 2], x[S.ATT + 3])
+
+    # Position, geodetic coordinates, local NED axes, gravity in P.
+    lat0, lon0 = ep[E_LAT0_RAD], ep[E_LON0_RAD]
+    if round_earth:
+        if ep[E_POSITION] == POSITION_SPHERICAL:
+            rx, ry, rz = geodesy.spherical_to_ecef(x[S.POS], x[S.POS + 1], x[S.POS + 2])
+        else:
+            rx, ry, rz = x[S.POS], x[S.POS + 1], x[S.POS + 2]
+        lat, lon, h = geodesy.ecef_to_geodetic(rx, ry, rz, ep[E_A_M], ep[E_F])
+        c_p2n = geodesy.dcm_ecef_to_ned(lat, lon)
+        gx, gy, gz = geodesy.gravitation_ecef(rx, ry, rz, ep[E_MU_M3PS2], ep[E_A_M], ep[E_J2])
+        gx += omega_e * omega_e * rx
+        gy += omega_e * omega_e * ry
+        x0, y0, z0 = geodesy.geodetic_to_ecef(lat0, lon0, ep[E_H0_M], ep[E_A_M], ep[E_F])
+        n_loc, e_loc, d_loc = geodesy.ecef_to_ned_vec(rx - x0, ry - y0, rz - z0, lat0, lon0)
+    else:
+        n_loc, e_loc, d_loc = x[S.POS], x[S.POS + 1], x[S.POS + 2]
+        h = ep[E_H0_M] - d_loc
+        c_p2n = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+        gx, gy, gz = 0.0, 0.0, ep[E_G_FLAT_MPS2]
+    c_b2n = frames.mat_mul(c_p2n, c_b2p)
+
+    # Atmosphere and air-relative velocity (seed eq. 5-7).
+    T_K, p_pa, rho, a_mps, _mu, in_range = environment.air(h, ep)
+    if not in_range:
+        status |= S.STATUS_ATMOSPHERE_RANGE
+    wn, we, wd = environment.mean_wind_ned(n_loc, e_loc, h, x[S.TIME], env)
+    u, v, w = x[S.VEL], x[S.VEL + 1], x[S.VEL + 2]
+    vn, ve, vd = frames.mat_vec(c_b2n, u, v, w)
+    tu, tv, tw = wind.dryden_velocity(x[S.TURB : S.TURB + wind.N_TURB_STATES])
+    if tu != 0.0 or tv != 0.0 or tw != 0.0:
+        # Turbulence axes: u along the horizontal air-relative track, w down.
+        chi = math.atan2(ve - we, vn - wn)
+        cc, sc = math.cos(chi), math.sin(chi)
+        wn += tu * cc - tv * sc
+        we += tu * sc + tv * cc
+        wd += tw
+    wbx, wby, wbz = frames.mat_t_vec(c_b2n, wn, we, wd)
+    ua, va, wa = u - wbx, v - wby, w - wbz
+    v_air = math.sqrt(ua * ua + va * va + wa * wa)
+    if v_air > 1e-9:
+        alpha = math.atan2(wa, ua)
+        beta = math.asin(max(-1.0, min(1.0, va / v_air)))
+    else:
+        alpha = 0.0
+        beta = 0.0
+
+    # Earth rate in body axes and body rates relative to P.
+    oix, oiy, oiz = x[S.OMEGA], x[S.OMEGA + 1], x[S.OMEGA + 2]
+    ewx, ewy, ewz = frames.mat_t_vec(c_b2p, 0.0, 0.0, omega_e)
+    pr, qr, rr = oix - ewx, oiy - ewy, oiz - ewz
+
+    # Aerodynamic force and moment, body axes; moments moved to the CG.
+    var = np.empty(aero.N_VARS)
+    var[aero.VAR_ALPHA] = alpha
+    var[aero.VAR_BETA] = beta
+    var[aero.VAR_MACH] = v_air / a_mps
+    if p[VP_AERO_RATES_INERTIAL] == 1.0:
+        var[aero.VAR_P], var[aero.VAR_Q], var[aero.VAR_R] = oix, oiy, oiz
+    else:
+        var[aero.VAR_P], var[aero.VAR_Q], var[aero.VAR_R] = pr, qr, rr
+    var[aero.VAR_ALPHA_DOT] = 0.0
+    k = p[VP_RATE_LENGTH_FACTOR]
+    rate_len = np.zeros(aero.N_VARS)
+    rate_len[aero.VAR_P] = k * p[VP_B_M]
+    rate_len[aero.VAR_R] = k * p[VP_B_M]
+    rate_len[aero.VAR_Q] = k * p[VP_C_M]
+    rate_len[aero.VAR_ALPHA_DOT] = k * p[VP_C_M]
+    c = aero.polynomial(
+        model.aero_factors, model.aero_coef, model.aero_out, var, rate_len, rho, v_air
+    )
+    s_m2, b_m, cbar_m = p[VP_S_M2], p[VP_B_M], p[VP_C_M]
+    c_w2b = frames.dcm_wind_to_body(alpha, beta)
+    fwx, fwy, fwz = frames.mat_vec(
+        c_w2b, -c[aero.OUT_CD], c[aero.OUT_CY_WIND], -c[aero.OUT_CL_LIFT]
+    )
+    fx = s_m2 * (c[aero.OUT_CX] + fwx)
+    fy = s_m2 * (c[aero.OUT_CY] + fwy)
+    fz = s_m2 * (c[aero.OUT_CZ] + fwz)
+    mx = s_m2 * b_m * c[aero.OUT_CL_ROLL]
+    my = s_m2 * cbar_m * c[aero.OUT_CM]
+    mz = s_m2 * b_m * c[aero.OUT_CN]
+    arm_x = p[VP_AERO_REF_B_M] - p[VP_CG_B_M]
+    arm_y = p[VP_AERO_REF_B_M + 1] - p[VP_CG_B_M + 1]
+    arm_z = p[VP_AERO_REF_B_M + 2] - p[VP_CG_B_M + 2]
+    tx, ty, tz = frames.cross(arm_x, arm_y, arm_z, fx, fy, fz)
+    mx += tx
+    my += ty
+    mz += tz
+
+    # Translational dynamics (body axes).
+    mass = p[VP_MASS_KG]
+    gbx, gby, gbz = frames.mat_t_vec(c_b2p, gx, gy, gz)
+    cx, cy, cz = frames.cross(oix + ewx, oiy + ewy, oiz + ewz, u, v, w)
+    ax, ay, az = fx / mass, fy / mass, fz / mass
+    dx[S.VEL] = ax + gbx - cx
+    dx[S.VEL + 1] = ay + gby - cy
+    dx[S.VEL + 2] = az + gbz - cz
+
+    # Rotational dynamics: J omega' = M - omega x (J omega).
+    hx = p[VP_IXX] * oix - p[VP_IXY] * oiy - p[VP_IXZ] * oiz
+    hy = -p[VP_IXY] * oix + p[VP_IYY] * oiy - p[VP_IYZ] * oiz
+    hz = -p[VP_IXZ] * oix - p[VP_IYZ] * oiy + p[VP_IZZ] * oiz
+    gyx, gyy, gyz = frames.cross(oix, oiy, oiz, hx, hy, hz)
+    j_inv = _inverse_inertia(p)
+    dpx, dpy, dpz = frames.mat_vec(j_inv, mx - gyx, my - gyy, mz - gyz)
+    dx[S.OMEGA] = dpx
+    dx[S.OMEGA + 1] = dpy
+    dx[S.OMEGA + 2] = dpz
+
+    # Attitude kinematics.
+    if ep[E_ATTITUDE] == environment.ATTITUDE_EULER:
+        phi, theta = x[S.ATT], x[S.ATT + 1]
+        ct = math.cos(theta)
+        if abs(ct) < EULER_SINGULAR_COS:
+            status |= S.STATUS_EULER_SINGULAR
+            ct = EULER_SINGULAR_COS if ct >= 0.0 else -EULER_SINGULAR_COS
+        sf, cf = math.sin(phi), math.cos(phi)
+        tt = math.sin(theta) / ct
+        dx[S.ATT] = pr + qr * sf * tt + rr * cf * tt
+        dx[S.ATT + 1] = qr * cf - rr * sf
+        dx[S.ATT + 2] = (qr * sf + rr * cf) / ct
+        dx[S.ATT + 3] = 0.0
+    else:
+        dq = frames.quat_derivative(x[S.ATT], x[S.ATT + 1], x[S.ATT + 2], x[S.ATT + 3], pr, qr, rr)
+        dx[S.ATT] = dq[0]
+        dx[S.ATT + 1] = dq[1]
+        dx[S.ATT + 2] = dq[2]
+        dx[S.ATT + 3] = dq[3]
+
+    # Position kinematics.
+    vpx, vpy, vpz = frames.mat_vec(c_b2p, u, v, w)
+    if round_earth and ep[E_POSITION] == POSITION_SPHERICAL:
+        r_m, lat_gc = x[S.POS], x[S.POS + 2]
+        vn_gc, ve_gc, vd_gc = geodesy.ecef_to_ned_vec(vpx, vpy, vpz, lat_gc, x[S.POS + 1])
+        dx[S.POS] = -vd_gc
+        dx[S.POS + 1] = ve_gc / (r_m * math.cos(lat_gc))
+        dx[S.POS + 2] = vn_gc / r_m
+    else:
+        dx[S.POS] = vpx
+        dx[S.POS + 1] = vpy
+        dx[S.POS + 2] = vpz
+
+    if out.shape[0] >= N_OUT:
+        if round_earth:
+            ex, ey, ez = rx, ry, rz
+        else:
+            ex, ey, ez = environment.flat_to_ecef(n_loc, e_loc, d_loc, ep)
+            lat, lon, _h = geodesy.ecef_to_geodetic(ex, ey, ez, ep[E_A_M], ep[E_F])
+        roll, pitch, yaw = frames.dcm_to_euler(c_b2n)
+        out[O_LAT_DEG] = math.degrees(lat)
+        out[O_LON_DEG] = math.degrees(lon)
+        out[O_H_MSL_M] = h
+        out[O_X_ECEF_M] = ex
+        out[O_Y_ECEF_M] = ey
+        out[O_Z_ECEF_M] = ez
+        out[O_VN_MPS] = vn
+        out[O_VE_MPS] = ve
+        out[O_VD_MPS] = vd
+        out[O_ROLL_DEG] = math.degrees(roll)
+        out[O_PITCH_DEG] = math.degrees(pitch)
+        out[O_YAW_DEG] = math.degrees(yaw)
+        # Rates relative to the Earth include the local frame's transport rate only
+        # through the attitude; p, q, r here are relative to the Earth-fixed frame.
+        out[O_P_RADPS] = pr
+        out[O_Q_RADPS] = qr
+        out[O_R_RADPS] = rr
+        out[O_P_I_RADPS] = oix
+        out[O_Q_I_RADPS] = oiy
+        out[O_R_I_RADPS] = oiz
+        out[O_T_K] = T_K
+        out[O_P_STATIC_PA] = p_pa
+        out[O_RHO_KGPM3] = rho
+        out[O_A_MPS] = a_mps
+        out[O_AIRSPEED_MPS] = v_air
+        out[O_ALPHA_DEG] = math.degrees(alpha)
+        out[O_BETA_DEG] = math.degrees(beta)
+        out[O_QBAR_PA] = 0.5 * rho * v_air * v_air
+        out[O_MACH] = v_air / a_mps
+        out[O_N_M] = n_loc
+        out[O_E_M] = e_loc
+        out[O_D_M] = d_loc
+        out[O_WIND_N_MPS] = wn
+        out[O_WIND_E_MPS] = we
+        out[O_WIND_D_MPS] = wd
+        out[O_FX_B_N] = fx
+        out[O_FY_B_N] = fy
+        out[O_FZ_B_N] = fz
+        out[O_L_B_NM] = mx
+        out[O_M_B_NM] = my
+        out[O_N_B_NM] = mz
+        out[O_ACC_X_B_MPS2] = ax
+        out[O_ACC_Y_B_MPS2] = ay
+        out[O_ACC_Z_B_MPS2] = az
+    return status, v_air, h

@@ -1,0 +1,149 @@
+"""Fixed-step integrators (seed 5.3) and the fleet step.
+
+Methods (``METHODS``; derivative evaluations per step in brackets):
+- ``euler`` [1]: explicit Euler, first order; for tests of order only.
+- ``ab2`` [1]: Adams-Bashforth 2, seed eq. 100. The first step after a start or reset,
+  when no previous derivative exists, is a Heun (RK2) step, so the method stays
+  second order from t = 0 instead of assuming a zero or repeated derivative.
+- ``pc2`` [2]: AB2 predictor with a trapezoidal corrector,
+  s(t+dt) = s(t) + dt/2 (s'(t) + s'_pred(t+dt)). The seed's eq. 101 prints the
+  trapezoid with s'(t - dt), which is not the trapezoidal rule.
+- ``rk4`` [4]: classical Runge-Kutta 4.
+
+Quaternion policy: after every ``normalize_every`` steps (1 = every step, the default;
+0 = never) the attitude quaternion is renormalised to unit length.
+
+Each step also advances the discrete state: time, step counter, Dryden filters.
+A step whose derivatives are not finite is rejected: the vehicle's state is held and
+``STATUS_NONFINITE`` is raised, so the state never becomes NaN.
+"""
+
+import math
+
+import numpy as np
+
+from sitl import environment, frames, wind
+from sitl import state as S
+from sitl.dynamics import evaluate
+from sitl.environment import E_ATTITUDE, E_GROUND_H_M, E_SEED
+from sitl.jit import kernel
+
+EULER = 0
+AB2 = 1
+PC2 = 2
+RK4 = 3
+METHODS = {"euler": EULER, "ab2": AB2, "pc2": PC2, "rk4": RK4}
+EVALUATIONS_PER_STEP = {"euler": 1, "ab2": 1, "pc2": 2, "rk4": 4}
+
+
+@kernel
+def _stage(x, k, h, tmp):
+    """tmp = x with its continuous block advanced by h * k."""
+    tmp[:] = x
+    for j in range(S.N_CONT):
+        tmp[j] = x[j] + h * k[j]
+
+
+@kernel
+def _finite(a):
+    for j in range(S.N_CONT):
+        if not math.isfinite(a[j]):
+            return False
+    return True
+
+
+@kernel
+def step_vehicle(x, dx_prev, model, env, dt, method, normalize, work):
+    """Advance one vehicle by dt (s) in place.
+
+    x (NX,) state; dx_prev (NX,) the previous step's derivative (AB2 memory, valid when
+    x[HAS_PREV] == 1); work (6, NX) scratch. Returns the status bits of this step.
+    """
+    k1, k2, k3, k4, tmp, new = work[0], work[1], work[2], work[3], work[4], work[5]
+    no_out = work[0, :0]
+    status, v_air_mps, h_m = evaluate(x, model, env, k1, no_out)
+    new[:] = x
+    if method == EULER:
+        for j in range(S.N_CONT):
+            new[j] = x[j] + dt * k1[j]
+    elif method == RK4:
+        _stage(x, k1, 0.5 * dt, tmp)
+        status |= evaluate(tmp, model, env, k2, no_out)[0]
+        _stage(x, k2, 0.5 * dt, tmp)
+        status |= evaluate(tmp, model, env, k3, no_out)[0]
+        _stage(x, k3, dt, tmp)
+        status |= evaluate(tmp, model, env, k4, no_out)[0]
+        for j in range(S.N_CONT):
+            new[j] = x[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    elif x[S.HAS_PREV] == 1.0:
+        for j in range(S.N_CONT):
+            new[j] = x[j] + 0.5 * dt * (3.0 * k1[j] - dx_prev[j])
+        if method == PC2:
+            status |= evaluate(new, model, env, k2, no_out)[0]
+            for j in range(S.N_CONT):
+                new[j] = x[j] + 0.5 * dt * (k1[j] + k2[j])
+    else:
+        # First step: Heun, second order, with no previous derivative needed.
+        _stage(x, k1, dt, tmp)
+        status |= evaluate(tmp, model, env, k2, no_out)[0]
+        for j in range(S.N_CONT):
+            new[j] = x[j] + 0.5 * dt * (k1[j] + k2[j])
+
+    if not (_finite(k1) and _finite(new)):
+        x[S.STATUS] = float(int(x[S.STATUS]) | S.STATUS_NONFINITE)
+        x[S.HAS_PREV] = 0.0
+        return status | S.STATUS_NONFINITE
+
+    step = x[S.STEP]
+    if normalize > 0 and env.params[E_ATTITUDE] == environment.ATTITUDE_QUATERNION:
+        if int(step + 1.0) % normalize == 0:
+            q0, q1, q2, q3 = frames.quat_normalize(
+                new[S.ATT], new[S.ATT + 1], new[S.ATT + 2], new[S.ATT + 3]
+            )
+            new[S.ATT], new[S.ATT + 1], new[S.ATT + 2], new[S.ATT + 3] = q0, q1, q2, q3
+    for j in range(S.N_CONT):
+        dx_prev[j] = k1[j]
+    x[:] = new
+    x[S.HAS_PREV] = 1.0
+    x[S.TIME] += dt
+    x[S.STEP] = step + 1.0
+
+    w20, sigma = env.wind[wind.W_TURB_W20_MPS], env.wind[wind.W_TURB_SIGMA_HIGH_MPS]
+    if w20 > 0.0 or sigma > 0.0:
+        # The filters see the airspeed and height at the start of the step.
+        wind.dryden_step(
+            x[S.TURB : S.TURB + wind.N_TURB_STATES],
+            v_air_mps,
+            h_m - env.params[E_GROUND_H_M],
+            dt,
+            w20,
+            sigma,
+            env.params[E_SEED],
+            x[S.VEHICLE_ID],
+            step,
+        )
+    x[S.STATUS] = float(int(x[S.STATUS]) | status)
+    return status
+
+
+@kernel
+def advance(xs, dx_prev, model, env, dt, n_steps, method, normalize):
+    """Advance every vehicle of a fleet by n_steps steps of dt (s), in place.
+
+    xs (N, NX) states; dx_prev (N, NX) AB2 memories. Vehicles are independent: each
+    gives bit for bit what it gives alone. Returns the OR of all status bits.
+    """
+    work = np.empty((6, S.NX))
+    status = 0
+    for i in range(xs.shape[0]):
+        for _ in range(n_steps):
+            status |= step_vehicle(xs[i], dx_prev[i], model, env, dt, method, normalize, work)
+    return status
+
+
+@kernel
+def outputs(xs, model, env, out):
+    """Fill out (N, N_OUT) with the ``sitl.dynamics.O_*`` outputs of every vehicle."""
+    dx = np.empty(S.NX)
+    for i in range(xs.shape[0]):
+        evaluate(xs[i], model, env, dx, out[i])

@@ -1,0 +1,258 @@
+"""Scenario files (TOML): the world, the integrator and the vehicles with their initial
+conditions. See ``sitl/scenarios/*.toml`` for examples; the format::
+
+    name = "..."
+    [simulation]
+    dt_s = 0.01                      # physics step, s
+    integrator = "ab2"               # euler | ab2 | pc2 | rk4
+    normalize_quaternion_every = 1   # steps; 0 = never
+    duration_s = 30.0                # optional default for `sitl run`
+    seed = 1                         # random streams (turbulence, sensors)
+    [earth]
+    model = "flat"                   # flat | wgs84 (rotating ellipsoid)
+    a_m, f, omega_radps, mu_m3ps2, j2 # planet constants (default WGS-84); j2 = 0 is a
+                                     # point mass; f = 0 and omega_radps = 0 give a
+                                     # spherical non-rotating Earth
+    gravity_mps2 = 9.80665           # flat Earth only
+    position = "cartesian"           # or "spherical" (round Earth, seed eq. 36-38)
+    attitude = "quaternion"          # or "euler" (flat Earth, seed eq. 17-19)
+    [origin]                         # flat-Earth origin; reference of local positions
+    lat_deg, lon_deg, h_m            # h_m above the ellipsoid (= MSL here)
+    ground_h_m = 0.0                 # ground height above MSL at the origin
+    [atmosphere]
+    model = "us1976"                 # us1976 | seed_fit
+    temperature_offset_K = 0.0       # added at every altitude
+    sea_level_pressure_pa = 101325.0
+    hydrostatic_gas_constant_JpmolK = 8.31432  # R* in g0 M0 / R*; the standard's value
+    [wind]                           # the wind blows FROM from_deg (true), as pilots say
+    speed_mps, from_deg, up_mps      # constant part, at the shear reference height
+    shear_per_m = [n, e, d]          # change of the wind vector per metre of height
+    shear_reference_h_m = 0.0        #   above ground (1/s); heights are above ground
+    [[wind.thermals]]                # north_m, east_m, radius_m, core_up_mps,
+                                     # t_start_s, t_end_s, base_m, top_m (above ground)
+    [turbulence]                     # Dryden, MIL-F-8785C
+    w20_mps = 0.0                    # low altitude: wind speed at 20 ft
+    sigma_mps = 0.0                  # medium/high altitude intensity
+    [[vehicle]]
+    name = "sphere"                  # unique; used by bridges
+    model = "nesc_sphere"            # file in vehicles/ or a path
+    [vehicle.initial]
+    lat_deg, lon_deg, h_msl_m        # or n_m, e_m with h_msl_m (local, about origin)
+    roll_deg, pitch_deg, yaw_deg     # or quaternion = [q0, q1, q2, q3] (body -> NED)
+    v_ned_mps = [n, e, d]            # or v_body_mps = [u, v, w], relative to the Earth
+    rates_dps = [p, q, r]            # body rates, deg/s
+    rates_relative_to = "earth"      # or "inertial"
+
+A quaternion that is not unit length within 1e-6 is rejected (not silently normalised).
+"""
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sitl import atmosphere, environment, geodesy, integrators, wind
+from sitl.config import ConfigError, Section, load_toml
+from sitl.environment import Env
+from vehicles import loader
+
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+
+
+@dataclass
+class Initial:
+    """Initial condition of one vehicle, as given (SI, rad)."""
+
+    position: tuple  # ("geodetic", lat_rad, lon_rad, h_m) or ("local", n_m, e_m, h_m)
+    attitude: tuple  # ("euler", phi, theta, psi) or ("quaternion", q0, q1, q2, q3)
+    velocity: tuple  # ("ned", vn, ve, vd) or ("body", u, v, w), Earth-relative, m/s
+    rates_radps: tuple
+    rates_inertial: bool
+
+
+@dataclass
+class VehicleSpec:
+    name: str
+    vehicle: loader.Vehicle
+    initial: Initial
+
+
+@dataclass
+class Scenario:
+    name: str
+    file: Path
+    env: Env
+    dt_s: float
+    integrator: str
+    normalize_every: int
+    duration_s: float | None
+    vehicles: list = field(default_factory=list)
+
+
+def resolve(name_or_path):
+    """Path of a scenario given by file path or by name in ``sitl/scenarios``."""
+    for c in (
+        Path(name_or_path),
+        SCENARIO_DIR / name_or_path,
+        SCENARIO_DIR / f"{name_or_path}.toml",
+    ):
+        if c.is_file():
+            return c.resolve()
+    known = ", ".join(sorted(p.stem for p in SCENARIO_DIR.glob("*.toml")))
+    raise ConfigError(
+        "(command line)",
+        "scenario",
+        str(name_or_path),
+        f"no scenario file; known scenarios: {known}",
+    )
+
+
+def _earth(sec, params):
+    model = sec.choice("model", environment.EARTH_MODELS, "flat")
+    params[environment.E_EARTH] = environment.EARTH_MODELS[model]
+    d = geodesy.EARTH_DEFAULTS
+    params[environment.E_A_M] = sec.number("a_m", d["a_m"], lo=1.0)
+    params[environment.E_F] = sec.number("f", d["f"], lo=0.0, hi=0.5)
+    params[environment.E_OMEGA_RADPS] = sec.number("omega_radps", d["omega_radps"])
+    params[environment.E_MU_M3PS2] = sec.number("mu_m3ps2", d["mu_m3ps2"], lo=0.0, lo_open=True)
+    params[environment.E_J2] = sec.number("j2", d["j2"])
+    params[environment.E_G_FLAT_MPS2] = sec.number("gravity_mps2", 9.80665, lo=0.0)
+    pos = sec.choice("position", environment.POSITION_MODELS, "cartesian")
+    att = sec.choice("attitude", environment.ATTITUDE_MODELS, "quaternion")
+    if model == "flat" and pos == "spherical":
+        raise sec.error("position", pos, "spherical position needs earth.model = wgs84")
+    if model != "flat" and att == "euler":
+        raise sec.error("attitude", att, "Euler-angle kinematics need earth.model = flat")
+    params[environment.E_POSITION] = environment.POSITION_MODELS[pos]
+    params[environment.E_ATTITUDE] = environment.ATTITUDE_MODELS[att]
+    params[environment.E_THETA0_RAD] = math.radians(sec.number("eci_angle_deg", 0.0))
+    sec.close()
+
+
+def _atmosphere(sec, params):
+    model = sec.choice("model", atmosphere.ATMOSPHERE_MODELS, "us1976")
+    params[environment.E_ATMOSPHERE] = atmosphere.ATMOSPHERE_MODELS[model]
+    params[environment.E_DT_K] = sec.number("temperature_offset_K", 0.0, lo=-100.0, hi=100.0)
+    p_sl = sec.number("sea_level_pressure_pa", 101325.0, lo=80000.0, hi=110000.0)
+    params[environment.E_P_RATIO] = p_sl / 101325.0
+    params[environment.E_R_STAR_JPMOLK] = sec.number(
+        "hydrostatic_gas_constant_JpmolK", atmosphere.R_STAR_JPMOLK, lo=8.3, hi=8.33
+    )
+    sec.close()
+    return model
+
+
+def _wind(sec):
+    wn, we, wd = wind.wind_from_to_ned(
+        sec.number("speed_mps", 0.0, lo=0.0, hi=100.0),
+        sec.number("from_deg", 0.0, lo=-360.0, hi=360.0),
+        sec.number("up_mps", 0.0, lo=-50.0, hi=50.0),
+    )
+    shear = sec.vector("shear_per_m", 3, [0.0, 0.0, 0.0])
+    h_ref = sec.number("shear_reference_h_m", 0.0)
+    rows = []
+    for t in sec.sections("thermals"):
+        rows.append(
+            (
+                t.number("north_m"),
+                t.number("east_m"),
+                t.number("radius_m", lo=0.0, lo_open=True),
+                t.number("core_up_mps", lo=-30.0, hi=30.0),
+                t.number("t_start_s", 0.0),
+                t.number("t_end_s", 1e12),
+                t.number("base_m", 0.0),
+                t.number("top_m", 3000.0),
+            )
+        )
+        t.close()
+    sec.close()
+    return (wn, we, wd), shear, h_ref, rows
+
+
+def _initial(sec, known_earth):
+    which = sec.exclusive("lat_deg", "n_m")
+    if which == "lat_deg":
+        lat = sec.number("lat_deg", lo=-90.0, hi=90.0)
+        lon = sec.number("lon_deg", lo=-180.0, hi=180.0)
+        pos = ("geodetic", math.radians(lat), math.radians(lon), sec.number("h_msl_m"))
+    else:
+        pos = ("local", sec.number("n_m"), sec.number("e_m"), sec.number("h_msl_m"))
+    if sec.has("quaternion"):
+        q = sec.vector("quaternion", 4)
+        n = math.sqrt(sum(v * v for v in q))
+        if abs(n - 1.0) > 1e-6:
+            raise sec.error("quaternion", list(q), f"not unit length (norm {n:.9f})")
+        att = ("quaternion", *(v / n for v in q))
+    else:
+        att = (
+            "euler",
+            *(math.radians(sec.number(k, 0.0)) for k in ("roll_deg", "pitch_deg", "yaw_deg")),
+        )
+    vk = sec.exclusive("v_ned_mps", "v_body_mps")
+    vel = ("ned" if vk == "v_ned_mps" else "body", *sec.vector(vk, 3))
+    rates = tuple(math.radians(v) for v in sec.vector("rates_dps", 3, [0.0, 0.0, 0.0]))
+    rel = sec.choice("rates_relative_to", ("earth", "inertial"), "earth")
+    sec.close()
+    return Initial(pos, att, vel, rates, rel == "inertial")
+
+
+def load(name_or_path):
+    """Load and validate a scenario file; raises ConfigError naming file, key and value."""
+    path = resolve(name_or_path)
+    top = Section(load_toml(path), path)
+    name = top.string("name", path.stem)
+    top.raw("description", "")
+    params = np.zeros(environment.N_ENV)
+
+    sim = top.section("simulation", {})
+    dt = sim.number("dt_s", 1.0 / 120.0, lo=0.0, lo_open=True, hi=0.1)
+    method = sim.choice("integrator", integrators.METHODS, "ab2")
+    norm = sim.integer("normalize_quaternion_every", 1, lo=0)
+    duration = sim.number("duration_s", None, lo=0.0) if sim.has("duration_s") else None
+    params[environment.E_SEED] = float(sim.integer("seed", 1, lo=0, hi=2**53))
+    sim.close()
+
+    _earth(top.section("earth", {}), params)
+    origin = top.section("origin", {})
+    params[environment.E_LAT0_RAD] = math.radians(origin.number("lat_deg", 0.0, lo=-90.0, hi=90.0))
+    params[environment.E_LON0_RAD] = math.radians(
+        origin.number("lon_deg", 0.0, lo=-180.0, hi=180.0)
+    )
+    params[environment.E_H0_M] = origin.number("h_m", 0.0)
+    params[environment.E_GROUND_H_M] = origin.number("ground_h_m", 0.0)
+    origin.close()
+    atm_model = _atmosphere(top.section("atmosphere", {}), params)
+    wind_ned, shear, h_ref, thermals = _wind(top.section("wind", {}))
+    turb = top.section("turbulence", {})
+    w20 = turb.number("w20_mps", 0.0, lo=0.0, hi=50.0)
+    sigma = turb.number("sigma_mps", 0.0, lo=0.0, hi=20.0)
+    turb.close()
+    wind_params = wind.make_wind_params(wind_ned, shear, h_ref, w20, sigma)
+    env = environment.make_env(params, wind_params, wind.make_thermals(thermals))
+
+    scenario = Scenario(name, path, env, dt, method, norm, duration)
+    names = set()
+    lo, hi = (atmosphere.H_MIN_M, atmosphere.H_MAX_M)
+    if atm_model == "seed_fit":
+        lo, hi = atmosphere.SEED_H_MIN_M, atmosphere.SEED_H_MAX_M
+    for vs in top.sections("vehicle"):
+        vname = vs.string("name")
+        if vname in names:
+            raise vs.error("name", vname, "duplicate vehicle name")
+        names.add(vname)
+        vehicle = loader.load(vs.string("model"), relative_to=path)
+        initial = _initial(vs.section("initial"), params[environment.E_EARTH])
+        h = initial.position[3]
+        if not lo <= h <= hi:
+            raise vs.error(
+                "initial.h_msl_m",
+                h,
+                f"outside the {atm_model} atmosphere model ({lo:g} to {hi:g} m)",
+            )
+        vs.close()
+        scenario.vehicles.append(VehicleSpec(vname, vehicle, initial))
+    if not scenario.vehicles:
+        raise top.error("vehicle", None, "a scenario needs at least one [[vehicle]]")
+    top.close()
+    return scenario

@@ -1,0 +1,74 @@
+"""The vehicle state: one float64 row per vehicle, laid out by the named offsets below.
+
+A fleet's state is an array ``x`` of shape (N, NX): vehicle first, then the fields.
+The integrators advance the continuous block ``[0, N_CONT)``; the discrete block after
+it is updated once per step (time, step counter, filter states, flags).
+
+Continuous fields (seed 1.2.3):
+- ``POS`` (3): CG position in the reference frame P, m. Flat Earth: local NED about the
+  scenario origin. Round Earth: ECEF. Round Earth, spherical option: (r_m, lon_rad,
+  lat_gc_rad), seed eq. 36-38.
+- ``VEL`` (3): CG velocity relative to the Earth, body axes (u, v, w), m/s.
+- ``ATT`` (4): attitude. Quaternion q_b2p, scalar first (default); Euler option (flat
+  Earth only): (phi, theta, psi, 0) rad relative to local NED.
+- ``OMEGA`` (3): body angular velocity relative to inertial space, body axes, rad/s.
+
+Discrete fields:
+- ``TIME`` simulated time, s; ``STEP`` step counter (an integer held in a float);
+  ``VEHICLE_ID`` the vehicle's stable id, which seeds its random streams;
+  ``STATUS`` bit flags (see ``STATUS_*``); ``HAS_PREV`` 1 when the integrator's
+  previous derivative is valid; ``TURB`` the Dryden filter states.
+"""
+
+from sitl import wind
+
+POS = 0
+VEL = 3
+ATT = 6
+OMEGA = 10
+N_CONT = 13
+
+TIME = 13
+STEP = 14
+VEHICLE_ID = 15
+STATUS = 16
+HAS_PREV = 17
+TURB = 18
+NX = TURB + wind.N_TURB_STATES
+
+STATUS_ATMOSPHERE_RANGE = 1
+"""Altitude outside the atmosphere model: the model's values at the bound were used."""
+STATUS_EULER_SINGULAR = 2
+"""Euler-angle kinematics met pitch +-90 deg (seed 2.2.2); rates were limited."""
+STATUS_NONFINITE = 4
+"""A derivative was not finite: the step was rejected and the state held."""
+
+STATUS_NAMES = {
+    STATUS_ATMOSPHERE_RANGE: "altitude outside the atmosphere model",
+    STATUS_EULER_SINGULAR: "Euler kinematics at pitch +-90 deg",
+    STATUS_NONFINITE: "non-finite derivative, step rejected",
+}
+
+FIELDS = {
+    "pos": (POS, 3),
+    "vel_b_mps": (VEL, 3),
+    "att": (ATT, 4),
+    "omega_bi_radps": (OMEGA, 3),
+    "t_s": (TIME, 1),
+    "step": (STEP, 1),
+    "vehicle_id": (VEHICLE_ID, 1),
+    "status": (STATUS, 1),
+}
+"""Named views for Python callers: name -> (offset, length)."""
+
+
+def field(x, name):
+    """View of one named field of a state array x of shape (N, NX): shape (N, length)."""
+    start, length = FIELDS[name]
+    return x[:, start : start + length]
+
+
+def status_text(bits):
+    """Human-readable list of the status flags set in ``bits``."""
+    bits = int(bits)
+    return [text for flag, text in STATUS_NAMES.items() if bits & flag]

@@ -1,0 +1,158 @@
+"""Airplanes as data: load and validate a vehicle TOML file into a kernel Model.
+
+Schema (SI; every dimensional key carries its unit; body axes FRD, positions relative to
+the body reference point, seed 1.2.1)::
+
+    name = "..."                      # required
+    description = "..."               # optional
+    [mass]
+    mass_kg = 1043.0                  # > 0
+    cg_m = [x, y, z]                  # CG in body axes, m
+    [mass.inertia_kgm2]               # about the CG, body axes; the tensor must be
+    ixx = ...; iyy = ...; izz = ...   # positive definite. Products are +integral(xy dm)
+    ixy = 0.0; ixz = 0.0; iyz = 0.0   # (optional, default 0).
+    [reference]
+    wing_area_m2 = ...; span_m = ...; chord_m = ...
+    aero_reference_m = [x, y, z]      # where the aerodynamic moments are given
+    [aerodynamics]
+    model = "polynomial"
+    rate_convention = "b/2V"          # or "b/V": how p, q, r, alpha_dot are made
+                                      # nondimensional (seed eq. 50-53)
+    rates_relative_to = "air"         # or "inertial" (as the NESC check cases' tools)
+    [[aerodynamics.terms]]
+    output = "C_D"                    # one of sitl.aero.OUTPUTS
+    coef = 0.1
+    factors = ["alpha", "alpha"]      # variables of sitl.aero.VARIABLES; [] = constant
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sitl import aero, dynamics
+from sitl.config import ConfigError, Section, load_toml
+
+VEHICLE_DIR = Path(__file__).resolve().parent
+
+
+@dataclass
+class Vehicle:
+    """A loaded vehicle: its name, file and the kernel model built from it."""
+
+    name: str
+    file: Path
+    model: dynamics.Model
+
+
+def resolve(name_or_path, relative_to=None):
+    """Path of a vehicle given by file path or by the name of a file in ``vehicles/``."""
+    p = Path(name_or_path)
+    candidates = []
+    if relative_to is not None:
+        candidates.append(Path(relative_to).parent / p)
+    candidates += [p, VEHICLE_DIR / p, VEHICLE_DIR / f"{name_or_path}.toml"]
+    for c in candidates:
+        if c.is_file():
+            return c.resolve()
+    raise ConfigError(
+        relative_to or "(command line)",
+        "vehicle",
+        str(name_or_path),
+        f"no vehicle file; known vehicles: {', '.join(available())}",
+    )
+
+
+def available():
+    """Names of the vehicle files shipped in ``vehicles/``."""
+    return sorted(p.stem for p in VEHICLE_DIR.glob("*.toml"))
+
+
+def _inertia(sec, params):
+    names = ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")
+    slots = (
+        dynamics.VP_IXX,
+        dynamics.VP_IYY,
+        dynamics.VP_IZZ,
+        dynamics.VP_IXY,
+        dynamics.VP_IXZ,
+        dynamics.VP_IYZ,
+    )
+    for n, slot in zip(names, slots, strict=True):
+        default = 0.0 if n in ("ixy", "ixz", "iyz") else None
+        params[slot] = (
+            sec.number(n, lo=0.0, lo_open=True) if default is None else sec.number(n, default)
+        )
+    ixx, iyy, izz, ixy, ixz, iyz = (params[s] for s in slots)
+    j = np.array([[ixx, -ixy, -ixz], [-ixy, iyy, -iyz], [-ixz, -iyz, izz]])
+    eig = np.linalg.eigvalsh(j)
+    if eig.min() <= 0.0:
+        raise sec.error(
+            "(tensor)",
+            [ixx, iyy, izz, ixy, ixz, iyz],
+            f"inertia tensor is not positive definite (eigenvalues {eig})",
+        )
+    if eig[0] + eig[1] < eig[2] * (1.0 - 1e-9):
+        raise sec.error(
+            "(tensor)",
+            [ixx, iyy, izz, ixy, ixz, iyz],
+            "principal moments violate the triangle inequality (not a real body)",
+        )
+    sec.close()
+
+
+def _terms(sec):
+    """Polynomial terms -> (factors int64 (n, MAX_FACTORS), coef (n,), out (n,))."""
+    rows = sec.sections("terms")
+    factors = np.full((max(len(rows), 1), aero.MAX_FACTORS), -1, dtype=np.int64)
+    coef = np.zeros(max(len(rows), 1))
+    out = np.zeros(max(len(rows), 1), dtype=np.int64)
+    for i, t in enumerate(rows):
+        out[i] = aero.OUTPUTS[t.choice("output", aero.OUTPUTS)]
+        coef[i] = t.number("coef")
+        fs = t.raw("factors", [])
+        if not isinstance(fs, list) or len(fs) > aero.MAX_FACTORS:
+            raise t.error("factors", fs, f"expected a list of up to {aero.MAX_FACTORS} names")
+        for k, f in enumerate(fs):
+            if f not in aero.VARIABLES:
+                raise t.error(
+                    "factors", fs, f"unknown variable {f!r}; known: {', '.join(aero.VARIABLES)}"
+                )
+            factors[i, k] = aero.VARIABLES[f]
+        t.close()
+    return factors, coef, out
+
+
+def load(name_or_path, relative_to=None):
+    """Load and validate a vehicle file; raises ConfigError naming file, key and value."""
+    path = resolve(name_or_path, relative_to)
+    top = Section(load_toml(path), path)
+    name = top.string("name")
+    top.raw("description", "")
+    params = np.zeros(dynamics.N_VP)
+
+    mass = top.section("mass")
+    params[dynamics.VP_MASS_KG] = mass.number("mass_kg", lo=0.0, lo_open=True)
+    params[dynamics.VP_CG_B_M : dynamics.VP_CG_B_M + 3] = mass.vector("cg_m", 3)
+    _inertia(mass.section("inertia_kgm2"), params)
+    mass.close()
+
+    ref = top.section("reference")
+    params[dynamics.VP_S_M2] = ref.number("wing_area_m2", lo=0.0, lo_open=True)
+    params[dynamics.VP_B_M] = ref.number("span_m", lo=0.0, lo_open=True)
+    params[dynamics.VP_C_M] = ref.number("chord_m", lo=0.0, lo_open=True)
+    params[dynamics.VP_AERO_REF_B_M : dynamics.VP_AERO_REF_B_M + 3] = ref.vector(
+        "aero_reference_m", 3, [0.0, 0.0, 0.0]
+    )
+    ref.close()
+
+    ae = top.section("aerodynamics")
+    ae.choice("model", ("polynomial",))
+    conv = ae.choice("rate_convention", ("b/2V", "b/V"))
+    params[dynamics.VP_RATE_LENGTH_FACTOR] = 0.5 if conv == "b/2V" else 1.0
+    rates = ae.choice("rates_relative_to", ("air", "inertial"), "air")
+    params[dynamics.VP_AERO_RATES_INERTIAL] = 1.0 if rates == "inertial" else 0.0
+    factors, coef, out = _terms(ae)
+    ae.close()
+    top.close()
+    return Vehicle(name, path, dynamics.Model(params, factors, coef, out))
