@@ -29,7 +29,15 @@ VAR_R = 5
 VAR_ALPHA_DOT = 6
 N_RATE_VARS_END = 7
 """Variables with ids in [VAR_P, N_RATE_VARS_END) are rates, scaled as described above."""
-N_VARS = 7
+VAR_ELEVATOR = 7
+VAR_AILERON = 8
+VAR_RUDDER = 9
+VAR_FLAP = 10
+VAR_XI = 11
+VAR_PHI = 12
+VAR_CL = 13
+VAR_CZ = 14
+N_VARS = 15
 
 VARIABLES = {
     "alpha": VAR_ALPHA,
@@ -39,7 +47,20 @@ VARIABLES = {
     "q": VAR_Q,
     "r": VAR_R,
     "alpha_dot": VAR_ALPHA_DOT,
+    "elevator": VAR_ELEVATOR,
+    "aileron": VAR_AILERON,
+    "rudder": VAR_RUDDER,
+    "flap": VAR_FLAP,
+    "xi": VAR_XI,
+    "phi": VAR_PHI,
+    "C_L": VAR_CL,
+    "C_Z": VAR_CZ,
 }
+"""Angles and deflections in rad (surfaces with the vehicle file's sign convention),
+rates in rad/s (made nondimensional as described above), mach, xi = b / h (span over
+height above ground, seed 3.1.5), phi the roll angle (rad), and the lift and body
+Z-force coefficients C_L and C_Z, for mixed terms such as C_n(aileron C_Z) of seed
+eq. 59: terms with a C_L or C_Z factor are evaluated after all the others."""
 
 OUT_CX = 0
 OUT_CY = 1
@@ -68,16 +89,21 @@ C_n about the aerodynamic reference point; wind-axis drag, side force and lift."
 
 
 @kernel
-def polynomial(factors, coef, out, var, rate_len, rho_kgpm3, v_mps):
-    """Sum the terms into the nine outputs, already multiplied by qbar (Pa).
+def _uses_coefficients(factors, i):
+    for k in range(MAX_FACTORS):
+        j = factors[i, k]
+        if j < 0:
+            return False
+        if j == VAR_CL or j == VAR_CZ:
+            return True
+    return False
 
-    ``var`` (N_VARS,) holds the variables; rates are dimensional (rad/s), ``rate_len``
-    (N_VARS,) the length each rate is made nondimensional with (m, 0 for non-rates).
-    Returns a 9-tuple of qbar * C for ``OUT_*`` in order.
-    """
-    acc = [0.0] * N_OUT
-    half_rho = 0.5 * rho_kgpm3
+
+@kernel
+def _accumulate(factors, coef, out, var, rate_len, half_rho, v_mps, acc, second_pass):
     for i in range(coef.shape[0]):
+        if _uses_coefficients(factors, i) != second_pass:
+            continue
         value = coef[i]
         n_rate = 0
         for k in range(MAX_FACTORS):
@@ -100,4 +126,27 @@ def polynomial(factors, coef, out, var, rate_len, rho_kgpm3, v_mps):
         else:
             value = 0.0
         acc[out[i]] += value
-    return (acc[0], acc[1], acc[2], acc[3], acc[4], acc[5], acc[6], acc[7], acc[8])
+
+
+@kernel
+def polynomial(factors, coef, out, var, rate_len, rho_kgpm3, v_mps, acc):
+    """Sum the terms into acc (N_OUT,), each output already multiplied by qbar (Pa).
+
+    ``var`` (N_VARS,) holds the variables; rates are dimensional (rad/s), ``rate_len``
+    (N_VARS,) the length each rate is made nondimensional with (m, 0 for non-rates).
+    ``var[VAR_CL]`` and ``var[VAR_CZ]`` are filled here from the first pass.
+    """
+    half_rho = 0.5 * rho_kgpm3
+    acc[:] = 0.0
+    _accumulate(factors, coef, out, var, rate_len, half_rho, v_mps, acc, False)
+    qbar = half_rho * v_mps * v_mps
+    if qbar > 0.0:
+        ca, sa = math.cos(var[VAR_ALPHA]), math.sin(var[VAR_ALPHA])
+        cb, sb = math.cos(var[VAR_BETA]), math.sin(var[VAR_BETA])
+        cz_wind = -sa * cb * acc[OUT_CD] - sa * sb * acc[OUT_CY_WIND] - ca * acc[OUT_CL_LIFT]
+        var[VAR_CL] = acc[OUT_CL_LIFT] / qbar
+        var[VAR_CZ] = (acc[OUT_CZ] + cz_wind) / qbar
+    else:
+        var[VAR_CL] = 0.0
+        var[VAR_CZ] = 0.0
+    _accumulate(factors, coef, out, var, rate_len, half_rho, v_mps, acc, True)

@@ -24,6 +24,7 @@ from collections import namedtuple
 import numpy as np
 
 from sitl import aero, environment, frames, geodesy, wind
+from sitl import controls as C
 from sitl import state as S
 from sitl.environment import (
     E_A_M,
@@ -66,7 +67,21 @@ VP_RATE_LENGTH_FACTOR = 16
 VP_AERO_RATES_INERTIAL = 17
 """1 when the aerodynamic model takes body rates relative to inertial space, 0 (the
 default) when relative to the air, which turns with the Earth."""
-N_VP = 18
+VP_ELEVATOR = 18
+VP_AILERON = 21
+VP_RUDDER = 24
+"""Each surface has three slots: the largest positive deflection (rad, > 0), the largest
+negative deflection (rad, > 0 as a magnitude), and the pilot sign (+1 when a positive
+pilot input gives a positive deflection, -1 otherwise). Positive deflections follow the
+vehicle file's stated convention."""
+VP_FLAP_MAX_RAD = 27
+VP_FLAP_RATE_RADPS = 28
+"""Full flap deflection and the flap actuator rate."""
+VP_THRUST_MAX_N = 29
+VP_THRUST_POINT_B_M = 30
+"""Thrust stand-in until an engine model exists: throttle times this force, along body
+x, at this point (3) in body axes."""
+N_VP = 33
 
 O_LAT_DEG = 0
 O_LON_DEG = 1
@@ -110,7 +125,12 @@ O_N_B_NM = 38
 O_ACC_X_B_MPS2 = 39
 O_ACC_Y_B_MPS2 = 40
 O_ACC_Z_B_MPS2 = 41
-N_OUT = 42
+O_ELEVATOR_DEG = 42
+O_AILERON_DEG = 43
+O_RUDDER_DEG = 44
+O_FLAP_DEG = 45
+O_THROTTLE = 46
+N_OUT = 47
 
 OUTPUT_COLUMNS = (
     "lat_deg",
@@ -155,12 +175,19 @@ OUTPUT_COLUMNS = (
     "ax_b_mps2",
     "ay_b_mps2",
     "az_b_mps2",
+    "elevator_deg",
+    "aileron_deg",
+    "rudder_deg",
+    "flap_deg",
+    "throttle",
 )
 """Names (with units) of the ``O_*`` outputs, in order. Body rates p, q, r are relative to
 the Earth; p_i, q_i, r_i relative to inertial space; ax..az is the specific force
 (non-gravitational acceleration) at the CG in body axes."""
 
 EULER_SINGULAR_COS = 1e-6
+XI_MAX = 10.0
+"""Largest span-over-height ratio given to the aerodynamic model (h >= b / 10)."""
 """|cos(theta)| below which the Euler kinematics are treated as singular."""
 
 
@@ -182,13 +209,22 @@ def _inverse_inertia(p):
 
 
 @kernel
-def evaluate(x, model, env, dx, out):
+def surface_rad(cmd, p, slot):
+    """Deflection (rad) of a surface for a normalised pilot command (-1..1)."""
+    s = p[slot + 2] * max(-1.0, min(1.0, cmd))
+    return s * p[slot] if s >= 0.0 else s * p[slot + 1]
+
+
+@kernel
+def evaluate(x, ctrl, model, env, dx, out):
     """Derivatives of one vehicle's continuous state, and optionally its outputs.
 
-    x (NX,) state; dx (NX,) receives d/dt of the continuous block [0, N_CONT);
+    x (NX,) state; ctrl (NU,) controls (``sitl.controls``); dx (NX,) receives d/dt of the
+    continuous block [0, N_CONT);
     out receives the ``O_*`` outputs when out.shape[0] >= N_OUT (pass an empty array
-    to skip them). Returns (status, airspeed_mps, h_msl_m): the ``STATUS_*`` bits raised
-    by this evaluation, and the airspeed and altitude it found.
+    to skip them). Returns (status, airspeed_mps, h_msl_m, ua_mps, wa_mps): the
+    ``STATUS_*`` bits raised by this evaluation, the airspeed, the altitude, and the
+    air-relative body velocity components u_a and w_a it found.
     """
     p = model.params
     ep = env.params
@@ -262,15 +298,24 @@ def evaluate(x, model, env, dx, out):
         var[aero.VAR_P], var[aero.VAR_Q], var[aero.VAR_R] = oix, oiy, oiz
     else:
         var[aero.VAR_P], var[aero.VAR_Q], var[aero.VAR_R] = pr, qr, rr
-    var[aero.VAR_ALPHA_DOT] = 0.0
+    var[aero.VAR_ALPHA_DOT] = x[S.ALPHA_DOT_RADPS]
+    var[aero.VAR_ELEVATOR] = surface_rad(ctrl[C.U_PITCH] + ctrl[C.U_PITCH_TRIM], p, VP_ELEVATOR)
+    var[aero.VAR_AILERON] = surface_rad(ctrl[C.U_ROLL] + ctrl[C.U_ROLL_TRIM], p, VP_AILERON)
+    var[aero.VAR_RUDDER] = surface_rad(ctrl[C.U_YAW] + ctrl[C.U_YAW_TRIM], p, VP_RUDDER)
+    var[aero.VAR_FLAP] = x[S.FLAP_RAD]
+    h_agl = h - ep[environment.E_GROUND_H_M]
+    var[aero.VAR_XI] = p[VP_B_M] / max(h_agl, p[VP_B_M] / XI_MAX)
+    roll_angle, _pitch_angle, _yaw_angle = frames.dcm_to_euler(c_b2n)
+    var[aero.VAR_PHI] = roll_angle
     k = p[VP_RATE_LENGTH_FACTOR]
     rate_len = np.zeros(aero.N_VARS)
     rate_len[aero.VAR_P] = k * p[VP_B_M]
     rate_len[aero.VAR_R] = k * p[VP_B_M]
     rate_len[aero.VAR_Q] = k * p[VP_C_M]
     rate_len[aero.VAR_ALPHA_DOT] = k * p[VP_C_M]
-    c = aero.polynomial(
-        model.aero_factors, model.aero_coef, model.aero_out, var, rate_len, rho, v_air
+    c = np.empty(aero.N_OUT)
+    aero.polynomial(
+        model.aero_factors, model.aero_coef, model.aero_out, var, rate_len, rho, v_air, c
     )
     s_m2, b_m, cbar_m = p[VP_S_M2], p[VP_B_M], p[VP_C_M]
     c_w2b = frames.dcm_wind_to_body(alpha, beta)
@@ -290,6 +335,22 @@ def evaluate(x, model, env, dx, out):
     mx += tx
     my += ty
     mz += tz
+
+    # Thrust stand-in along body x.
+    thrust = p[VP_THRUST_MAX_N] * max(0.0, min(1.0, ctrl[C.U_THROTTLE]))
+    if thrust != 0.0:
+        fx += thrust
+        tx, ty, tz = frames.cross(
+            p[VP_THRUST_POINT_B_M] - p[VP_CG_B_M],
+            p[VP_THRUST_POINT_B_M + 1] - p[VP_CG_B_M + 1],
+            p[VP_THRUST_POINT_B_M + 2] - p[VP_CG_B_M + 2],
+            thrust,
+            0.0,
+            0.0,
+        )
+        mx += tx
+        my += ty
+        mz += tz
 
     # Translational dynamics (body axes).
     mass = p[VP_MASS_KG]
@@ -395,4 +456,9 @@ def evaluate(x, model, env, dx, out):
         out[O_ACC_X_B_MPS2] = ax
         out[O_ACC_Y_B_MPS2] = ay
         out[O_ACC_Z_B_MPS2] = az
-    return status, v_air, h
+        out[O_ELEVATOR_DEG] = math.degrees(var[aero.VAR_ELEVATOR])
+        out[O_AILERON_DEG] = math.degrees(var[aero.VAR_AILERON])
+        out[O_RUDDER_DEG] = math.degrees(var[aero.VAR_RUDDER])
+        out[O_FLAP_DEG] = math.degrees(x[S.FLAP_RAD])
+        out[O_THROTTLE] = ctrl[C.U_THROTTLE]
+    return status, v_air, h, ua, wa

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from sitl import environment, frames, wind
+from sitl import controls, dynamics, environment, frames, wind
 from sitl import state as S
 from sitl.dynamics import evaluate
 from sitl.environment import E_ATTITUDE, E_GROUND_H_M, E_SEED
@@ -53,39 +53,39 @@ def _finite(a):
 
 
 @kernel
-def step_vehicle(x, dx_prev, model, env, dt, method, normalize, work):
+def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work):
     """Advance one vehicle by dt (s) in place.
 
-    x (NX,) state; dx_prev (NX,) the previous step's derivative (AB2 memory, valid when
-    x[HAS_PREV] == 1); work (6, NX) scratch. Returns the status bits of this step.
+    x (NX,) state; u (NU,) controls; dx_prev (NX,) the previous step's derivative (AB2
+    memory, valid when x[HAS_PREV] == 1); work (6, NX) scratch. Returns the status bits.
     """
     k1, k2, k3, k4, tmp, new = work[0], work[1], work[2], work[3], work[4], work[5]
     no_out = work[0, :0]
-    status, v_air_mps, h_m = evaluate(x, model, env, k1, no_out)
+    status, v_air_mps, h_m, ua, wa = evaluate(x, u, model, env, k1, no_out)
     new[:] = x
     if method == EULER:
         for j in range(S.N_CONT):
             new[j] = x[j] + dt * k1[j]
     elif method == RK4:
         _stage(x, k1, 0.5 * dt, tmp)
-        status |= evaluate(tmp, model, env, k2, no_out)[0]
+        status |= evaluate(tmp, u, model, env, k2, no_out)[0]
         _stage(x, k2, 0.5 * dt, tmp)
-        status |= evaluate(tmp, model, env, k3, no_out)[0]
+        status |= evaluate(tmp, u, model, env, k3, no_out)[0]
         _stage(x, k3, dt, tmp)
-        status |= evaluate(tmp, model, env, k4, no_out)[0]
+        status |= evaluate(tmp, u, model, env, k4, no_out)[0]
         for j in range(S.N_CONT):
             new[j] = x[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
     elif x[S.HAS_PREV] == 1.0:
         for j in range(S.N_CONT):
             new[j] = x[j] + 0.5 * dt * (3.0 * k1[j] - dx_prev[j])
         if method == PC2:
-            status |= evaluate(new, model, env, k2, no_out)[0]
+            status |= evaluate(new, u, model, env, k2, no_out)[0]
             for j in range(S.N_CONT):
                 new[j] = x[j] + 0.5 * dt * (k1[j] + k2[j])
     else:
         # First step: Heun, second order, with no previous derivative needed.
         _stage(x, k1, dt, tmp)
-        status |= evaluate(tmp, model, env, k2, no_out)[0]
+        status |= evaluate(tmp, u, model, env, k2, no_out)[0]
         for j in range(S.N_CONT):
             new[j] = x[j] + 0.5 * dt * (k1[j] + k2[j])
 
@@ -108,6 +108,14 @@ def step_vehicle(x, dx_prev, model, env, dt, method, normalize, work):
     x[S.TIME] += dt
     x[S.STEP] = step + 1.0
 
+    # Discrete states: flap actuator, alpha-dot (seed eq. 99) from this step's start.
+    p = model.params
+    target = p[dynamics.VP_FLAP_MAX_RAD] * max(0.0, min(1.0, u[controls.U_FLAPS]))
+    travel = p[dynamics.VP_FLAP_RATE_RADPS] * dt
+    x[S.FLAP_RAD] += max(-travel, min(travel, target - x[S.FLAP_RAD]))
+    v2 = ua * ua + wa * wa
+    x[S.ALPHA_DOT_RADPS] = (ua * k1[S.VEL + 2] - wa * k1[S.VEL]) / v2 if v2 > 1.0 else 0.0
+
     w20, sigma = env.wind[wind.W_TURB_W20_MPS], env.wind[wind.W_TURB_SIGMA_HIGH_MPS]
     if w20 > 0.0 or sigma > 0.0:
         # The filters see the airspeed and height at the start of the step.
@@ -127,23 +135,26 @@ def step_vehicle(x, dx_prev, model, env, dt, method, normalize, work):
 
 
 @kernel
-def advance(xs, dx_prev, model, env, dt, n_steps, method, normalize):
+def advance(xs, us, dx_prev, model, env, dt, n_steps, method, normalize):
     """Advance every vehicle of a fleet by n_steps steps of dt (s), in place.
 
-    xs (N, NX) states; dx_prev (N, NX) AB2 memories. Vehicles are independent: each
+    xs (N, NX) states; us (N, NU) controls, held over the steps; dx_prev (N, NX) AB2
+    memories. Vehicles are independent: each
     gives bit for bit what it gives alone. Returns the OR of all status bits.
     """
     work = np.empty((6, S.NX))
     status = 0
     for i in range(xs.shape[0]):
         for _ in range(n_steps):
-            status |= step_vehicle(xs[i], dx_prev[i], model, env, dt, method, normalize, work)
+            status |= step_vehicle(
+                xs[i], us[i], dx_prev[i], model, env, dt, method, normalize, work
+            )
     return status
 
 
 @kernel
-def outputs(xs, model, env, out):
+def outputs(xs, us, model, env, out):
     """Fill out (N, N_OUT) with the ``sitl.dynamics.O_*`` outputs of every vehicle."""
     dx = np.empty(S.NX)
     for i in range(xs.shape[0]):
-        evaluate(xs[i], model, env, dx, out[i])
+        evaluate(xs[i], us[i], model, env, dx, out[i])

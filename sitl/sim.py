@@ -8,7 +8,7 @@ seed, the vehicle id and the step number).
 
 import numpy as np
 
-from sitl import dynamics, environment, frames, geodesy, integrators
+from sitl import controls, dynamics, environment, frames, geodesy, integrators
 from sitl import state as S
 from sitl.environment import (
     E_A_M,
@@ -90,10 +90,12 @@ class Fleet:
         self.names = list(names)
         self.x0 = np.array(x0, dtype=np.float64).reshape(len(self.names), S.NX)
         self.x = self.x0.copy()
+        self.u = np.tile(controls.DEFAULTS, (len(self.names), 1))
         self.dx_prev = np.zeros_like(self.x)
 
     def reset(self):
         self.x[:] = self.x0
+        self.u[:] = controls.DEFAULTS
         self.dx_prev[:] = 0.0
 
 
@@ -127,6 +129,7 @@ class Simulation:
         for fleet in self.fleets:
             status |= integrators.advance(
                 fleet.x,
+                fleet.u,
                 fleet.dx_prev,
                 fleet.model,
                 self.env,
@@ -148,7 +151,7 @@ class Simulation:
         result = []
         for fleet in self.fleets:
             out = np.empty((fleet.x.shape[0], dynamics.N_OUT))
-            integrators.outputs(fleet.x, fleet.model, self.env, out)
+            integrators.outputs(fleet.x, fleet.u, fleet.model, self.env, out)
             result.append((fleet, out))
         return result
 

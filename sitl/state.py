@@ -17,7 +17,10 @@ Discrete fields:
 - ``TIME`` simulated time, s; ``STEP`` step counter (an integer held in a float);
   ``VEHICLE_ID`` the vehicle's stable id, which seeds its random streams;
   ``STATUS`` bit flags (see ``STATUS_*``); ``HAS_PREV`` 1 when the integrator's
-  previous derivative is valid; ``TURB`` the Dryden filter states.
+  previous derivative is valid; ``FLAP_RAD`` the flap deflection, moving toward its
+  command at the vehicle's rate; ``ALPHA_DOT_RADPS`` the rate of change of the angle of
+  attack (seed eq. 99) from the previous step's derivatives, held over the step;
+  ``TURB`` the Dryden filter states.
 """
 
 from sitl import wind
@@ -33,7 +36,9 @@ STEP = 14
 VEHICLE_ID = 15
 STATUS = 16
 HAS_PREV = 17
-TURB = 18
+FLAP_RAD = 18
+ALPHA_DOT_RADPS = 19
+TURB = 20
 NX = TURB + wind.N_TURB_STATES
 
 STATUS_ATMOSPHERE_RANGE = 1
@@ -58,6 +63,8 @@ FIELDS = {
     "step": (STEP, 1),
     "vehicle_id": (VEHICLE_ID, 1),
     "status": (STATUS, 1),
+    "flap_rad": (FLAP_RAD, 1),
+    "alpha_dot_radps": (ALPHA_DOT_RADPS, 1),
 }
 """Named views for Python callers: name -> (offset, length)."""
 

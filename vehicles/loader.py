@@ -23,8 +23,19 @@ the body reference point, seed 1.2.1)::
     output = "C_D"                    # one of sitl.aero.OUTPUTS
     coef = 0.1
     factors = ["alpha", "alpha"]      # variables of sitl.aero.VARIABLES; [] = constant
+    [controls.elevator]               # optional; likewise aileron and rudder. The file
+    convention = "..."                # states what a positive deflection is,
+    positive_deg = 23.0               # the largest positive and negative deflections,
+    negative_deg = 28.0               # and which way the pilot input moves it:
+    pilot_sign = -1                   # pitch +1 (stick back) -> trailing edge up
+    [controls.flaps]
+    max_deg = 30.0; rate_dps = 5.0    # full deflection and actuator rate
+    [thrust_standin]                  # optional, until an engine exists:
+    max_n = 2000.0                    # throttle times max_n along body x
+    point_m = [x, y, z]               # at this point
 """
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -123,6 +134,34 @@ def _terms(sec):
     return factors, coef, out
 
 
+def _controls(sec, params):
+    """Surface deflection limits and pilot signs; flap travel and rate."""
+    for name, slot in (
+        ("elevator", dynamics.VP_ELEVATOR),
+        ("aileron", dynamics.VP_AILERON),
+        ("rudder", dynamics.VP_RUDDER),
+    ):
+        if not sec.has(name):
+            continue
+        s = sec.section(name)
+        s.string("convention")
+        params[slot] = math.radians(s.number("positive_deg", lo=0.0, hi=90.0))
+        params[slot + 1] = math.radians(s.number("negative_deg", lo=0.0, hi=90.0))
+        sign = s.integer("pilot_sign")
+        if sign not in (-1, 1):
+            raise s.error("pilot_sign", sign, "must be +1 or -1")
+        params[slot + 2] = float(sign)
+        s.close()
+    if sec.has("flaps"):
+        f = sec.section("flaps")
+        params[dynamics.VP_FLAP_MAX_RAD] = math.radians(f.number("max_deg", lo=0.0, hi=90.0))
+        params[dynamics.VP_FLAP_RATE_RADPS] = math.radians(
+            f.number("rate_dps", lo=0.0, lo_open=True)
+        )
+        f.close()
+    sec.close()
+
+
 def load(name_or_path, relative_to=None):
     """Load and validate a vehicle file; raises ConfigError naming file, key and value."""
     path = resolve(name_or_path, relative_to)
@@ -154,5 +193,12 @@ def load(name_or_path, relative_to=None):
     params[dynamics.VP_AERO_RATES_INERTIAL] = 1.0 if rates == "inertial" else 0.0
     factors, coef, out = _terms(ae)
     ae.close()
+    _controls(top.section("controls", {}), params)
+    thrust = top.section("thrust_standin", {})
+    params[dynamics.VP_THRUST_MAX_N] = thrust.number("max_n", 0.0, lo=0.0)
+    params[dynamics.VP_THRUST_POINT_B_M : dynamics.VP_THRUST_POINT_B_M + 3] = thrust.vector(
+        "point_m", 3, [0.0, 0.0, 0.0]
+    )
+    thrust.close()
     top.close()
     return Vehicle(name, path, dynamics.Model(params, factors, coef, out))
