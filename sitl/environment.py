@@ -100,3 +100,19 @@ def mean_wind_ned(n_m, e_m, h_m, t_s, env):
     """
     h_agl_m = h_m - env.params[E_GROUND_H_M]
     return wind.mean_wind_ned(n_m, e_m, h_agl_m, t_s, env.wind, env.thermals)
+
+
+def standard_env():
+    """A still, standard day on a flat Earth with its origin at sea level (0 N, 0 E)."""
+    from sitl import geodesy
+
+    params = np.zeros(N_ENV)
+    params[E_EARTH] = EARTH_FLAT
+    params[E_A_M] = geodesy.WGS84_A_M
+    params[E_F] = geodesy.WGS84_F
+    params[E_MU_M3PS2] = geodesy.WGS84_MU_M3PS2
+    params[E_G_FLAT_MPS2] = 9.80665
+    params[E_P_RATIO] = 1.0
+    params[E_R_STAR_JPMOLK] = atmosphere.R_STAR_JPMOLK
+    params[E_SEED] = 1.0
+    return make_env(params, wind.make_wind_params(), wind.make_thermals())

@@ -131,45 +131,6 @@ def _interval(tab_bp, off, n, xv):
 
 
 @kernel
-def _axis_weights(tab_meta, tab_bp, i_table, axis, x):
-    """Cell index and weights of one axis of a table at the point ``x``.
-
-    Returns ``(k, a0, a1, b0, b1, out)``: the table's value along this axis is
-    ``a0 f[k] + a1 f[k+1] + b0 f'[k] + b1 f'[k+1]`` (b = 0 for LINEAR) and ``out`` says
-    whether the input was outside the breakpoint range (or NaN).
-    """
-    col = META_AXIS0 + AXIS_WIDTH * axis
-    xv = x[tab_meta[i_table, col + AXIS_VAR]]
-    off = tab_meta[i_table, col + AXIS_BP_OFF]
-    n = tab_meta[i_table, col + AXIS_BP_LEN]
-    lo = tab_bp[off]
-    hi = tab_bp[off + n - 1]
-    out = not (xv >= lo and xv <= hi)
-    if tab_meta[i_table, META_EXTRAP] == CLAMP:
-        if xv < lo:
-            xv = lo
-        elif xv > hi:
-            xv = hi
-    k = _interval(tab_bp, off, n, xv)
-    x0 = tab_bp[off + k]
-    h = tab_bp[off + k + 1] - x0
-    t = (xv - x0) / h
-    if tab_meta[i_table, META_METHOD] == LINEAR:
-        return k, 1.0 - t, t, 0.0, 0.0, out
-    if t < 0.0:  # tangent line at the left end (only when extrapolating)
-        return k, 1.0, 0.0, h * t, 0.0, out
-    if t > 1.0:  # tangent line at the right end
-        return k, 0.0, 1.0, 0.0, h * (t - 1.0), out
-    t2 = t * t
-    t3 = t2 * t
-    a0 = 2.0 * t3 - 3.0 * t2 + 1.0
-    a1 = 3.0 * t2 - 2.0 * t3
-    b0 = h * (t3 - 2.0 * t2 + t)
-    b1 = h * (t3 - t2)
-    return k, a0, a1, b0, b1, out
-
-
-@kernel
 def _pick(c, m, a0, a1, b0, b1):
     """Weight of corner ``c`` (0/1) and derivative order ``m`` (0/1) along one axis."""
     if m == 0:
@@ -187,61 +148,74 @@ def lookup(tab_meta, tab_bp, tab_val, i_table, x):
     """
     ndim = tab_meta[i_table, META_NDIM]
     smooth = tab_meta[i_table, META_METHOD] == SMOOTH
+    clamp = tab_meta[i_table, META_EXTRAP] == CLAMP
     voff = tab_meta[i_table, META_VAL_OFF]
     size = tab_meta[i_table, META_SIZE]
 
-    k0, p0, q0, r0, u0, out = _axis_weights(tab_meta, tab_bp, i_table, 0, x)
-    s0 = tab_meta[i_table, META_AXIS0 + AXIS_STRIDE]
-    k1, p1, q1, r1, u1, s1, nc1 = 0, 1.0, 0.0, 0.0, 0.0, 0, 1
-    k2, p2, q2, r2, u2, s2, nc2 = 0, 1.0, 0.0, 0.0, 0.0, 0, 1
-    k3, p3, q3, r3, u3, s3, nc3 = 0, 1.0, 0.0, 0.0, 0.0, 0, 1
-    if ndim > 1:
-        k1, p1, q1, r1, u1, o = _axis_weights(tab_meta, tab_bp, i_table, 1, x)
-        s1 = tab_meta[i_table, META_AXIS0 + AXIS_WIDTH + AXIS_STRIDE]
-        nc1 = 2
-        out = out or o
-    if ndim > 2:
-        k2, p2, q2, r2, u2, o = _axis_weights(tab_meta, tab_bp, i_table, 2, x)
-        s2 = tab_meta[i_table, META_AXIS0 + 2 * AXIS_WIDTH + AXIS_STRIDE]
-        nc2 = 2
-        out = out or o
-    if ndim > 3:
-        k3, p3, q3, r3, u3, o = _axis_weights(tab_meta, tab_bp, i_table, 3, x)
-        s3 = tab_meta[i_table, META_AXIS0 + 3 * AXIS_WIDTH + AXIS_STRIDE]
-        nc3 = 2
-        out = out or o
-    nm0 = 2 if smooth else 1
-    nm1 = nm0 if ndim > 1 else 1
-    nm2 = nm0 if ndim > 2 else 1
-    nm3 = nm0 if ndim > 3 else 1
-
+    # Per axis a: cell k_a, stride s_a and weights; the table's value along the axis is
+    # p f[k] + q f[k+1] + r f'[k] + u f'[k+1] (r = u = 0 for LINEAR). Unused axes keep
+    # the neutral k = 0, p = 1, q = r = u = 0.
+    k0 = k1 = k2 = k3 = 0
+    s0 = s1 = s2 = s3 = 0
+    p0 = p1 = p2 = p3 = 1.0
+    q0 = q1 = q2 = q3 = 0.0
+    r0 = r1 = r2 = r3 = 0.0
+    u0 = u1 = u2 = u3 = 0.0
+    out = False
+    for a in range(ndim):
+        col = META_AXIS0 + AXIS_WIDTH * a
+        xv = x[tab_meta[i_table, col + AXIS_VAR]]
+        off = tab_meta[i_table, col + AXIS_BP_OFF]
+        n = tab_meta[i_table, col + AXIS_BP_LEN]
+        lo = tab_bp[off]
+        hi = tab_bp[off + n - 1]
+        if not (xv >= lo and xv <= hi):
+            out = True
+            if clamp:
+                if xv < lo:
+                    xv = lo
+                elif xv > hi:
+                    xv = hi
+        k = _interval(tab_bp, off, n, xv)
+        x0 = tab_bp[off + k]
+        h = tab_bp[off + k + 1] - x0
+        t = (xv - x0) / h
+        if not smooth:
+            wp, wq, wr, wu = 1.0 - t, t, 0.0, 0.0
+        elif t < 0.0:  # tangent line at the left end (only when extrapolating)
+            wp, wq, wr, wu = 1.0, 0.0, h * t, 0.0
+        elif t > 1.0:  # tangent line at the right end
+            wp, wq, wr, wu = 0.0, 1.0, 0.0, h * (t - 1.0)
+        else:  # cubic Hermite basis
+            t2 = t * t
+            t3 = t2 * t
+            wp = 2.0 * t3 - 3.0 * t2 + 1.0
+            wq = 3.0 * t2 - 2.0 * t3
+            wr = h * (t3 - 2.0 * t2 + t)
+            wu = h * (t3 - t2)
+        stride = tab_meta[i_table, col + AXIS_STRIDE]
+        if a == 0:
+            k0, s0, p0, q0, r0, u0 = k, stride, wp, wq, wr, wu
+        elif a == 1:
+            k1, s1, p1, q1, r1, u1 = k, stride, wp, wq, wr, wu
+        elif a == 2:
+            k2, s2, p2, q2, r2, u2 = k, stride, wp, wq, wr, wu
+        else:
+            k3, s3, p3, q3, r3, u3 = k, stride, wp, wq, wr, wu
+    n_corner = 1 << ndim
+    n_block = n_corner if smooth else 1
     total = 0.0
-    for c0 in range(2):
-        j0 = voff + (k0 + c0) * s0
-        for m0 in range(nm0):
-            w0 = _pick(c0, m0, p0, q0, r0, u0)
-            if w0 == 0.0:
-                continue
-            for c1 in range(nc1):
-                j1 = j0 + (k1 + c1) * s1
-                for m1 in range(nm1):
-                    w1 = w0 * _pick(c1, m1, p1, q1, r1, u1)
-                    if w1 == 0.0:
-                        continue
-                    for c2 in range(nc2):
-                        j2 = j1 + (k2 + c2) * s2
-                        for m2 in range(nm2):
-                            w2 = w1 * _pick(c2, m2, p2, q2, r2, u2)
-                            if w2 == 0.0:
-                                continue
-                            for c3 in range(nc3):
-                                j3 = j2 + (k3 + c3) * s3
-                                for m3 in range(nm3):
-                                    w3 = w2 * _pick(c3, m3, p3, q3, r3, u3)
-                                    if w3 == 0.0:
-                                        continue
-                                    block = m0 + 2 * m1 + 4 * m2 + 8 * m3
-                                    total += w3 * tab_val[j3 + block * size]
+    for c in range(n_corner):
+        c0, c1, c2, c3 = c & 1, (c >> 1) & 1, (c >> 2) & 1, (c >> 3) & 1
+        j = voff + (k0 + c0) * s0 + (k1 + c1) * s1 + (k2 + c2) * s2 + (k3 + c3) * s3
+        for m in range(n_block):
+            w = (
+                _pick(c0, m & 1, p0, q0, r0, u0)
+                * _pick(c1, (m >> 1) & 1, p1, q1, r1, u1)
+                * _pick(c2, (m >> 2) & 1, p2, q2, r2, u2)
+                * _pick(c3, (m >> 3) & 1, p3, q3, r3, u3)
+            )
+            total += w * tab_val[j + m * size]
     return total, out
 
 
@@ -366,14 +340,14 @@ def _breakpoints(bp, axis, var):
     bad = np.flatnonzero(~np.isfinite(arr))
     if bad.size:
         i = int(bad[0])
-        raise ValueError(f"{name}: breakpoint [{i}] = {arr[i]!r} is not finite")
+        raise ValueError(f"{name}: breakpoint [{i}] = {float(arr[i])!r} is not finite")
     step = np.diff(arr)
     bad = np.flatnonzero(~(step > 0.0))
     if bad.size:
         i = int(bad[0]) + 1
         raise ValueError(
             f"{name}: breakpoints must be strictly increasing, but breakpoint [{i}] = "
-            f"{arr[i]!r} is not greater than breakpoint [{i - 1}] = {arr[i - 1]!r}"
+            f"{float(arr[i])!r} is not greater than breakpoint [{i - 1}] = {float(arr[i - 1])!r}"
         )
     return arr
 
@@ -446,7 +420,7 @@ class TableSet:
         bad = np.argwhere(~np.isfinite(vals))
         if bad.size:
             idx = tuple(int(i) for i in bad[0])
-            raise ValueError(f"value at index {list(idx)} is {vals[idx]!r}, not finite")
+            raise ValueError(f"value at index {list(idx)} is {float(vals[idx])!r}, not finite")
 
         if method_id == SMOOTH:
             blocks = _smooth_blocks(bps, vals)
