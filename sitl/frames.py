@@ -163,6 +163,12 @@ def mat_t_vec(c, x, y, z):
 
 
 @kernel
+def mat_transpose(c):
+    """Transpose of a row-major 9-tuple: the inverse rotation."""
+    return (c[0], c[3], c[6], c[1], c[4], c[7], c[2], c[5], c[8])
+
+
+@kernel
 def mat_mul(a, b):
     """Product A B of two row-major 9-tuples."""
     return (

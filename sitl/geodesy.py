@@ -17,11 +17,12 @@ the module-level ``WGS84_*`` values and :data:`EARTH_DEFAULTS` are defaults for
 callers only. Vectors are passed as scalar components and returned as tuples of
 floats. A 3x3 matrix is a flat row-major 9-tuple ``(c11, c12, c13, c21, ..., c33)``;
 ``v_ned = C v_ecef`` with ``C = dcm_ecef_to_ned(...)`` and the inverse is
-``v_ecef = C^T v_ned`` (see :func:`mat3_transpose_vec` / :func:`mat3_transpose`).
+``v_ecef = C^T v_ned`` (see ``sitl.frames.mat_t_vec`` / ``sitl.frames.mat_transpose``).
 """
 
 import math
 
+from sitl import frames
 from sitl.jit import kernel
 
 WGS84_A_M = 6378137.0
@@ -43,38 +44,6 @@ EARTH_DEFAULTS = {
     "j2": WGS84_J2,
 }
 """WGS-84 planet constants by argument name, for the scenario loader."""
-
-
-# --------------------------------------------------------------------------- 3x3 helpers
-
-
-@kernel
-def mat3_vec(c, vx, vy, vz):
-    """Return ``C v`` for a row-major 9-tuple ``c``; result (x, y, z)."""
-    return (
-        c[0] * vx + c[1] * vy + c[2] * vz,
-        c[3] * vx + c[4] * vy + c[5] * vz,
-        c[6] * vx + c[7] * vy + c[8] * vz,
-    )
-
-
-@kernel
-def mat3_transpose_vec(c, vx, vy, vz):
-    """Return ``C^T v`` for a row-major 9-tuple ``c``; result (x, y, z)."""
-    return (
-        c[0] * vx + c[3] * vy + c[6] * vz,
-        c[1] * vx + c[4] * vy + c[7] * vz,
-        c[2] * vx + c[5] * vy + c[8] * vz,
-    )
-
-
-@kernel
-def mat3_transpose(c):
-    """Return the transpose of a row-major 9-tuple as a row-major 9-tuple."""
-    return (c[0], c[3], c[6], c[1], c[4], c[7], c[2], c[5], c[8])
-
-
-# --------------------------------------------------------------------------- geodetic
 
 
 @kernel
@@ -236,13 +205,13 @@ def dcm_ecef_to_ned(lat_rad, lon_rad):
 @kernel
 def ecef_to_ned_vec(vx_ecef, vy_ecef, vz_ecef, lat_rad, lon_rad):
     """Rotate an ECEF vector into local NED at (lat_rad, lon_rad); (v_n, v_e, v_d)."""
-    return mat3_vec(dcm_ecef_to_ned(lat_rad, lon_rad), vx_ecef, vy_ecef, vz_ecef)
+    return frames.mat_vec(dcm_ecef_to_ned(lat_rad, lon_rad), vx_ecef, vy_ecef, vz_ecef)
 
 
 @kernel
 def ned_to_ecef_vec(v_n, v_e, v_d, lat_rad, lon_rad):
     """Rotate a local NED vector at (lat_rad, lon_rad) into ECEF; (vx, vy, vz)."""
-    return mat3_transpose_vec(dcm_ecef_to_ned(lat_rad, lon_rad), v_n, v_e, v_d)
+    return frames.mat_t_vec(dcm_ecef_to_ned(lat_rad, lon_rad), v_n, v_e, v_d)
 
 
 # --------------------------------------------------------------------------- ECI

@@ -53,7 +53,7 @@ def initial_state(initial, env_params, vehicle_id):
     round_earth = ep[E_EARTH] == EARTH_ROUND
     if round_earth:
         c_e2n = geodesy.dcm_ecef_to_ned(lat, lon)
-        c_b2e = frames.mat_mul(geodesy.mat3_transpose(c_e2n), c_b2n)
+        c_b2e = frames.mat_mul(frames.mat_transpose(c_e2n), c_b2n)
         q = frames.dcm_to_quat(c_b2e)
         if ep[E_POSITION] == environment.POSITION_SPHERICAL:
             x[S.POS : S.POS + 3] = geodesy.ecef_to_spherical(*r_e)

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from sitl import frames
 from sitl import geodesy as g
 from sitl.geodesy import (
     WGS84_A_M,
@@ -234,8 +235,8 @@ def test_ned_special_points():
     ned = g.ecef_to_ned_vec(*v, lat, lon)
     assert np.allclose(ned, as_mat(g.dcm_ecef_to_ned(lat, lon)) @ np.array(v), atol=1e-13)
     assert np.allclose(g.ned_to_ecef_vec(*ned, lat, lon), v, atol=1e-13)
-    ct = g.mat3_transpose(g.dcm_ecef_to_ned(lat, lon))
-    assert np.allclose(g.mat3_vec(ct, *ned), v, atol=1e-13)
+    ct = frames.mat_transpose(g.dcm_ecef_to_ned(lat, lon))
+    assert np.allclose(frames.mat_vec(ct, *ned), v, atol=1e-13)
 
 
 # --------------------------------------------------------------------------- ECI
@@ -381,9 +382,9 @@ PARITY_CASES = [
     (g.dcm_ecef_to_ned, (0.6, 2.5)),
     (g.ecef_to_ned_vec, (1.0, -2.0, 3.0, 0.6, 2.5)),
     (g.ned_to_ecef_vec, (1.0, -2.0, 3.0, 0.6, 2.5)),
-    (g.mat3_vec, (C9, 1.0, 2.0, 3.0)),
-    (g.mat3_transpose_vec, (C9, 1.0, 2.0, 3.0)),
-    (g.mat3_transpose, (C9,)),
+    (frames.mat_vec, (C9, 1.0, 2.0, 3.0)),
+    (frames.mat_t_vec, (C9, 1.0, 2.0, 3.0)),
+    (frames.mat_transpose, (C9,)),
     (g.earth_rotation_angle, (100.0, WGS84_OMEGA_RADPS, 0.2)),
     (g.dcm_eci_to_ecef, (100.0, WGS84_OMEGA_RADPS, 0.2)),
     (g.eci_to_ecef, (7e6, 1e5, -3e5, 4321.0, WGS84_OMEGA_RADPS, 0.2)),
