@@ -1,4 +1,7 @@
-"""Polynomial aerodynamic models (seed 3.1), evaluated without dividing by airspeed.
+"""Aerodynamic models: polynomial (seed 3.1) and tabular (seed 3.3) terms, with
+domain-of-accuracy checking (seed 3.1.6).
+
+Polynomial terms are evaluated without dividing by airspeed.
 
 A model is a list of terms. Each term adds ``coef * prod(variables[factors])`` to one
 output coefficient. Kernel side (inside :class:`sitl.dynamics.Model`):
@@ -12,10 +15,20 @@ with a length per model (b/2 or b for p and r, c/2 or c for q and alpha-dot: the
 vehicle states which). A term with k rate factors is evaluated as
 ``0.5 rho V^(2-k) * prod(rate * length)``, which equals ``qbar * coef * prod(rate_bar)``
 and stays finite at V = 0 (the NESC brick starts at rest).
+
+Tabular terms (``sitl.tables``) add ``qbar * scale * factor * T[axes...]`` to an output;
+``aero_tab_terms`` int64 (n, 2) holds the table index and the factor variable (-1 for
+none), ``aero_tab_scale`` float64 (n,), ``aero_tab_out`` int64 (n,). Tables see the
+variables with rates made nondimensional (p b/2V etc., with V no less than
+``V_MIN_TABLE_MPS``).
+
+The domain ``aero_domain`` float64 (N_VARS, 2) gives each variable's valid range
+(-inf, inf when undeclared), in the units of ``var``.
 """
 
 import math
 
+from sitl import tables
 from sitl.jit import kernel
 
 MAX_FACTORS = 6
@@ -129,17 +142,36 @@ def _accumulate(factors, coef, out, var, rate_len, half_rho, v_mps, acc, second_
 
 
 @kernel
-def polynomial(factors, coef, out, var, rate_len, rho_kgpm3, v_mps, acc):
-    """Sum the terms into acc (N_OUT,), each output already multiplied by qbar (Pa).
+def coefficients(model, var, rate_len, rho_kgpm3, v_mps, acc):
+    """Sum the model's polynomial and table terms into acc (N_OUT,), times qbar (Pa).
 
-    ``var`` (N_VARS,) holds the variables; rates are dimensional (rad/s), ``rate_len``
-    (N_VARS,) the length each rate is made nondimensional with (m, 0 for non-rates).
-    ``var[VAR_CL]`` and ``var[VAR_CZ]`` are filled here from the first pass.
+    ``model`` is a ``sitl.dynamics.Model``; ``var`` (N_VARS,) holds the variables with
+    dimensional rates (rad/s) and ``rate_len`` (N_VARS,) the length each rate is made
+    nondimensional with (m, 0 for non-rates). Polynomial terms without a C_L or C_Z
+    factor and the table terms come first; ``var[VAR_CL]`` and ``var[VAR_CZ]`` are then
+    filled from them, and the terms with those factors added. Returns True if a table
+    input was outside its breakpoints.
     """
     half_rho = 0.5 * rho_kgpm3
-    acc[:] = 0.0
-    _accumulate(factors, coef, out, var, rate_len, half_rho, v_mps, acc, False)
     qbar = half_rho * v_mps * v_mps
+    acc[:] = 0.0
+    f, c, o = model.aero_factors, model.aero_coef, model.aero_out
+    _accumulate(f, c, o, var, rate_len, half_rho, v_mps, acc, False)
+    xt = var.copy()
+    v_nd = max(v_mps, V_MIN_TABLE_MPS)
+    for j in range(VAR_P, N_RATE_VARS_END):
+        xt[j] = var[j] * rate_len[j] / v_nd
+    tab_out = tabular(
+        model.tab_meta,
+        model.tab_bp,
+        model.tab_val,
+        model.tab_terms,
+        model.tab_scale,
+        model.tab_out,
+        xt,
+        qbar,
+        acc,
+    )
     if qbar > 0.0:
         ca, sa = math.cos(var[VAR_ALPHA]), math.sin(var[VAR_ALPHA])
         cb, sb = math.cos(var[VAR_BETA]), math.sin(var[VAR_BETA])
@@ -149,4 +181,38 @@ def polynomial(factors, coef, out, var, rate_len, rho_kgpm3, v_mps, acc):
     else:
         var[VAR_CL] = 0.0
         var[VAR_CZ] = 0.0
-    _accumulate(factors, coef, out, var, rate_len, half_rho, v_mps, acc, True)
+    _accumulate(f, c, o, var, rate_len, half_rho, v_mps, acc, True)
+    return tab_out
+
+
+V_MIN_TABLE_MPS = 0.5
+"""Airspeed below which table rates are made nondimensional with this speed instead."""
+
+
+@kernel
+def tabular(tab_meta, tab_bp, tab_val, terms, scale, out, xt, qbar_pa, acc):
+    """Add each table term, times qbar (Pa), to acc[out]; returns True if any table
+    input was outside its breakpoints. ``xt`` (N_VARS,): nondimensional variables."""
+    any_out = False
+    for i in range(scale.shape[0]):
+        value, outside = tables.lookup(tab_meta, tab_bp, tab_val, terms[i, 0], xt)
+        any_out = any_out or outside
+        j = terms[i, 1]
+        factor = xt[j] if j >= 0 else 1.0
+        acc[out[i]] += qbar_pa * scale[i] * factor * value
+    return any_out
+
+
+@kernel
+def check_domain(var, domain, clamp):
+    """Id of the first variable outside its range (-1 if none); clamps when ``clamp``."""
+    first = -1
+    for j in range(VAR_CL):
+        lo, hi = domain[j, 0], domain[j, 1]
+        v = var[j]
+        if v < lo or v > hi or v != v:
+            if first < 0:
+                first = j
+            if clamp:
+                var[j] = lo if (v < lo or v != v) else hi
+    return first

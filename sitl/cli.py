@@ -91,6 +91,65 @@ def cmd_check(args):
     return 0
 
 
+def cmd_trim(args):
+    import json
+    import math
+
+    from sitl import environment, trim
+
+    vehicle = loader.load(args.vehicle)
+    env = environment.standard_env()
+    h_m = args.alt_ft * trim.FT_M
+    T_K, p_pa, rho, *_ = environment.air(h_m, env.params)
+    v_tas = trim.tas_from_cas(args.kcas * trim.KT_MPS, p_pa, rho)
+    t = trim.trim(
+        vehicle.model,
+        env,
+        v_tas,
+        h_m,
+        gamma_rad=math.radians(args.gamma_deg),
+        turn_rate_radps=math.radians(args.turn_rate_dps),
+    )
+    _, out = trim._evaluate(t.x, t.u, vehicle.model, env)
+    from sitl import controls as C
+    from sitl import dynamics as D
+
+    result = {
+        "vehicle": vehicle.name,
+        "kcas": args.kcas,
+        "ktas": v_tas / trim.KT_MPS,
+        "alt_ft": args.alt_ft,
+        "alpha_deg": math.degrees(t.alpha_rad),
+        "beta_deg": math.degrees(t.beta_rad),
+        "pitch_deg": math.degrees(t.theta_rad),
+        "bank_deg": math.degrees(t.phi_rad),
+        "elevator_deg": out[D.O_ELEVATOR_DEG],
+        "aileron_deg": out[D.O_AILERON_DEG],
+        "rudder_deg": out[D.O_RUDDER_DEG],
+        "pitch_cmd": t.u[C.U_PITCH],
+        "throttle": t.u[C.U_THROTTLE],
+        "thrust_n": t.u[C.U_THROTTLE] * vehicle.model.params[D.VP_THRUST_MAX_N],
+        "residual": t.residual,
+        "modes": [m.as_dict() for m in t.modes],
+    }
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    for k, v in result.items():
+        if k == "residual":
+            print(f"{k:14s} {v:.3g}")
+        elif k != "modes":
+            print(f"{k:14s} {v:.4f}" if isinstance(v, float) else f"{k:14s} {v}")
+    for m in t.modes:
+        per = (
+            f"period {m.period_s:7.2f} s  damping {m.damping_ratio:6.3f}"
+            if m.period_s
+            else (f"time constant {m.time_constant_s:8.3f} s")
+        )
+        print(f"mode {m.name:14s} {per}  wn {m.natural_frequency_radps:.3f} rad/s")
+    return 0
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="sitl", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -115,6 +174,14 @@ def build_parser():
         help="log rows per simulated second (default 10)",
     )
     r.set_defaults(func=cmd_run)
+    t = sub.add_parser("trim", help="trim a vehicle and print its linear modes")
+    t.add_argument("--vehicle", required=True)
+    t.add_argument("--kcas", type=_positive, required=True, help="calibrated airspeed, kt")
+    t.add_argument("--alt-ft", type=float, default=0.0, help="altitude MSL, ft")
+    t.add_argument("--gamma-deg", type=float, default=0.0, help="flight-path angle, deg")
+    t.add_argument("--turn-rate-dps", type=float, default=0.0, help="turn rate, deg/s")
+    t.add_argument("--json", action="store_true", help="print one JSON object")
+    t.set_defaults(func=cmd_trim)
     v = sub.add_parser("vehicles", help="list the airplanes")
     v.set_defaults(func=cmd_vehicles)
     c = sub.add_parser("check", help="validate a vehicle or scenario file")

@@ -44,7 +44,24 @@ from sitl.environment import (
 )
 from sitl.jit import kernel
 
-Model = namedtuple("Model", ["params", "aero_factors", "aero_coef", "aero_out"])
+Model = namedtuple(
+    "Model",
+    [
+        "params",
+        "aero_factors",
+        "aero_coef",
+        "aero_out",
+        "tab_meta",
+        "tab_bp",
+        "tab_val",
+        "tab_terms",
+        "tab_scale",
+        "tab_out",
+        "aero_domain",
+    ],
+)
+"""A vehicle's arrays: ``params`` (VP_*), the polynomial and table terms and the domain
+of ``sitl.aero``, the tables of ``sitl.tables``."""
 
 VP_MASS_KG = 0
 VP_CG_B_M = 1
@@ -313,10 +330,25 @@ def evaluate(x, ctrl, model, env, dx, out):
     rate_len[aero.VAR_R] = k * p[VP_B_M]
     rate_len[aero.VAR_Q] = k * p[VP_C_M]
     rate_len[aero.VAR_ALPHA_DOT] = k * p[VP_C_M]
+    policy = ep[environment.E_AERO_DOMAIN_POLICY]
+    clamp = policy == environment.DOMAIN_CLAMP or policy == environment.DOMAIN_STOP
+    outside = aero.check_domain(var, model.aero_domain, clamp)
     c = np.empty(aero.N_OUT)
-    aero.polynomial(
-        model.aero_factors, model.aero_coef, model.aero_out, var, rate_len, rho, v_air, c
-    )
+    aero.coefficients(model, var, rate_len, rho, v_air, c)
+    qbar = 0.5 * rho * v_air * v_air
+    if outside >= 0:
+        status |= S.STATUS_AERO_DOMAIN
+        if policy == environment.DOMAIN_STOP:
+            status |= S.STATUS_AERO_STOP
+        elif policy == environment.DOMAIN_ZERO:
+            c[:] = 0.0
+        elif policy == environment.DOMAIN_HOLD:
+            for j in range(aero.N_OUT):
+                c[j] = qbar * x[S.AERO_HOLD + j]
+    dx[S.AERO_OUTSIDE] = 1.0 if outside >= 0 else 0.0
+    dx[S.AERO_DOMAIN_VAR] = float(outside)
+    for j in range(aero.N_OUT):
+        dx[S.AERO_HOLD + j] = c[j] / qbar if qbar > 0.0 else x[S.AERO_HOLD + j]
     s_m2, b_m, cbar_m = p[VP_S_M2], p[VP_B_M], p[VP_C_M]
     c_w2b = frames.dcm_wind_to_body(alpha, beta)
     fwx, fwy, fwz = frames.mat_vec(

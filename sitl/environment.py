@@ -63,7 +63,23 @@ E_GROUND_H_M = 17
 """Height of the ground above mean sea level at the origin, m."""
 E_R_STAR_JPMOLK = 18
 """Gas constant of the atmosphere's hydrostatic exponent, J/(mol K)."""
-N_ENV = 19
+E_AERO_DOMAIN_POLICY = 19
+"""What the aerodynamic model does outside its domain: one of ``DOMAIN_POLICIES``."""
+N_ENV = 20
+
+DOMAIN_CLAMP = 0
+DOMAIN_HOLD = 1
+DOMAIN_ZERO = 2
+DOMAIN_STOP = 3
+DOMAIN_POLICIES = {
+    "clamp": DOMAIN_CLAMP,
+    "hold": DOMAIN_HOLD,
+    "zero": DOMAIN_ZERO,
+    "stop": DOMAIN_STOP,
+}
+"""Seed 3.1.6's choices: clamp the inputs to the domain (the default); hold the
+coefficients at their last in-domain values; zero the aerodynamic coefficients; or
+request a stop (the physics clamps meanwhile and raises ``STATUS_AERO_STOP``)."""
 
 
 def make_env(params, wind_params, thermals):

@@ -126,20 +126,29 @@ def euler_to_dcm(phi, theta, psi):
     )
 
 
+GIMBAL_LOCK_COS = 1e-8
+"""|cos(theta)| below which :func:`dcm_to_euler` treats roll and yaw as not separable."""
+
+
 @kernel
 def dcm_to_euler(c):
     """3-2-1 Euler angles (phi, theta, psi) in rad of a body -> local DCM; seed eq. 30-32.
 
-    psi is in (-pi, pi]. At theta = +-90 deg roll and yaw are not separable; roll is then
-    reported as 0 and the whole rotation about the vertical goes to yaw.
+    psi is in (-pi, pi]. Within ``GIMBAL_LOCK_COS`` of theta = +-90 deg roll and yaw are
+    not separable (and c32, c33, c11, c21 are rounding noise); roll is then reported as 0
+    and the whole rotation about the vertical goes to yaw. theta comes from atan2, which
+    keeps full precision near +-90 deg where asin(-c31) does not.
     """
     c11, c12, c13, c21, c22, c23, c31, c32, c33 = c
-    s = -c31
-    if s >= 1.0:
-        return 0.0, 0.5 * math.pi, math.atan2(-c12, c22)
-    if s <= -1.0:
-        return 0.0, -0.5 * math.pi, math.atan2(-c12, c22)
-    return math.atan2(c32, c33), math.asin(s), math.atan2(c21, c11)
+    ct = math.sqrt(c11 * c11 + c21 * c21)
+    theta = math.atan2(-c31, ct)
+    if ct < GIMBAL_LOCK_COS:
+        phi, psi = 0.0, math.atan2(-c12, c22)
+    else:
+        phi, psi = math.atan2(c32, c33), math.atan2(c21, c11)
+    if psi <= -math.pi:
+        psi = math.pi  # atan2 gives -pi for a -0.0 sine
+    return phi, theta, psi
 
 
 @kernel

@@ -38,10 +38,11 @@ EVALUATIONS_PER_STEP = {"euler": 1, "ab2": 1, "pc2": 2, "rk4": 4}
 
 @kernel
 def _stage(x, k, h, tmp):
-    """tmp = x with its continuous block advanced by h * k."""
+    """tmp = x with its continuous block advanced by h * k, and its time by h."""
     tmp[:] = x
     for j in range(S.N_CONT):
         tmp[j] = x[j] + h * k[j]
+    tmp[S.TIME] = x[S.TIME] + h
 
 
 @kernel
@@ -79,7 +80,9 @@ def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work):
         for j in range(S.N_CONT):
             new[j] = x[j] + 0.5 * dt * (3.0 * k1[j] - dx_prev[j])
         if method == PC2:
+            new[S.TIME] = x[S.TIME] + dt  # the corrector's derivative is at t + dt
             status |= evaluate(new, u, model, env, k2, no_out)[0]
+            new[S.TIME] = x[S.TIME]
             for j in range(S.N_CONT):
                 new[j] = x[j] + 0.5 * dt * (k1[j] + k2[j])
     else:
@@ -113,6 +116,15 @@ def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work):
     target = p[dynamics.VP_FLAP_MAX_RAD] * max(0.0, min(1.0, u[controls.U_FLAPS]))
     travel = p[dynamics.VP_FLAP_RATE_RADPS] * dt
     x[S.FLAP_RAD] += max(-travel, min(travel, target - x[S.FLAP_RAD]))
+    if k1[S.AERO_OUTSIDE] == 1.0:
+        if x[S.AERO_OUTSIDE] == 0.0:
+            x[S.AERO_DOMAIN_EVENTS] += 1.0
+            x[S.AERO_DOMAIN_VAR] = k1[S.AERO_DOMAIN_VAR]
+        x[S.AERO_OUTSIDE] = 1.0
+    else:
+        x[S.AERO_OUTSIDE] = 0.0
+        for j in range(S.AERO_HOLD, S.AERO_HOLD + 9):
+            x[j] = k1[j]
     v2 = ua * ua + wa * wa
     x[S.ALPHA_DOT_RADPS] = (ua * k1[S.VEL + 2] - wa * k1[S.VEL]) / v2 if v2 > 1.0 else 0.0
 

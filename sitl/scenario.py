@@ -8,6 +8,7 @@ conditions. See ``sitl/scenarios/*.toml`` for examples; the format::
     normalize_quaternion_every = 1   # steps; 0 = never
     duration_s = 30.0                # optional default for `sitl run`
     seed = 1                         # random streams (turbulence, sensors)
+    aero_domain_policy = "clamp"     # outside a model's domain: clamp | hold | zero | stop
     [earth]
     model = "flat"                   # flat | wgs84 (rotating ellipsoid)
     a_m, f, omega_radps, mu_m3ps2, j2 # planet constants (default WGS-84); j2 = 0 is a
@@ -35,6 +36,8 @@ conditions. See ``sitl/scenarios/*.toml`` for examples; the format::
     sigma_mps = 0.0                  # medium/high altitude intensity
     [[vehicle]]
     name = "sphere"                  # unique; used by bridges
+    id = 0                           # optional, unique: the vehicle's stable id, which
+                                     # keys its random streams (default: its index here)
     model = "nesc_sphere"            # file in vehicles/ or a path
     [vehicle.initial]
     lat_deg, lon_deg, h_msl_m        # or n_m, e_m with h_msl_m (local, about origin)
@@ -76,6 +79,7 @@ class VehicleSpec:
     name: str
     vehicle: loader.Vehicle
     initial: Initial
+    vehicle_id: int | None = None  # None: the vehicle's index in the scenario
 
 
 @dataclass
@@ -211,6 +215,8 @@ def load(name_or_path):
     norm = sim.integer("normalize_quaternion_every", 1, lo=0)
     duration = sim.number("duration_s", None, lo=0.0) if sim.has("duration_s") else None
     params[environment.E_SEED] = float(sim.integer("seed", 1, lo=0, hi=2**53))
+    policy = sim.choice("aero_domain_policy", environment.DOMAIN_POLICIES, "clamp")
+    params[environment.E_AERO_DOMAIN_POLICY] = environment.DOMAIN_POLICIES[policy]
     sim.close()
 
     _earth(top.section("earth", {}), params)
@@ -233,15 +239,25 @@ def load(name_or_path):
 
     scenario = Scenario(name, path, env, dt, method, norm, duration)
     names = set()
+    ids = {}
     lo, hi = (atmosphere.H_MIN_M, atmosphere.H_MAX_M)
     if atm_model == "seed_fit":
         lo, hi = atmosphere.SEED_H_MIN_M, atmosphere.SEED_H_MAX_M
-    for vs in top.sections("vehicle"):
+    for index, vs in enumerate(top.sections("vehicle")):
         vname = vs.string("name")
         if vname in names:
             raise vs.error("name", vname, "duplicate vehicle name")
         names.add(vname)
-        vehicle = loader.load(vs.string("model"), relative_to=path)
+        vid = vs.integer("id", index, lo=0, hi=2**53)
+        if vid in ids:
+            raise vs.error("id", vid, f"duplicate vehicle id (also vehicle {ids[vid]!r})")
+        ids[vid] = vname
+        model_name = vs.string("model")
+        try:
+            loader.resolve(model_name, relative_to=path)
+        except ConfigError as e:
+            raise vs.error("model", model_name, e.problem) from None
+        vehicle = loader.load(model_name, relative_to=path)
         initial = _initial(vs.section("initial"), params[environment.E_EARTH])
         h = initial.position[3]
         if not lo <= h <= hi:
@@ -251,7 +267,7 @@ def load(name_or_path):
                 f"outside the {atm_model} atmosphere model ({lo:g} to {hi:g} m)",
             )
         vs.close()
-        scenario.vehicles.append(VehicleSpec(vname, vehicle, initial))
+        scenario.vehicles.append(VehicleSpec(vname, vehicle, initial, vid))
     if not scenario.vehicles:
         raise top.error("vehicle", None, "a scenario needs at least one [[vehicle]]")
     top.close()

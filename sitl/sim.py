@@ -110,7 +110,8 @@ class Simulation:
         self.normalize_every = scenario.normalize_every
         self.fleets = []
         groups = {}
-        for vid, spec in enumerate(scenario.vehicles):
+        for index, spec in enumerate(scenario.vehicles):
+            vid = index if spec.vehicle_id is None else spec.vehicle_id
             key = str(spec.vehicle.file)
             groups.setdefault(key, (spec.vehicle.model, [], []))
             groups[key][1].append(spec.name)

@@ -20,7 +20,16 @@ Discrete fields:
   previous derivative is valid; ``FLAP_RAD`` the flap deflection, moving toward its
   command at the vehicle's rate; ``ALPHA_DOT_RADPS`` the rate of change of the angle of
   attack (seed eq. 99) from the previous step's derivatives, held over the step;
+  ``AERO_OUTSIDE`` 1 while the aerodynamic model is outside its domain of accuracy;
+  ``AERO_DOMAIN_VAR`` the variable id (``sitl.aero.VARIABLES``) of the latest excursion,
+  -1 before any; ``AERO_DOMAIN_EVENTS`` the number of excursions so far (entering the
+  outside counts once, however long it stays there); ``AERO_HOLD`` (9) the last
+  in-domain coefficients (``sitl.aero.OUT_*``), for the "hold" policy;
   ``TURB`` the Dryden filter states.
+
+The discrete slots of a derivative vector ``dx`` carry what one evaluation found for the
+step to apply (``AERO_OUTSIDE``, ``AERO_DOMAIN_VAR``, ``AERO_HOLD``); integrators never
+integrate them.
 """
 
 from sitl import wind
@@ -38,7 +47,11 @@ STATUS = 16
 HAS_PREV = 17
 FLAP_RAD = 18
 ALPHA_DOT_RADPS = 19
-TURB = 20
+AERO_OUTSIDE = 20
+AERO_DOMAIN_VAR = 21
+AERO_DOMAIN_EVENTS = 22
+AERO_HOLD = 23
+TURB = AERO_HOLD + 9
 NX = TURB + wind.N_TURB_STATES
 
 STATUS_ATMOSPHERE_RANGE = 1
@@ -47,11 +60,19 @@ STATUS_EULER_SINGULAR = 2
 """Euler-angle kinematics met pitch +-90 deg (seed 2.2.2); rates were limited."""
 STATUS_NONFINITE = 4
 """A derivative was not finite: the step was rejected and the state held."""
+STATUS_AERO_DOMAIN = 8
+"""The aerodynamic model left its domain of accuracy (seed 3.1.6); the scenario's
+policy applied."""
+STATUS_AERO_STOP = 16
+"""The aerodynamic model left its domain under the "stop" policy: the run should stop
+or reset (the physics clamps the inputs meanwhile)."""
 
 STATUS_NAMES = {
     STATUS_ATMOSPHERE_RANGE: "altitude outside the atmosphere model",
     STATUS_EULER_SINGULAR: "Euler kinematics at pitch +-90 deg",
     STATUS_NONFINITE: "non-finite derivative, step rejected",
+    STATUS_AERO_DOMAIN: "aerodynamic model outside its domain of accuracy",
+    STATUS_AERO_STOP: "aerodynamic model outside its domain: stop requested",
 }
 
 FIELDS = {
@@ -65,6 +86,7 @@ FIELDS = {
     "status": (STATUS, 1),
     "flap_rad": (FLAP_RAD, 1),
     "alpha_dot_radps": (ALPHA_DOT_RADPS, 1),
+    "aero_domain_events": (AERO_DOMAIN_EVENTS, 1),
 }
 """Named views for Python callers: name -> (offset, length)."""
 

@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl import aero, dynamics
+from sitl import aero, dynamics, tables
 from sitl.config import ConfigError, Section, load_toml
 
 VEHICLE_DIR = Path(__file__).resolve().parent
@@ -94,7 +94,7 @@ def _inertia(sec, params):
         params[slot] = (
             sec.number(n, lo=0.0, lo_open=True) if default is None else sec.number(n, default)
         )
-    ixx, iyy, izz, ixy, ixz, iyz = (params[s] for s in slots)
+    ixx, iyy, izz, ixy, ixz, iyz = (float(params[s]) for s in slots)
     j = np.array([[ixx, -ixy, -ixz], [-ixy, iyy, -iyz], [-ixz, -iyz, izz]])
     eig = np.linalg.eigvalsh(j)
     if eig.min() <= 0.0:
@@ -132,6 +132,102 @@ def _terms(sec):
             factors[i, k] = aero.VARIABLES[f]
         t.close()
     return factors, coef, out
+
+
+_UNITS = {"": 1.0, "_rad": 1.0, "_deg": math.pi / 180.0, "_radps": 1.0, "_dps": math.pi / 180.0}
+
+
+def _variable_with_unit(key):
+    """('alpha_deg') -> (variable id, factor to the model's units); KeyError if unknown."""
+    for suffix in sorted(_UNITS, key=len, reverse=True):
+        if suffix and key.endswith(suffix) and key[: -len(suffix)] in aero.VARIABLES:
+            return aero.VARIABLES[key[: -len(suffix)]], _UNITS[suffix]
+    if key in aero.VARIABLES:
+        return aero.VARIABLES[key], 1.0
+    raise KeyError(key)
+
+
+def _domain(sec):
+    """[aerodynamics.domain]: variable ranges, e.g. alpha_deg = [-10, 25], mach = [0, 0.3].
+
+    Angles take _deg or _rad, rates _dps or _radps (rad/s as the model sees them)."""
+    domain = np.empty((aero.N_VARS, 2))
+    domain[:, 0], domain[:, 1] = -np.inf, np.inf
+    for key in list(sec.data):
+        try:
+            j, k = _variable_with_unit(key)
+        except KeyError:
+            raise sec.error(
+                key,
+                sec.data[key],
+                "unknown variable; known: "
+                f"{', '.join(aero.VARIABLES)} (with _deg/_rad/_dps/_radps)",
+            ) from None
+        lo, hi = sec.vector(key, 2)
+        if not lo < hi:
+            raise sec.error(key, [lo, hi], "the range must have lo < hi")
+        domain[j] = (lo * k, hi * k)
+    sec.close()
+    return domain
+
+
+def _tables(sec, path):
+    """[[aerodynamics.tables]] -> the packed arrays of sitl.tables and the table terms.
+
+    Each table: output (C_L, C_m, ...), axes = [{variable = "alpha", unit = "deg",
+    breakpoints = [...]}, ...], values (nested lists, first axis outermost) or
+    values_csv (a CSV beside the vehicle file: one row per breakpoint of the first axis,
+    one column per breakpoint of the second; 1-D: one column), optional factor (a
+    variable multiplying the table; rates nondimensional), scale (default 1), method
+    (linear | smooth), extrapolation (clamp | linear)."""
+    ts = tables.TableSet()
+    rows = []
+    for t in sec.sections("tables"):
+        out = aero.OUTPUTS[t.choice("output", aero.OUTPUTS)]
+        axes = []
+        for a, ax in enumerate(t.raw("axes")):
+            if not isinstance(ax, dict):
+                raise t.error("axes", ax, "each axis is a table {variable, unit, breakpoints}")
+            axs = Section(ax, t.file, f"{t.key('axes')}[{a}]")
+            var = axs.choice("variable", aero.VARIABLES)
+            unit = axs.choice("unit", ("rad", "deg", "1"), "1")
+            k = math.pi / 180.0 if unit == "deg" else 1.0
+            bp = [v * k for v in axs.vector("breakpoints", len(axs.raw("breakpoints")))]
+            axes.append((aero.VARIABLES[var], bp))
+            axs.close()
+        if t.has("values_csv"):
+            csv_path = Path(path).parent / t.string("values_csv")
+            try:
+                values = np.loadtxt(csv_path, delimiter=",", ndmin=2)
+            except OSError as e:
+                raise t.error("values_csv", str(csv_path), f"cannot read: {e}") from None
+            if len(axes) == 1:
+                values = values.reshape(-1)
+        else:
+            values = np.array(t.raw("values"), dtype=float)
+        try:
+            idx = ts.add(
+                axes,
+                values,
+                t.choice("method", ("linear", "smooth"), "linear"),
+                t.choice("extrapolation", ("clamp", "linear"), "clamp"),
+            )
+        except ValueError as e:
+            raise t.error("values", "(table)", str(e)) from None
+        factor = t.raw("factor", None)
+        if factor is not None and factor not in aero.VARIABLES:
+            raise t.error("factor", factor, f"unknown variable; known: {', '.join(aero.VARIABLES)}")
+        fid = aero.VARIABLES[factor] if factor is not None else -1
+        rows.append((idx, fid, t.number("scale", 1.0), out))
+        t.close()
+    if not rows:
+        ts.add([(0, [0.0, 1.0])], np.zeros(2))
+        rows.append((0, -1, 0.0, 0))
+    meta, bp, val = ts.arrays()
+    terms = np.array([(r[0], r[1]) for r in rows], dtype=np.int64)
+    scale = np.array([r[2] for r in rows], dtype=np.float64)
+    outs = np.array([r[3] for r in rows], dtype=np.int64)
+    return meta, bp, val, terms, scale, outs
 
 
 def _controls(sec, params):
@@ -192,6 +288,8 @@ def load(name_or_path, relative_to=None):
     rates = ae.choice("rates_relative_to", ("air", "inertial"), "air")
     params[dynamics.VP_AERO_RATES_INERTIAL] = 1.0 if rates == "inertial" else 0.0
     factors, coef, out = _terms(ae)
+    tabs = _tables(ae, path)
+    domain = _domain(ae.section("domain", {}))
     ae.close()
     _controls(top.section("controls", {}), params)
     thrust = top.section("thrust_standin", {})
@@ -201,4 +299,5 @@ def load(name_or_path, relative_to=None):
     )
     thrust.close()
     top.close()
-    return Vehicle(name, path, dynamics.Model(params, factors, coef, out))
+    model = dynamics.Model(params, factors, coef, out, *tabs, domain)
+    return Vehicle(name, path, model)

@@ -1,0 +1,226 @@
+"""Cessna 172 (vehicles/c172.toml) against JSBSim's c172p, measured here with JSBSim itself.
+
+- trims at 4000 ft, 80/100/120 KCAS: alpha within 0.5 deg of JSBSim's; the elevator is
+  printed, not asserted (JSBSim's Cmde sees the propeller slipstream, ours free stream);
+- hands-off flight: 60 s from the 100 KCAS trim with the controls fixed;
+- linear modes at 100 KCAS against JSBSim's own numerical linearisation;
+- the pilot sign convention of sitl.controls on this airplane.
+
+Run with ``pytest -s tests/test_c172.py`` to see the comparison tables.
+"""
+
+import json
+import math
+
+import jsbsim
+import numpy as np
+import pytest
+
+from sitl import controls as C
+from sitl import dynamics as D
+from sitl import environment, scenario, trim
+from sitl import state as S
+from sitl.sim import Simulation
+from vehicles import loader
+
+FT_M = 0.3048
+KT_MPS = 1852.0 / 3600.0
+ALT_FT = 4000.0
+DT_S = 1.0 / 120.0
+
+
+# ------------------------------------------------------------------------- JSBSim side
+def jsbsim_trim(kcas):
+    """JSBSim's c172p trimmed (full trim) in level flight at ``kcas`` and 4000 ft."""
+    fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
+    fdm.set_debug_level(0)
+    fdm.load_model("c172p")
+    fdm["ic/h-sl-ft"] = ALT_FT
+    fdm["ic/vc-kts"] = kcas
+    fdm["ic/gamma-deg"] = 0.0
+    fdm["ic/psi-true-deg"] = 0.0
+    fdm.run_ic()
+    fdm["propulsion/set-running"] = -1  # starts the engine (magnetos, mixture, RPM)
+    fdm["simulation/do_simple_trim"] = 1  # full trim
+    return fdm
+
+
+def _lon_modes(a):
+    """(phugoid, short period) eigenvalues of a 4x4 longitudinal system matrix."""
+    osc = sorted((v for v in np.linalg.eigvals(a) if v.imag > 0.0), key=abs)
+    assert len(osc) == 2, f"expected two oscillatory longitudinal modes, got {osc}"
+    return osc[0], osc[1]
+
+
+def jsbsim_modes(kcas):
+    """JSBSim's phugoid and short period, from JSBSim's numerical linearisation
+    (FGLinearization, finite differences of its own equations of motion) about its trim,
+    restricted to the longitudinal states (Vt, alpha, theta, q) like ours."""
+    fdm = jsbsim_trim(kcas)
+    lin = jsbsim.FGLinearization(fdm)
+    names = list(lin.x_names)
+    idx = [names.index(n) for n in ("Vt", "Alpha", "Theta", "Q")]
+    a = np.asarray(lin.system_matrix)[np.ix_(idx, idx)]
+    return _lon_modes(a)
+
+
+# ------------------------------------------------------------------------- our side
+@pytest.fixture(scope="module")
+def c172():
+    return loader.load("c172")
+
+
+def our_trim(vehicle, kcas, env=None):
+    env = environment.standard_env() if env is None else env
+    h_m = ALT_FT * FT_M
+    _T, p_pa, rho, *_ = environment.air(h_m, env.params)
+    v_tas = trim.tas_from_cas(kcas * KT_MPS, p_pa, rho)
+    t = trim.trim(vehicle.model, env, v_tas, h_m)
+    _dx, out = trim._evaluate(t.x, t.u, vehicle.model, env)
+    return t, out
+
+
+def scenario_from_trim(tmp_path, t, env):
+    """A flat-Earth scenario file starting the c172 at the trim, AB2 at 1/120 s."""
+    phi, theta, psi = (math.degrees(a) for a in trim.euler_angles(t.x, env))
+    u, v, w = (float(c) for c in t.x[S.VEL : S.VEL + 3])
+    h_m = float(env.params[environment.E_H0_M] - t.x[S.POS + 2])
+    text = f"""name = "c172 hands-off from trim"
+[simulation]
+dt_s = {DT_S!r}
+integrator = "ab2"
+[earth]
+model = "flat"
+[origin]
+lat_deg = 0.0
+lon_deg = 0.0
+h_m = 0.0
+ground_h_m = 0.0
+[[vehicle]]
+name = "c172"
+model = "c172"
+[vehicle.initial]
+n_m = 0.0
+e_m = 0.0
+h_msl_m = {h_m!r}
+roll_deg = {float(phi)!r}
+pitch_deg = {float(theta)!r}
+yaw_deg = {float(psi)!r}
+v_body_mps = [{u!r}, {v!r}, {w!r}]
+rates_dps = [0.0, 0.0, 0.0]
+"""
+    path = tmp_path / "c172_trim.toml"
+    path.write_text(text)
+    sc = scenario.load(path)
+    return Simulation(sc), sc
+
+
+def _outputs(sim):
+    return sim.outputs()[0][1][0].copy()
+
+
+# ------------------------------------------------------------------------- tests
+@pytest.mark.parametrize("kcas", [80.0, 100.0, 120.0])
+def test_trim_alpha_matches_jsbsim(c172, kcas):
+    t, out = our_trim(c172, kcas)
+    assert t.residual < 1e-9
+    fdm = jsbsim_trim(kcas)
+    j_alpha = fdm["aero/alpha-deg"]
+    j_elev = fdm["fcs/elevator-pos-deg"]
+    j_thr = fdm["fcs/throttle-cmd-norm"]
+    j_thrust = fdm["propulsion/engine/thrust-lbs"] * 4.4482216152605
+    alpha = math.degrees(t.alpha_rad)
+    elev = out[D.O_ELEVATOR_DEG]
+    thrust = t.u[C.U_THROTTLE] * c172.model.params[D.VP_THRUST_MAX_N]
+    print(
+        f"\n{kcas:5.0f} KCAS  alpha ours {alpha:+.4f} JSBSim {j_alpha:+.4f} deg "
+        f"(diff {alpha - j_alpha:+.4f})  elevator ours {elev:+.3f} JSBSim {j_elev:+.3f} deg "
+        f"(diff {elev - j_elev:+.3f}; slipstream not modelled)  throttle ours "
+        f"{t.u[C.U_THROTTLE]:.4f} (stand-in, {thrust:.0f} N) JSBSim {j_thr:.4f} "
+        f"({j_thrust:.0f} N)"
+    )
+    assert abs(fdm["velocities/vc-kts"] - kcas) < 1e-6, "JSBSim did not trim at the speed"
+    assert abs(alpha - j_alpha) < 0.5
+
+
+def test_cli_trim_converges(sitl):
+    proc = sitl("trim", "--vehicle", "c172", "--kcas", "100", "--alt-ft", "4000", "--json")
+    r = json.loads(proc.stdout)
+    assert r["residual"] < 1e-9
+    assert abs(r["ktas"] - 106.065) < 0.01
+    names = {m["name"] for m in r["modes"]}
+    assert {"phugoid", "short_period", "dutch_roll", "roll", "spiral"} <= names
+    text = sitl("trim", "--vehicle", "c172", "--kcas", "100", "--alt-ft", "4000").stdout
+    for word in ("alpha_deg", "elevator_deg", "throttle", "phugoid", "short_period"):
+        assert word in text
+
+
+def test_hands_off_60_s(c172, tmp_path):
+    env = environment.standard_env()
+    t, _ = our_trim(c172, 100.0, env)
+    assert t.residual < 1e-9
+    sim, sc = scenario_from_trim(tmp_path, t, env)
+    assert sc.integrator == "ab2" and sc.dt_s == DT_S
+    fleet = sim.fleets[0]
+    fleet.u[0] = t.u  # controls fixed at the trim values for the whole flight
+    start = _outputs(sim)
+    n = round(60.0 / DT_S)
+    dh = np.empty(n)
+    dv = np.empty(n)
+    dpsi = np.empty(n)
+    for k in range(n):
+        status = sim.step(1)
+        assert status == 0, S.status_text(status)
+        o = _outputs(sim)
+        dh[k] = (o[D.O_H_MSL_M] - start[D.O_H_MSL_M]) / FT_M
+        dv[k] = (o[D.O_AIRSPEED_MPS] - start[D.O_AIRSPEED_MPS]) / KT_MPS
+        dpsi[k] = (o[D.O_YAW_DEG] - start[D.O_YAW_DEG] + 180.0) % 360.0 - 180.0
+    print(
+        f"\nhands-off 60 s: max |dh| {np.max(np.abs(dh)):.3g} ft, max |dV| "
+        f"{np.max(np.abs(dv)):.3g} kt, max |dpsi| {np.max(np.abs(dpsi)):.3g} deg "
+        f"(trim residual {t.residual:.2g})"
+    )
+    # It really flew: 60 s at the trimmed true airspeed, northward.
+    assert abs(o[D.O_N_M] - 60.0 * t.v_tas_mps) < 1.0
+    assert sim.t_s == pytest.approx(60.0)
+    assert np.max(np.abs(dh)) < 2.0
+    assert np.max(np.abs(dv)) < 0.2
+    assert np.max(np.abs(dpsi)) < 0.5
+
+
+def test_modes_match_jsbsim(c172):
+    t, _ = our_trim(c172, 100.0)
+    ours = {m.name: m for m in t.modes}
+    ph, sp = ours["phugoid"], ours["short_period"]
+    j_ph, j_sp = jsbsim_modes(100.0)
+    j_ph_period = 2.0 * math.pi / j_ph.imag
+    j_sp_wn = abs(j_sp)
+    print(
+        f"\nphugoid period ours {ph.period_s:.2f} s (damping {ph.damping_ratio:.3f}), "
+        f"JSBSim {j_ph_period:.2f} s (damping {-j_ph.real / abs(j_ph):.3f}): "
+        f"{ph.period_s / j_ph_period - 1.0:+.1%}"
+        f"\nshort period wn ours {sp.natural_frequency_radps:.3f} rad/s (damping "
+        f"{sp.damping_ratio:.3f}), JSBSim {j_sp_wn:.3f} rad/s (damping "
+        f"{-j_sp.real / j_sp_wn:.3f}): {sp.natural_frequency_radps / j_sp_wn - 1.0:+.1%}"
+    )
+    assert abs(ph.period_s / j_ph_period - 1.0) < 0.15
+    assert abs(sp.natural_frequency_radps / j_sp_wn - 1.0) < 0.20
+
+
+@pytest.mark.parametrize(
+    "control, rate",
+    [(C.U_PITCH, D.O_Q_RADPS), (C.U_ROLL, D.O_P_RADPS), (C.U_YAW, D.O_R_RADPS)],
+    ids=["pitch_q", "roll_p", "yaw_r"],
+)
+def test_pilot_sign_convention(c172, tmp_path, control, rate):
+    """From trim, +0.1 more stick back / right / right pedal gives q, p, r > 0 at 0.5 s."""
+    env = environment.standard_env()
+    t, _ = our_trim(c172, 100.0, env)
+    sim, _sc = scenario_from_trim(tmp_path, t, env)
+    fleet = sim.fleets[0]
+    fleet.u[0] = t.u
+    fleet.u[0, control] = t.u[control] + 0.1
+    sim.step(round(0.5 / DT_S))
+    value = _outputs(sim)[rate]
+    print(f"\n{C._name(control)} +0.1 from trim: rate after 0.5 s {value:+.4f} rad/s")
+    assert value > 1e-3
