@@ -48,9 +48,10 @@ VAR_RUDDER = 9
 VAR_FLAP = 10
 VAR_XI = 11
 VAR_PHI = 12
-VAR_CL = 13
-VAR_CZ = 14
-N_VARS = 15
+VAR_H_OVER_B = 13
+VAR_CL = 14
+VAR_CZ = 15
+N_VARS = 16
 
 VARIABLES = {
     "alpha": VAR_ALPHA,
@@ -66,12 +67,14 @@ VARIABLES = {
     "flap": VAR_FLAP,
     "xi": VAR_XI,
     "phi": VAR_PHI,
+    "h_over_b": VAR_H_OVER_B,
     "C_L": VAR_CL,
     "C_Z": VAR_CZ,
 }
 """Angles and deflections in rad (surfaces with the vehicle file's sign convention),
 rates in rad/s (made nondimensional as described above), mach, xi = b / h (span over
-height above ground, seed 3.1.5), phi the roll angle (rad), and the lift and body
+height above ground, seed 3.1.5), phi the roll angle (rad), h_over_b its inverse (for
+empirical ground-effect factors, as JSBSim's kCLge and kCDge), and the lift and body
 Z-force coefficients C_L and C_Z, for mixed terms such as C_n(aileron C_Z) of seed
 eq. 59: terms with a C_L or C_Z factor are evaluated after all the others."""
 

@@ -23,7 +23,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from sitl import aero, environment, frames, geodesy, wind
+from sitl import aero, environment, frames, geodesy, tables, wind
 from sitl import controls as C
 from sitl import state as S
 from sitl.environment import (
@@ -98,7 +98,14 @@ VP_THRUST_MAX_N = 29
 VP_THRUST_POINT_B_M = 30
 """Thrust stand-in until an engine model exists: throttle times this force, along body
 x, at this point (3) in body axes."""
-N_VP = 33
+VP_PG_MACH_LIMIT = 33
+"""Prandtl-Glauert correction (seed eq. 60): coefficients divided by sqrt(1 - M^2) with
+M no more than this limit; 0 turns the correction off."""
+VP_GE_LIFT_TABLE = 34
+VP_GE_DRAG_TABLE = 35
+"""Empirical ground effect (seed 3.1.5): indices of tables of h/b (``sitl.tables``)
+multiplying C_L and C_D; -1 for none."""
+N_VP = 36
 
 O_LAT_DEG = 0
 O_LON_DEG = 1
@@ -233,6 +240,19 @@ def surface_rad(cmd, p, slot):
 
 
 @kernel
+def _corrections(model, var, c):
+    """Empirical ground effect on C_L and C_D, then Prandtl-Glauert on every coefficient."""
+    p = model.params
+    for slot, k in ((VP_GE_LIFT_TABLE, aero.OUT_CL_LIFT), (VP_GE_DRAG_TABLE, aero.OUT_CD)):
+        i = int(p[slot])
+        if i >= 0:
+            c[k] *= tables.lookup(model.tab_meta, model.tab_bp, model.tab_val, i, var)[0]
+    if p[VP_PG_MACH_LIMIT] > 0.0:
+        m = min(var[aero.VAR_MACH], p[VP_PG_MACH_LIMIT])
+        c[:] /= math.sqrt(1.0 - m * m)
+
+
+@kernel
 def evaluate(x, ctrl, model, env, dx, out):
     """Derivatives of one vehicle's continuous state, and optionally its outputs.
 
@@ -322,6 +342,7 @@ def evaluate(x, ctrl, model, env, dx, out):
     var[aero.VAR_FLAP] = x[S.FLAP_RAD]
     h_agl = h - ep[environment.E_GROUND_H_M]
     var[aero.VAR_XI] = p[VP_B_M] / max(h_agl, p[VP_B_M] / XI_MAX)
+    var[aero.VAR_H_OVER_B] = max(h_agl, 0.0) / p[VP_B_M]
     roll_angle, _pitch_angle, _yaw_angle = frames.dcm_to_euler(c_b2n)
     var[aero.VAR_PHI] = roll_angle
     k = p[VP_RATE_LENGTH_FACTOR]
@@ -335,6 +356,7 @@ def evaluate(x, ctrl, model, env, dx, out):
     outside = aero.check_domain(var, model.aero_domain, clamp)
     c = np.empty(aero.N_OUT)
     aero.coefficients(model, var, rate_len, rho, v_air, c)
+    _corrections(model, var, c)
     qbar = 0.5 * rho * v_air * v_air
     if outside >= 0:
         status |= S.STATUS_AERO_DOMAIN

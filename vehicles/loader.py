@@ -19,6 +19,11 @@ the body reference point, seed 1.2.1)::
     rate_convention = "b/2V"          # or "b/V": how p, q, r, alpha_dot are made
                                       # nondimensional (seed eq. 50-53)
     rates_relative_to = "air"         # or "inertial" (as the NESC check cases' tools)
+    compressibility = "none"          # or "prandtl_glauert" (seed eq. 60), with
+    mach_limit = 0.7                  #   M limited to this value
+    unusual_signs = []                # e.g. ["C_m_alpha"]: a positive C_m_alpha, C_l_p,
+                                      # C_m_q, C_n_r or C_l_beta, or a negative
+                                      # C_n_beta, is an error unless listed here
     [[aerodynamics.terms]]
     output = "C_D"                    # one of sitl.aero.OUTPUTS
     coef = 0.1
@@ -171,7 +176,7 @@ def _domain(sec):
     return domain
 
 
-def _tables(sec, path):
+def _tables(sec, path, params):
     """[[aerodynamics.tables]] -> the packed arrays of sitl.tables and the table terms.
 
     Each table: output (C_L, C_m, ...), axes = [{variable = "alpha", unit = "deg",
@@ -220,14 +225,75 @@ def _tables(sec, path):
         fid = aero.VARIABLES[factor] if factor is not None else -1
         rows.append((idx, fid, t.number("scale", 1.0), out))
         t.close()
+    _ground_effect(sec.section("ground_effect", {}), ts, params)
     if not rows:
-        ts.add([(0, [0.0, 1.0])], np.zeros(2))
-        rows.append((0, -1, 0.0, 0))
+        rows.append((ts.add([(0, [0.0, 1.0])], np.zeros(2)), -1, 0.0, 0))
     meta, bp, val = ts.arrays()
     terms = np.array([(r[0], r[1]) for r in rows], dtype=np.int64)
     scale = np.array([r[2] for r in rows], dtype=np.float64)
     outs = np.array([r[3] for r in rows], dtype=np.int64)
     return meta, bp, val, terms, scale, outs
+
+
+def _ground_effect(sec, ts, params):
+    """[aerodynamics.ground_effect]: empirical factors on C_L and C_D (seed 3.1.5), each
+    a list of [h_over_b, factor] pairs (h: height of the aerodynamic reference point
+    above ground, b: span), linear between points, held beyond them."""
+    for key, slot in (
+        ("lift_factor", dynamics.VP_GE_LIFT_TABLE),
+        ("drag_factor", dynamics.VP_GE_DRAG_TABLE),
+    ):
+        params[slot] = -1.0
+        if not sec.has(key):
+            continue
+        pairs = sec.raw(key)
+        try:
+            arr = np.array(pairs, dtype=float)
+            if arr.ndim != 2 or arr.shape[1] != 2:
+                raise ValueError("expected a list of [h_over_b, factor] pairs")
+            params[slot] = ts.add([(aero.VAR_H_OVER_B, arr[:, 0])], arr[:, 1])
+        except ValueError as e:
+            raise sec.error(key, pairs, str(e)) from None
+    sec.close()
+
+
+def _compressibility(sec, params):
+    """compressibility = "none" | "prandtl_glauert", with mach_limit (default 0.7)."""
+    kind = sec.choice("compressibility", ("none", "prandtl_glauert"), "none")
+    limit = sec.number("mach_limit", 0.7, lo=0.0, lo_open=True, hi=0.95)
+    params[dynamics.VP_PG_MACH_LIMIT] = limit if kind == "prandtl_glauert" else 0.0
+
+
+SIGN_CHECKS = {
+    "C_l_p": ("C_l", ("p",), -1.0, "roll damping"),
+    "C_m_q": ("C_m", ("q",), -1.0, "pitch damping"),
+    "C_m_alpha": ("C_m", ("alpha",), -1.0, "static pitch stability"),
+    "C_n_r": ("C_n", ("r",), -1.0, "yaw damping"),
+    "C_n_beta": ("C_n", ("beta",), 1.0, "weathercock stability"),
+    "C_l_beta": ("C_l", ("beta",), -1.0, "dihedral effect"),
+}
+"""Derivatives whose sign is physically implausible the other way, by name: (output,
+factors, expected sign, meaning). A file that means it lists the name in
+``[aerodynamics] unusual_signs = [...]``."""
+
+
+def _check_signs(sec, factors, coef, out):
+    allowed = sec.raw("unusual_signs", [])
+    if not isinstance(allowed, list) or any(a not in SIGN_CHECKS for a in allowed):
+        raise sec.error("unusual_signs", allowed, f"expected names from {', '.join(SIGN_CHECKS)}")
+    for name, (output, fs, sign, meaning) in SIGN_CHECKS.items():
+        ids = sorted(aero.VARIABLES[f] for f in fs)
+        total = 0.0
+        for i in range(coef.shape[0]):
+            row = sorted(int(v) for v in factors[i] if v >= 0)
+            if out[i] == aero.OUTPUTS[output] and row == ids:
+                total += coef[i]
+        if total * sign < 0.0 and name not in allowed:
+            raise sec.error(
+                "terms",
+                f"{name} = {total:g}",
+                f"implausible sign for {meaning}; list {name!r} in unusual_signs if meant",
+            )
 
 
 def _controls(sec, params):
@@ -288,7 +354,9 @@ def load(name_or_path, relative_to=None):
     rates = ae.choice("rates_relative_to", ("air", "inertial"), "air")
     params[dynamics.VP_AERO_RATES_INERTIAL] = 1.0 if rates == "inertial" else 0.0
     factors, coef, out = _terms(ae)
-    tabs = _tables(ae, path)
+    _check_signs(ae, factors, coef, out)
+    _compressibility(ae, params)
+    tabs = _tables(ae, path, params)
     domain = _domain(ae.section("domain", {}))
     ae.close()
     _controls(top.section("controls", {}), params)

@@ -1,0 +1,200 @@
+"""Aerodynamic model features: domain-of-accuracy policies (seed 3.1.6), Prandtl-Glauert
+(eq. 60), empirical ground effect (3.1.5), implausible-sign checks, and the seed's
+one-knot breeze from 89 deg off the nose."""
+
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from sitl import controls as C
+from sitl import dynamics as D
+from sitl import environment, frames, scenario, sim
+from sitl import state as S
+from sitl.config import ConfigError
+from vehicles import loader
+
+KT = 1852.0 / 3600.0
+
+
+def _state(env, h_msl_m, v_b, euler=(0.0, 0.0, 0.0)):
+    x = np.zeros(S.NX)
+    x[S.POS + 2] = env.params[environment.E_H0_M] - h_msl_m
+    x[S.VEL : S.VEL + 3] = v_b
+    x[S.ATT : S.ATT + 4] = frames.euler_to_quat(*euler)
+    x[S.AERO_DOMAIN_VAR] = -1.0
+    return x
+
+
+def _evaluate(model, env, x, u=None):
+    u = C.DEFAULTS.copy() if u is None else u
+    dx = np.zeros(S.NX)
+    out = np.zeros(D.N_OUT)
+    status = D.evaluate(x, u, model, env, dx, out)[0]
+    return status, dx, out
+
+
+def _aero_force_b(out):
+    return np.array([out[D.O_FX_B_N], out[D.O_FY_B_N], out[D.O_FZ_B_N]])
+
+
+def _with_policy(policy):
+    env = environment.standard_env()
+    env.params[environment.E_AERO_DOMAIN_POLICY] = environment.DOMAIN_POLICIES[policy]
+    return env
+
+
+def test_domain_policies_inside_and_outside():
+    c172 = loader.load("c172").model
+    inside = None
+    for policy in environment.DOMAIN_POLICIES:
+        env = _with_policy(policy)
+        x_in = _state(env, 1000.0, (50.0, 0.0, 50.0 * math.tan(math.radians(5.0))))
+        status, dx_in, out_in = _evaluate(c172, env, x_in)
+        assert not status & S.STATUS_AERO_DOMAIN
+        if inside is None:
+            inside = _aero_force_b(out_in)
+        assert np.array_equal(_aero_force_b(out_in), inside)  # policies act only outside
+        # alpha 40 deg: outside the C172's [-0.09, 0.28] rad
+        x_out = _state(env, 1000.0, (50.0 * math.cos(0.7), 0.0, 50.0 * math.sin(0.7)))
+        x_out[S.AERO_HOLD : S.AERO_HOLD + 9] = dx_in[S.AERO_HOLD : S.AERO_HOLD + 9]
+        status, dx_out, out_out = _evaluate(c172, env, x_out)
+        f = _aero_force_b(out_out)
+        assert status & S.STATUS_AERO_DOMAIN
+        assert dx_out[S.AERO_OUTSIDE] == 1.0
+        assert dx_out[S.AERO_DOMAIN_VAR] == 0  # alpha
+        assert bool(status & S.STATUS_AERO_STOP) == (policy == "stop")
+        assert np.all(np.isfinite(f))
+        if policy == "zero":
+            assert np.allclose(f, 0.0, atol=1e-9)
+        if policy == "clamp":
+            # lift as at alpha = 0.28 rad, resolved along the real wind axes
+            assert -f[2] > 0.5 * 1.2 * 0.5 * 1.1 * 50**2 * 16.17
+        if policy == "hold":
+            # the in-domain coefficients (from alpha 5 deg) at the new qbar: the wind-axis
+            # lift now leans back with alpha = 40 deg
+            qbar_s = out_out[D.O_QBAR_PA] * 16.165129
+            lift = -inside[2] * math.cos(math.radians(5.0)) + inside[0] * math.sin(
+                math.radians(5.0)
+            )
+            assert -f[2] == pytest.approx(lift * math.cos(0.7), rel=0.05, abs=0.05 * qbar_s)
+
+
+def _breeze_scenario(tmp_path, policy):
+    path = tmp_path / "breeze.toml"
+    path.write_text(f'''
+name = "C172 on a runway heading north, 1 kt breeze from 89 deg right of the nose"
+[simulation]
+dt_s = 0.008333333333333333
+integrator = "ab2"
+aero_domain_policy = "{policy}"
+[earth]
+model = "flat"
+gravity_mps2 = 0.0  # no landing gear yet: the airplane is held on the runway this way
+[wind]
+speed_mps = {KT}
+from_deg = 89.0
+[[vehicle]]
+name = "c172"
+model = "c172"
+[vehicle.initial]
+n_m = 0.0
+e_m = 0.0
+h_msl_m = 1.5
+v_ned_mps = [0.0, 0.0, 0.0]
+''')
+    return path
+
+
+def test_seed_breeze_89_deg_bounded_and_one_event(tmp_path):
+    sc = scenario.load(_breeze_scenario(tmp_path, "clamp"))
+    s = sim.Simulation(sc)
+    ((fleet, out),) = s.outputs()
+    assert abs(out[0, D.O_BETA_DEG]) > 80.0  # the seed's example: sideslip near -89 deg
+    s.step(10 * 120)
+    ((fleet, out),) = s.outputs()
+    f = _aero_force_b(out[0])
+    m = np.array([out[0, D.O_L_B_NM], out[0, D.O_M_B_NM], out[0, D.O_N_B_NM]])
+    qbar_s = 0.5 * 1.225 * KT**2 * 16.165129
+    print(
+        f"breeze: |F| = {np.linalg.norm(f):.4f} N, |M| = {np.linalg.norm(m):.4f} N m, "
+        f"qbar S = {qbar_s:.4f} N, events = {fleet.x[0, S.AERO_DOMAIN_EVENTS]:.0f}"
+    )
+    assert np.all(np.isfinite(fleet.x[0]))
+    assert np.linalg.norm(f) < 2.0 * qbar_s  # |C| < 2: bounded, sensible
+    assert np.linalg.norm(m) < 2.0 * qbar_s * 10.9
+    assert fleet.x[0, S.AERO_DOMAIN_EVENTS] == 1.0
+    assert fleet.x[0, S.AERO_DOMAIN_VAR] == 1  # beta
+    assert int(fleet.x[0, S.STATUS]) & S.STATUS_AERO_DOMAIN
+
+
+def test_breeze_reported_once_by_sitl_run(tmp_path, sitl):
+    path = _breeze_scenario(tmp_path, "clamp")
+    proc = sitl("run", "--scenario", path, "--duration", 5, "--speedup", "max")
+    lines = [ln for ln in proc.stderr.splitlines() if "domain" in ln]
+    assert len(lines) == 1, proc.stderr
+
+
+def test_prandtl_glauert_scales_coefficients(tmp_path):
+    src = loader.VEHICLE_DIR / "c172.toml"
+    plain = loader.load(src).model
+    pg_file = tmp_path / "c172_pg.toml"
+    text = src.read_text().replace(
+        'rate_convention = "b/2V"',
+        'rate_convention = "b/2V"\ncompressibility = "prandtl_glauert"\nmach_limit = 0.7',
+        1,
+    )
+    text = text.replace("mach = [0.0, 0.3]", "mach = [0.0, 0.9]")
+    pg_file.write_text(text)
+    shutil.copy(src, tmp_path / "c172_plain.toml")
+    plain = loader.load(tmp_path / "c172_plain.toml").model
+    plain.aero_domain[2] = (0.0, 0.9)
+    pg = loader.load(pg_file).model
+    env = environment.standard_env()
+    for mach in (0.3, 0.6, 0.8):
+        v = mach * 340.294
+        x = _state(env, 0.0, (v, 0.0, v * math.tan(math.radians(2.0))))
+        _, _, o_plain = _evaluate(plain, env, x)
+        _, _, o_pg = _evaluate(pg, env, x)
+        factor = 1.0 / math.sqrt(1.0 - min(o_pg[D.O_MACH], 0.7) ** 2)
+        assert _aero_force_b(o_pg) == pytest.approx(factor * _aero_force_b(o_plain), rel=1e-9)
+
+
+def test_ground_effect_factors():
+    c172 = loader.load("c172").model
+    env = environment.standard_env()
+    b = 10.91184
+    lifts = {}
+    for hb in (0.1, 0.5, 5.0):
+        x = _state(env, hb * b, (40.0, 0.0, 40.0 * math.tan(math.radians(4.0))))
+        _, _, out = _evaluate(c172, env, x)
+        a = math.radians(out[D.O_ALPHA_DEG])
+        f = _aero_force_b(out)
+        lifts[hb] = (-f[2] * math.cos(a) + f[0] * math.sin(a)) / out[D.O_QBAR_PA]
+    assert lifts[0.1] / lifts[5.0] == pytest.approx(1.127, rel=1e-6)  # JSBSim's kCLge
+    assert lifts[0.5] / lifts[5.0] == pytest.approx(1.019, rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    "needle, replacement, name",
+    [
+        ("coef = -0.484", "coef = 0.484", "C_l_p"),
+        ("coef = -12.4", "coef = 12.4", "C_m_q"),
+    ],
+)
+def test_implausible_signs_rejected_unless_declared(tmp_path, needle, replacement, name):
+    text = (loader.VEHICLE_DIR / "c172.toml").read_text()
+    assert needle in text
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace(needle, replacement, 1))
+    with pytest.raises(ConfigError) as err:
+        loader.load(bad)
+    assert str(bad) in str(err.value) and name in str(err.value)
+    meant = tmp_path / "meant.toml"
+    meant.write_text(
+        text.replace(needle, replacement, 1).replace(
+            'rate_convention = "b/2V"', f'rate_convention = "b/2V"\nunusual_signs = ["{name}"]', 1
+        )
+    )
+    loader.load(meant)
