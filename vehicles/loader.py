@@ -38,6 +38,9 @@ the body reference point, seed 1.2.1)::
     [thrust_standin]                  # optional, until an engine exists:
     max_n = 2000.0                    # throttle times max_n along body x
     point_m = [x, y, z]               # at this point
+    [initial]                         # optional: the flight condition to trim to by
+    kcas = 90.0                       # default (level flight), calibrated airspeed, kt,
+    alt_ft = 4000.0                   # and altitude MSL, ft
 """
 
 import math
@@ -47,18 +50,30 @@ from pathlib import Path
 import numpy as np
 
 from sitl import aero, dynamics, tables
+from sitl.atmosphere import H_MAX_M, H_MIN_M
 from sitl.config import ConfigError, Section, load_toml
 
 VEHICLE_DIR = Path(__file__).resolve().parent
+FT_M = 0.3048
+
+
+@dataclass
+class InitialTrim:
+    """A vehicle file's ``[initial]``: level flight at ``kcas`` (kt) and ``alt_ft`` (ft MSL)."""
+
+    kcas: float
+    alt_ft: float
 
 
 @dataclass
 class Vehicle:
-    """A loaded vehicle: its name, file and the kernel model built from it."""
+    """A loaded vehicle: its name, file, the kernel model built from it and its
+    ``[initial]`` trim condition (None when the file has none)."""
 
     name: str
     file: Path
     model: dynamics.Model
+    initial: InitialTrim | None = None
 
 
 def resolve(name_or_path, relative_to=None):
@@ -140,14 +155,22 @@ def _terms(sec):
 
 
 _UNITS = {"": 1.0, "_rad": 1.0, "_deg": math.pi / 180.0, "_radps": 1.0, "_dps": math.pi / 180.0}
+_ANGLES = ("alpha", "beta", "elevator", "aileron", "rudder", "flap", "phi")
+_RATES = ("p", "q", "r", "alpha_dot")
 
 
 def _variable_with_unit(key):
-    """('alpha_deg') -> (variable id, factor to the model's units); KeyError if unknown."""
+    """('alpha_deg') -> (variable id, factor to the model's units); KeyError if unknown.
+
+    Angles take _rad or _deg, rates _radps or _dps, the others no unit; C_L and C_Z,
+    computed from the model itself, have no domain."""
     for suffix in sorted(_UNITS, key=len, reverse=True):
-        if suffix and key.endswith(suffix) and key[: -len(suffix)] in aero.VARIABLES:
-            return aero.VARIABLES[key[: -len(suffix)]], _UNITS[suffix]
-    if key in aero.VARIABLES:
+        if suffix and key.endswith(suffix):
+            name = key[: -len(suffix)]
+            kinds = _ANGLES if suffix in ("_rad", "_deg") else _RATES
+            if name in kinds:
+                return aero.VARIABLES[name], _UNITS[suffix]
+    if key in aero.VARIABLES and key not in _ANGLES + _RATES + ("C_L", "C_Z"):
         return aero.VARIABLES[key], 1.0
     raise KeyError(key)
 
@@ -165,8 +188,9 @@ def _domain(sec):
             raise sec.error(
                 key,
                 sec.data[key],
-                "unknown variable; known: "
-                f"{', '.join(aero.VARIABLES)} (with _deg/_rad/_dps/_radps)",
+                f"unknown variable or unit; known: angles {', '.join(_ANGLES)} with _deg or "
+                f"_rad, rates {', '.join(_RATES)} with _dps or _radps, and "
+                f"{', '.join(k for k in _TABLE_VARIABLES if k not in _ANGLES + _RATES)}",
             ) from None
         lo, hi = sec.vector(key, 2)
         if not lo < hi:
@@ -174,6 +198,11 @@ def _domain(sec):
         domain[j] = (lo * k, hi * k)
     sec.close()
     return domain
+
+
+_TABLE_VARIABLES = {k: v for k, v in aero.VARIABLES.items() if v not in (aero.VAR_CL, aero.VAR_CZ)}
+"""Variables a table may use as an axis or factor: C_L and C_Z are only known after the
+tables have been evaluated."""
 
 
 def _tables(sec, path, params):
@@ -190,26 +219,35 @@ def _tables(sec, path, params):
     for t in sec.sections("tables"):
         out = aero.OUTPUTS[t.choice("output", aero.OUTPUTS)]
         axes = []
-        for a, ax in enumerate(t.raw("axes")):
+        axes_raw = t.raw("axes")
+        if not isinstance(axes_raw, list):
+            raise t.error("axes", axes_raw, "expected a list of {variable, unit, breakpoints}")
+        for a, ax in enumerate(axes_raw):
             if not isinstance(ax, dict):
                 raise t.error("axes", ax, "each axis is a table {variable, unit, breakpoints}")
             axs = Section(ax, t.file, f"{t.key('axes')}[{a}]")
-            var = axs.choice("variable", aero.VARIABLES)
+            var = axs.choice("variable", _TABLE_VARIABLES)
             unit = axs.choice("unit", ("rad", "deg", "1"), "1")
             k = math.pi / 180.0 if unit == "deg" else 1.0
-            bp = [v * k for v in axs.vector("breakpoints", len(axs.raw("breakpoints")))]
+            bp_raw = axs.raw("breakpoints")
+            if not isinstance(bp_raw, list):
+                raise axs.error("breakpoints", bp_raw, "expected a list of numbers")
+            bp = [v * k for v in axs.vector("breakpoints", len(bp_raw))]
             axes.append((aero.VARIABLES[var], bp))
             axs.close()
-        if t.has("values_csv"):
+        values_key = t.exclusive("values", "values_csv")
+        if values_key == "values_csv":
             csv_path = Path(path).parent / t.string("values_csv")
             try:
                 values = np.loadtxt(csv_path, delimiter=",", ndmin=2)
             except OSError as e:
                 raise t.error("values_csv", str(csv_path), f"cannot read: {e}") from None
-            if len(axes) == 1:
+            except ValueError as e:
+                raise t.error("values_csv", str(csv_path), f"not a CSV of numbers: {e}") from None
+            if len(axes) == 1 and values.shape[1] == 1:
                 values = values.reshape(-1)
         else:
-            values = np.array(t.raw("values"), dtype=float)
+            values = t.raw("values")
         try:
             idx = ts.add(
                 axes,
@@ -218,10 +256,13 @@ def _tables(sec, path, params):
                 t.choice("extrapolation", ("clamp", "linear"), "clamp"),
             )
         except ValueError as e:
-            raise t.error("values", "(table)", str(e)) from None
+            shown = t.data[values_key] if values_key == "values_csv" else "(table)"
+            raise t.error(values_key, shown, str(e)) from None
         factor = t.raw("factor", None)
-        if factor is not None and factor not in aero.VARIABLES:
-            raise t.error("factor", factor, f"unknown variable; known: {', '.join(aero.VARIABLES)}")
+        if factor is not None and (not isinstance(factor, str) or factor not in _TABLE_VARIABLES):
+            raise t.error(
+                "factor", factor, f"unknown variable; known: {', '.join(_TABLE_VARIABLES)}"
+            )
         fid = aero.VARIABLES[factor] if factor is not None else -1
         rows.append((idx, fid, t.number("scale", 1.0), out))
         t.close()
@@ -366,6 +407,14 @@ def load(name_or_path, relative_to=None):
         "point_m", 3, [0.0, 0.0, 0.0]
     )
     thrust.close()
+    initial = None
+    if top.has("initial"):
+        ini = top.section("initial")
+        initial = InitialTrim(
+            ini.number("kcas", lo=0.0, lo_open=True, hi=1000.0),
+            ini.number("alt_ft", lo=H_MIN_M / FT_M, hi=H_MAX_M / FT_M),
+        )
+        ini.close()
     top.close()
     model = dynamics.Model(params, factors, coef, out, *tabs, domain)
-    return Vehicle(name, path, model)
+    return Vehicle(name, path, model, initial)

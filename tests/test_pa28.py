@@ -1,0 +1,218 @@
+"""Piper PA-28-180 (vehicles/pa28.toml, a tabular model) against JSBSim's pa28.
+
+- the file loads, with its tables, its [initial] trim condition and its domain;
+- trim at 90 KCAS / 4000 ft and 10 s hands-off flight staying near the trim;
+- trim alpha at 80 KCAS / 4000 ft within 0.5 deg of JSBSim's pa28, measured here with
+  JSBSim itself (JSBSim's pa28 trims at 80 KCAS but not at 100 or 120 with its default
+  700 rpm governor set-point);
+- the roll-mode half-time near 90 KCAS within 20 % of the seed paper's 0.13 s for a
+  Cherokee 180;
+- the tables are really used: changing a table's values changes the force or moment,
+  and the ground-effect tables give JSBSim's kCLge product near the ground.
+
+Run with ``pytest -s tests/test_pa28.py`` to see the figures.
+"""
+
+import math
+
+import jsbsim
+import numpy as np
+import pytest
+
+from sitl import aero, environment, integrators, tables, trim
+from sitl import controls as C
+from sitl import dynamics as D
+from sitl import state as S
+from vehicles import loader
+
+FT_M = 0.3048
+KT_MPS = 1852.0 / 3600.0
+LBF_N = 4.4482216152605
+ALT_FT = 4000.0
+DT_S = 1.0 / 120.0
+SEED_ROLL_HALF_TIME_S = 0.13  # seed paper: roll-mode half-time of a Cherokee 180
+
+
+@pytest.fixture(scope="module")
+def pa28():
+    return loader.load("pa28")
+
+
+def our_trim(vehicle, kcas, alt_ft=ALT_FT, env=None):
+    env = environment.standard_env() if env is None else env
+    h_m = alt_ft * FT_M
+    _T, p_pa, rho, *_ = environment.air(h_m, env.params)
+    v_tas = trim.tas_from_cas(kcas * KT_MPS, p_pa, rho)
+    return trim.trim(vehicle.model, env, v_tas, h_m), env
+
+
+def jsbsim_trim(kcas):
+    """JSBSim's pa28 trimmed (full trim) in level flight at ``kcas`` and 4000 ft."""
+    fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
+    fdm.set_debug_level(0)
+    fdm.load_model("pa28")
+    fdm["ic/h-sl-ft"] = ALT_FT
+    fdm["ic/vc-kts"] = kcas
+    fdm["ic/gamma-deg"] = 0.0
+    fdm["ic/psi-true-deg"] = 0.0
+    fdm.run_ic()
+    fdm["propulsion/set-running"] = -1  # starts the engine (magnetos, mixture, RPM)
+    fdm["simulation/do_simple_trim"] = 1  # full trim
+    return fdm
+
+
+def forces(model, env, x, u):
+    """Body force (N) and moment (N m) about the CG at (x, u), as one 6-vector."""
+    _dx, out = trim._evaluate(x, u, model, env)
+    return out[D.O_FX_B_N : D.O_N_B_NM + 1].copy()
+
+
+# ------------------------------------------------------------------------- tests
+def test_loads(pa28):
+    m = pa28.model
+    assert pa28.name == "Piper PA-28-180"
+    assert pa28.initial == loader.InitialTrim(kcas=90.0, alt_ft=4000.0)
+    assert m.params[D.VP_MASS_KG] == pytest.approx(1980.0 * 0.45359237)
+    # Every JSBSim table: CLwbh, CLDf (and their ground-effect increments), CLadot, CLq,
+    # CDDf, CDi, CmDf, plus |elevator| and |beta| as tables.
+    assert m.tab_meta.shape[0] == 11
+    assert m.tab_terms.shape[0] == 11
+    factors = {aero.VAR_ALPHA_DOT, aero.VAR_Q}
+    assert factors <= set(int(v) for v in m.tab_terms[:, 1])
+    assert m.aero_domain[aero.VAR_ALPHA] == pytest.approx([-0.175, 0.349])
+    assert m.aero_domain[aero.VAR_BETA] == pytest.approx(np.radians([-20.0, 20.0]))
+    assert m.aero_domain[aero.VAR_MACH] == pytest.approx([0.0, 0.3])
+    # Controls as JSBSim's FCS (gain 0.01745 rad per "degree").
+    assert math.degrees(m.params[D.VP_ELEVATOR]) == pytest.approx(23 * 0.01745 * 180 / math.pi)
+    assert math.degrees(m.params[D.VP_ELEVATOR + 1]) == pytest.approx(27.99472, abs=1e-5)
+    assert math.degrees(m.params[D.VP_AILERON]) == pytest.approx(14.99717, abs=1e-5)
+    assert math.degrees(m.params[D.VP_AILERON + 1]) == pytest.approx(29.99434, abs=1e-5)
+    assert math.degrees(m.params[D.VP_RUDDER]) == pytest.approx(26.99491, abs=1e-5)
+
+
+def test_trim_and_hands_off_10_s(pa28):
+    t, env = our_trim(pa28, pa28.initial.kcas, pa28.initial.alt_ft)
+    assert t.residual < 1e-9
+    _dx, out0 = trim._evaluate(t.x, t.u, pa28.model, env)
+    xs, us = t.x[None, :].copy(), t.u[None, :].copy()
+    dx_prev = np.zeros_like(xs)
+    method = integrators.METHODS["ab2"]
+    n = round(10.0 / DT_S)
+    dh, dv, dpsi = np.empty(n), np.empty(n), np.empty(n)
+    out = np.empty((1, D.N_OUT))
+    for k in range(n):
+        status = integrators.advance(xs, us, dx_prev, pa28.model, env, DT_S, 1, method, 1)
+        assert status == 0, S.status_text(status)
+        integrators.outputs(xs, us, pa28.model, env, out)
+        dh[k] = (out[0, D.O_H_MSL_M] - out0[D.O_H_MSL_M]) / FT_M
+        dv[k] = (out[0, D.O_AIRSPEED_MPS] - out0[D.O_AIRSPEED_MPS]) / KT_MPS
+        dpsi[k] = (out[0, D.O_YAW_DEG] - out0[D.O_YAW_DEG] + 180.0) % 360.0 - 180.0
+    print(
+        f"\npa28 trim {pa28.initial.kcas:.0f} KCAS {pa28.initial.alt_ft:.0f} ft: alpha "
+        f"{math.degrees(t.alpha_rad):+.3f} deg, elevator {out0[D.O_ELEVATOR_DEG]:+.3f} deg, "
+        f"throttle {t.u[C.U_THROTTLE]:.4f}; hands-off 10 s: max |dh| "
+        f"{np.max(np.abs(dh)):.3g} ft, max |dV| {np.max(np.abs(dv)):.3g} kt, max |dpsi| "
+        f"{np.max(np.abs(dpsi)):.3g} deg"
+    )
+    assert np.all(np.isfinite(xs))
+    assert out[0, D.O_N_M] == pytest.approx(10.0 * t.v_tas_mps, abs=0.5)
+    assert np.max(np.abs(dh)) < 1.0
+    assert np.max(np.abs(dv)) < 0.1
+    assert np.max(np.abs(dpsi)) < 0.2
+
+
+def test_trim_alpha_matches_jsbsim_80_kcas(pa28):
+    kcas = 80.0
+    t, env = our_trim(pa28, kcas)
+    assert t.residual < 1e-9
+    _dx, out = trim._evaluate(t.x, t.u, pa28.model, env)
+    fdm = jsbsim_trim(kcas)
+    assert abs(fdm["velocities/vc-kts"] - kcas) < 1e-6, "JSBSim did not trim at the speed"
+    assert fdm["inertia/weight-lbs"] == pytest.approx(1980.0)
+    j_alpha = fdm["aero/alpha-deg"]
+    j_elev = fdm["fcs/elevator-pos-deg"]
+    j_thrust = fdm["propulsion/engine/thrust-lbs"] * LBF_N
+    alpha = math.degrees(t.alpha_rad)
+    thrust = t.u[C.U_THROTTLE] * pa28.model.params[D.VP_THRUST_MAX_N]
+    print(
+        f"\npa28 {kcas:.0f} KCAS {ALT_FT:.0f} ft: alpha ours {alpha:+.4f} JSBSim "
+        f"{j_alpha:+.4f} deg (diff {alpha - j_alpha:+.4f}); elevator ours "
+        f"{out[D.O_ELEVATOR_DEG]:+.3f} JSBSim {j_elev:+.3f} deg; thrust ours {thrust:.0f} N "
+        f"(stand-in) JSBSim {j_thrust:.0f} N"
+    )
+    assert abs(alpha - j_alpha) < 0.5
+
+
+def test_roll_mode_half_time(pa28):
+    t, _env = our_trim(pa28, 90.0)
+    roll = {m.name: m for m in t.modes}["roll"]
+    half = math.log(2.0) * roll.time_constant_s
+    print(
+        f"\npa28 roll mode at 90 KCAS: time constant {roll.time_constant_s:.4f} s, half-time "
+        f"{half:.4f} s (seed paper, Cherokee 180: {SEED_ROLL_HALF_TIME_S} s; "
+        f"{half / SEED_ROLL_HALF_TIME_S - 1.0:+.1%})"
+    )
+    assert abs(half / SEED_ROLL_HALF_TIME_S - 1.0) < 0.20
+
+
+def _with_table_offset(model, i_table, delta):
+    """A copy of ``model`` with ``delta`` added to every value of table ``i_table``."""
+    val = model.tab_val.copy()
+    off = model.tab_meta[i_table, tables.META_VAL_OFF]
+    size = model.tab_meta[i_table, tables.META_SIZE]
+    val[off : off + size] += delta
+    return model._replace(tab_val=val)
+
+
+def test_tables_are_used(pa28):
+    """Adding 0.01 to any table's values changes the force or moment; CLwbh by exactly
+    0.01 qbar S of lift."""
+    t, env = our_trim(pa28, 90.0)
+    x = t.x.copy()
+    x[S.OMEGA + 1] = 0.1  # q, for CLq
+    x[S.ALPHA_DOT_RADPS] = 0.1  # for CLadot
+    model = pa28.model
+    base = forces(model, env, x, t.u)
+    _dx, out = trim._evaluate(x, t.u, model, env)
+    qbar_s = out[D.O_QBAR_PA] * model.params[D.VP_S_M2]
+    n_tab = model.tab_meta.shape[0]
+    for i in range(n_tab):
+        changed = forces(_with_table_offset(model, i, 0.01), env, x, t.u)
+        assert np.max(np.abs(changed - base)) > 1e-3 * qbar_s * 0.01, f"table {i} unused"
+    # Table 0 is CLwbh(alpha): lift = fx sin(alpha) - fz cos(alpha) (beta = 0 here).
+    a = t.alpha_rad
+    d = forces(_with_table_offset(model, 0, 0.01), env, x, t.u) - base
+    d_lift = d[0] * math.sin(a) - d[2] * math.cos(a)
+    assert d_lift == pytest.approx(0.01 * qbar_s, rel=1e-9)
+
+
+def test_ground_effect_is_jsbsim_kclge(pa28):
+    """At h = 0.3 b above ground JSBSim's kCLge is 1.046: the lift of CLwbh(alpha) and
+    CLDf(flap) grows by 4.6 % of theirs, nothing else changes."""
+    t, env = our_trim(pa28, 90.0)
+    model = pa28.model
+    b = model.params[D.VP_B_M]
+    ground = env.params[environment.E_GROUND_H_M]
+    a = t.alpha_rad
+    u = t.u.copy()
+    u[C.U_THROTTLE] = 0.0  # aerodynamic force only
+    cl_alpha = np.interp(
+        a,
+        [-0.175, -0.14, -0.105, -0.07, -0.035, 0.0, 0.035, 0.07, 0.105, 0.14, 0.175],
+        [-0.439, -0.248, -0.063, 0.126, 0.321, 0.522, 0.729, 0.941, 1.155, 1.366, 1.544],
+    )
+
+    def lift(h_agl):
+        x = t.x.copy()
+        x[S.POS + 2] = env.params[environment.E_H0_M] - (ground + h_agl)
+        f = forces(model, env, x, u)
+        _dx, out = trim._evaluate(x, u, model, env)
+        return f[0] * math.sin(a) - f[2] * math.cos(a), out[D.O_QBAR_PA]
+
+    high, qbar_high = lift(2.0 * b)
+    low, qbar_low = lift(0.3 * b)
+    s = model.params[D.VP_S_M2]
+    # Same speed; the density differs a little with height: compare coefficients.
+    cl_high, cl_low = high / (qbar_high * s), low / (qbar_low * s)
+    print(f"\npa28 C_L at h = 2 b: {cl_high:.5f}, at h = 0.3 b: {cl_low:.5f} (flaps up)")
+    assert cl_low - cl_high == pytest.approx(0.046 * cl_alpha, rel=1e-6)
