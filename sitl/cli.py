@@ -5,7 +5,6 @@ import sys
 import time
 
 from sitl import scenario as scenario_mod
-from sitl import state as S
 from sitl.config import ConfigError
 from sitl.log import CsvLog
 from sitl.sim import Simulation
@@ -31,43 +30,115 @@ def _positive(text):
 
 
 def cmd_run(args):
+    import json
+    import math
+    import signal
+
+    from sitl import loop as loop_mod
+    from sitl.log import Progress
+
     sc = scenario_mod.load(args.scenario)
     sim = Simulation(sc)
     duration = args.duration if args.duration is not None else sc.duration_s
     dt = sc.dt_s
-    log_every = max(1, round(1.0 / (args.log_rate * dt)))
-    total = None if duration is None else round(duration / dt)
     print(
         f"sitl: scenario {sc.name!r} ({sc.file}), {len(sc.vehicles)} vehicle(s), "
         f"dt {dt:g} s, integrator {sc.integrator}",
         flush=True,
     )
-    log = CsvLog(args.log, sim) if args.log else None
-    wall0 = time.monotonic()
-    reported = 0
-    try:
-        if log:
-            log.write(sim)
-        while total is None or sim.steps < total:
-            n = log_every if total is None else min(log_every, total - sim.steps)
-            status = sim.step(n)
+    arbiter = loop_mod.ControlArbiter(
+        sim, initial=dict(args.control or []), timeout_s=args.control_timeout
+    )
+    loop = loop_mod.Loop(sim, rate_hz=args.rate, speedup=args.speedup, arbiter=arbiter)
+
+    def log_event(text, _severity, _vehicle):
+        print(f"sitl: t = {sim.t_s:.3f} s: {text}", file=sys.stderr, flush=True)
+
+    loop.events.append(log_event)
+    log = None
+    if args.log:
+        log = CsvLog(args.log, sim, every_steps=max(1, round(1.0 / (args.log_rate * dt))))
+        loop.outputs.append(log)
+    bridge = tlog = None
+    if args.no_mavlink:
+        if args.tlog:
+            print("sitl: error: --tlog needs the MAVLink endpoint", file=sys.stderr)
+            return 2
+    else:
+        from bridge import mavlink as mav
+        from bridge.tlog import TlogWriter
+
+        gcs = [mav.DEFAULT_GCS] if args.gcs is None else [g for g in args.gcs if g is not None]
+        try:
+            key = mav.load_key(args.mavlink_key) if args.mavlink_key else None
+            bridge = mav.MavlinkBridge(
+                sim,
+                loop=loop,
+                gcs=gcs,
+                udp_listen=args.mavlink_udp_listen,
+                tcp_listen=args.mavlink_tcp_listen,
+                host=args.mavlink_bind,
+                mavlink1=args.mavlink1,
+                key=key,
+                sysid_base=args.sysid,
+            )
+        except (OSError, ValueError) as e:
+            print(f"sitl: error: MAVLink: {e}", file=sys.stderr)
             if log:
-                log.write(sim)
-            if status & ~reported:
-                for text in S.status_text(status & ~reported):
-                    print(f"sitl: t = {sim.t_s:.3f} s: {text}", file=sys.stderr, flush=True)
-                reported |= status
-            if args.speedup != float("inf"):
-                lag = sim.t_s / args.speedup - (time.monotonic() - wall0)
-                if lag > 0.0:
-                    time.sleep(lag)
+                log.close()
+            return 2
+        tlog = bridge.tlog = TlogWriter(args.tlog) if args.tlog else None
+        made, warnings = bridge.open()
+        for w in warnings:
+            print(f"sitl: warning: {w}", file=sys.stderr, flush=True)
+        names = ", ".join(
+            f"{s} ({name})" for s, (name, _, _) in zip(bridge.sysids, bridge.vehicles, strict=True)
+        )
+        version = 1 if args.mavlink1 else 2
+        signed = ", signed" if key else ""
+        print(f"sitl: MAVLink {version}{signed}, fixed wing, system id {names}, component 1")
+        for d in made:
+            kind, addr = d.split()[0], d.split()[1]
+            if "sending to" in d:
+                hint = f"QGroundControl, or mavproxy.py --master=udp:{addr}"
+            elif kind == "udp":
+                hint = f"mavproxy.py --master=udpout:{addr}"
+            else:
+                hint = f"mavproxy.py --master=tcp:{addr}"
+            print(f"sitl: mavlink {d}: {hint}", flush=True)
+        loop.inputs.append(bridge)
+        loop.outputs.append(bridge)
+        loop.events.append(bridge.on_event)
+    if duration is not None and args.speedup > 1.0 and not args.no_progress:
+        loop.outputs.append(Progress(duration))
+
+    def on_signal(_signum, _frame):  # the first one stops cleanly, a second one interrupts
+        loop.stop()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    wall0 = time.monotonic()
+    try:
+        stats = loop.run(duration)
     except KeyboardInterrupt:
         print("sitl: interrupted", file=sys.stderr)
+        stats = loop.stats()
     finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
         if log:
             log.close()
+        if bridge:
+            bridge.close()
+        if tlog:
+            tlog.close()
     wall = time.monotonic() - wall0
-    print(f"sitl: simulated {sim.t_s:.3f} s in {wall:.3f} s wall", flush=True)
+    achieved = sim.t_s / wall if wall > 0.0 else math.inf
+    print(f"sitl: simulated {sim.t_s:.3f} s in {wall:.3f} s wall (x{achieved:.2f})", flush=True)
+    print(f"sitl: loop {json.dumps(stats, default=str)}", flush=True)
+    if bridge:
+        print(f"sitl: mavlink {json.dumps(bridge.stats())}", flush=True)
     return 0
 
 
@@ -128,7 +199,8 @@ def cmd_trim(args):
         "rudder_deg": out[D.O_RUDDER_DEG],
         "pitch_cmd": t.u[C.U_PITCH],
         "throttle": t.u[C.U_THROTTLE],
-        "thrust_n": t.u[C.U_THROTTLE] * vehicle.model.params[D.VP_THRUST_MAX_N],
+        "thrust_n": out[D.O_THRUST_N],
+        "rpm": out[D.O_RPM],
         "residual": t.residual,
         "modes": [m.as_dict() for m in t.modes],
     }
@@ -166,6 +238,13 @@ def build_parser():
         default=1.0,
         help="K times real time, or 'max' for as fast as possible (default 1)",
     )
+    r.add_argument(
+        "--rate",
+        type=_positive,
+        default=50.0,
+        help="output frame rate, Hz of wall time (default 50); telemetry and view are "
+        "decimated from it, the physics step is the scenario's",
+    )
     r.add_argument("--log", help="write a CSV log to this file")
     r.add_argument(
         "--log-rate",
@@ -173,6 +252,91 @@ def build_parser():
         default=10.0,
         help="log rows per simulated second (default 10)",
     )
+
+    def control(text):
+        from sitl.loop import parse_control
+
+        try:
+            return parse_control(text)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+
+    def port_or_off(text):
+        if text in ("off", "none"):
+            return None
+        try:
+            port = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a port or 'off', got {text!r}") from None
+        if not 0 <= port < 65536:
+            raise argparse.ArgumentTypeError(f"port out of range: {port}")
+        return port
+
+    def endpoint(text):
+        if text in ("off", "none"):
+            return None
+        from bridge.mavlink import parse_endpoint
+
+        try:
+            return parse_endpoint(text)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+
+    r.add_argument(
+        "--control",
+        action="append",
+        type=control,
+        metavar="NAME=VALUE",
+        help="initial control (sitl.controls names, e.g. throttle=0.6, pitch_trim=-0.2); "
+        "repeatable; also the controls after a reset",
+    )
+    r.add_argument(
+        "--control-timeout",
+        type=_positive,
+        default=1.0,
+        help="seconds without input after which a control source is lost (default 1)",
+    )
+    m = r.add_argument_group("MAVLink ground-station endpoint (bridge/mavlink.py)")
+    m.add_argument("--no-mavlink", action="store_true", help="no MAVLink endpoint")
+    m.add_argument(
+        "--gcs",
+        action="append",
+        type=endpoint,
+        metavar="udp:HOST:PORT",
+        help="send to a ground station at this address (repeatable; default "
+        "udp:127.0.0.1:14550; 'off' for none)",
+    )
+    m.add_argument(
+        "--mavlink-udp-listen",
+        type=port_or_off,
+        default=5763,
+        metavar="PORT",
+        help="listening UDP port (default 5763; 0 any free port; 'off')",
+    )
+    m.add_argument(
+        "--mavlink-tcp-listen",
+        type=port_or_off,
+        default=5762,
+        metavar="PORT",
+        help="listening TCP port (default 5762; 0 any free port; 'off')",
+    )
+    m.add_argument(
+        "--mavlink-bind",
+        default="127.0.0.1",
+        metavar="HOST",
+        help="address the listeners bind (default 127.0.0.1)",
+    )
+    m.add_argument("--mavlink1", action="store_true", help="send MAVLink 1 frames")
+    m.add_argument(
+        "--mavlink-key",
+        metavar="FILE",
+        help="sign with this key (64 hex digits, or a passphrase hashed with SHA-256)",
+    )
+    m.add_argument(
+        "--sysid", type=int, default=1, help="MAVLink system id of the first vehicle (default 1)"
+    )
+    m.add_argument("--tlog", metavar="FILE", help="write every MAVLink frame sent and received")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
     t = sub.add_parser("trim", help="trim a vehicle and print its linear modes")
     t.add_argument("--vehicle", required=True)

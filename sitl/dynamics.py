@@ -23,8 +23,9 @@ from collections import namedtuple
 
 import numpy as np
 
-from sitl import aero, environment, frames, geodesy, tables, wind
+from sitl import aero, environment, frames, gear, geodesy, multipoint, propulsion, tables, wind
 from sitl import controls as C
+from sitl import mass as mass_mod
 from sitl import state as S
 from sitl.environment import (
     E_A_M,
@@ -58,21 +59,30 @@ Model = namedtuple(
         "tab_scale",
         "tab_out",
         "aero_domain",
+        "surfaces",
+        "tanks",
+        "eng_params",
+        "eng_tables",
+        "contacts",
     ],
 )
 """A vehicle's arrays: ``params`` (VP_*), the polynomial and table terms and the domain
-of ``sitl.aero``, the tables of ``sitl.tables``."""
+of ``sitl.aero``, the tables of ``sitl.tables``, the multipoint surfaces of
+``sitl.multipoint``, the fuel tanks of ``sitl.mass``, the engine of
+``sitl.propulsion`` (empty params: none) and the ground contacts of ``sitl.gear``."""
 
 VP_MASS_KG = 0
+"""Mass without the fuel in the tanks and the payload control (slots 0..9 are the dry
+mass properties in the layout ``sitl.mass.mass_properties`` takes)."""
 VP_CG_B_M = 1
-"""CG position in body axes relative to the body reference point (3), m."""
+"""Dry CG position in body axes relative to the body reference point (3), m."""
 VP_IXX = 4
 VP_IYY = 5
 VP_IZZ = 6
 VP_IXY = 7
 VP_IXZ = 8
 VP_IYZ = 9
-"""Inertia about the CG, body axes, kg m^2; products are +integral(x y dm) etc."""
+"""Dry inertia about the dry CG, body axes, kg m^2; products are +integral(x y dm) etc."""
 VP_S_M2 = 10
 VP_B_M = 11
 VP_C_M = 12
@@ -105,7 +115,9 @@ VP_GE_LIFT_TABLE = 34
 VP_GE_DRAG_TABLE = 35
 """Empirical ground effect (seed 3.1.5): indices of tables of h/b (``sitl.tables``)
 multiplying C_L and C_D; -1 for none."""
-N_VP = 36
+VP_N_CONTACTS = 36
+"""Number of ground contact rows in ``Model.contacts`` (at most state.MAX_CONTACTS)."""
+N_VP = 37
 
 O_LAT_DEG = 0
 O_LON_DEG = 1
@@ -154,7 +166,17 @@ O_AILERON_DEG = 43
 O_RUDDER_DEG = 44
 O_FLAP_DEG = 45
 O_THROTTLE = 46
-N_OUT = 47
+O_RPM = 47
+O_MANIFOLD_INHG = 48
+O_THRUST_N = 49
+O_SHAFT_POWER_W = 50
+O_FUEL_FLOW_KGPS = 51
+O_FUEL_KG = 52
+O_MASS_KG = 53
+O_ENGINE_MODE = 54
+O_WOW = 55
+O_QBAR_INDUCED_PA = 56
+N_OUT = 57
 
 OUTPUT_COLUMNS = (
     "lat_deg",
@@ -204,10 +226,23 @@ OUTPUT_COLUMNS = (
     "rudder_deg",
     "flap_deg",
     "throttle",
+    "rpm",
+    "manifold_inhg",
+    "thrust_n",
+    "shaft_power_w",
+    "fuel_flow_kgps",
+    "fuel_kg",
+    "mass_kg",
+    "engine_mode",
+    "wow",
+    "qbar_induced_pa",
 )
 """Names (with units) of the ``O_*`` outputs, in order. Body rates p, q, r are relative to
 the Earth; p_i, q_i, r_i relative to inertial space; ax..az is the specific force
 (non-gravitational acceleration) at the CG in body axes."""
+
+_NO_ENGINE = (0.0,) * propulsion.N_PO
+"""Propulsion outputs of a vehicle without an engine."""
 
 EULER_SINGULAR_COS = 1e-6
 XI_MAX = 10.0
@@ -216,10 +251,23 @@ XI_MAX = 10.0
 
 
 @kernel
-def _inverse_inertia(p):
+def _burn(x, dx, mask, flow_kgps):
+    """Fuel derivatives: the flow drawn equally from the fed tanks that hold fuel."""
+    n = 0
+    for i in range(mass_mod.MAX_TANKS):
+        dx[S.FUEL + i] = 0.0
+        if (mask >> i) & 1 and x[S.FUEL + i] > 0.0:
+            n += 1
+    for i in range(mass_mod.MAX_TANKS):
+        if n > 0 and (mask >> i) & 1 and x[S.FUEL + i] > 0.0:
+            dx[S.FUEL + i] = -flow_kgps / n
+
+
+@kernel
+def _inverse_inertia(ixx, iyy, izz, ixy, ixz, iyz):
     """Inverse of the inertia tensor J about the CG as a row-major 9-tuple."""
-    a, b, c = p[VP_IXX], -p[VP_IXY], -p[VP_IXZ]
-    e, f, i = p[VP_IYY], -p[VP_IYZ], p[VP_IZZ]
+    a, b, c = ixx, -ixy, -ixz
+    e, f, i = iyy, -iyz, izz
     # J = [[a, b, c], [b, e, f], [c, f, i]] is symmetric.
     A = e * i - f * f
     B = c * f - b * i
@@ -253,22 +301,19 @@ def _corrections(model, var, c):
 
 
 @kernel
-def evaluate(x, ctrl, model, env, dx, out):
-    """Derivatives of one vehicle's continuous state, and optionally its outputs.
+def kinematics(x, env):
+    """Where the vehicle is and how it is turned, from its state.
 
-    x (NX,) state; ctrl (NU,) controls (``sitl.controls``); dx (NX,) receives d/dt of the
-    continuous block [0, N_CONT);
-    out receives the ``O_*`` outputs when out.shape[0] >= N_OUT (pass an empty array
-    to skip them). Returns (status, airspeed_mps, h_msl_m, ua_mps, wa_mps): the
-    ``STATUS_*`` bits raised by this evaluation, the airspeed, the altitude, and the
-    air-relative body velocity components u_a and w_a it found.
+    Returns (c_b2p, c_b2n, n_m, e_m, d_m, h_msl_m, lat_rad, lon_rad, x_ecef_m, y_ecef_m,
+    z_ecef_m, gx, gy, gz): body -> P and body -> local NED rotations (9-tuples); the CG in
+    the origin's local NED (the tangent plane on a round Earth); altitude; on a round
+    Earth the geodetic latitude and longitude and ECEF position (0 on a flat Earth,
+    where ``environment.flat_to_ecef`` gives them); gravity plus the centrifugal term in
+    P, m/s^2.
     """
-    p = model.params
     ep = env.params
-    status = 0
     round_earth = ep[E_EARTH] == EARTH_ROUND
     omega_e = ep[E_OMEGA_RADPS] if round_earth else 0.0
-
     # Attitude: body -> P rotation.
     if ep[E_ATTITUDE] == environment.ATTITUDE_EULER:
         c_b2p = frames.euler_to_dcm(x[S.ATT], x[S.ATT + 1], x[S.ATT + 2])
@@ -294,7 +339,35 @@ def evaluate(x, ctrl, model, env, dx, out):
         h = ep[E_H0_M] - d_loc
         c_p2n = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
         gx, gy, gz = 0.0, 0.0, ep[E_G_FLAT_MPS2]
+        lat, lon, rx, ry, rz = 0.0, 0.0, 0.0, 0.0, 0.0
     c_b2n = frames.mat_mul(c_p2n, c_b2p)
+    return c_b2p, c_b2n, n_loc, e_loc, d_loc, h, lat, lon, rx, ry, rz, gx, gy, gz
+
+
+@kernel
+def evaluate(x, ctrl, model, env, dx, out):
+    """Derivatives of one vehicle's continuous state, and optionally its outputs.
+
+    x (NX,) state; ctrl (NU,) controls (``sitl.controls``); dx (NX,) receives d/dt of the
+    continuous block [0, N_CONT);
+    out receives the ``O_*`` outputs when out.shape[0] >= N_OUT (pass an empty array
+    to skip them). Returns (status, airspeed_mps, h_msl_m, ua_mps, wa_mps): the
+    ``STATUS_*`` bits raised by this evaluation, the airspeed, the altitude, and the
+    air-relative body velocity components u_a and w_a it found.
+    """
+    p = model.params
+    ep = env.params
+    status = 0
+    round_earth = ep[E_EARTH] == EARTH_ROUND
+    mass, cgx, cgy, cgz, ixx, iyy, izz, ixy, ixz, iyz = mass_mod.mass_properties(
+        p[VP_MASS_KG : VP_MASS_KG + 10],
+        model.tanks,
+        x[S.FUEL : S.FUEL + mass_mod.MAX_TANKS],
+        ctrl[C.U_PAYLOAD_KG],
+    )
+    omega_e = ep[E_OMEGA_RADPS] if round_earth else 0.0
+
+    (c_b2p, c_b2n, n_loc, e_loc, d_loc, h, lat, lon, rx, ry, rz, gx, gy, gz) = kinematics(x, env)
 
     # Atmosphere and air-relative velocity (seed eq. 5-7).
     T_K, p_pa, rho, a_mps, _mu, in_range = environment.air(h, ep)
@@ -326,8 +399,56 @@ def evaluate(x, ctrl, model, env, dx, out):
     ewx, ewy, ewz = frames.mat_t_vec(c_b2p, 0.0, 0.0, omega_e)
     pr, qr, rr = oix - ewx, oiy - ewy, oiz - ewz
 
+    # Engine and propeller (seed 4.1): force and moment about the CG.
+    qbar = 0.5 * rho * v_air * v_air
+    slipstream = 1.0
+    po = _NO_ENGINE
+    if model.eng_params.shape[0] > 0:
+        ep_ = model.eng_params
+        mask = int(ep_[propulsion.EP_FEED_TANK_MASK])
+        fuel_ok = 0.0
+        for i in range(mass_mod.MAX_TANKS):
+            if (mask >> i) & 1 and x[S.FUEL + i] > 0.0:
+                fuel_ok = 1.0
+        po = propulsion.propulsion_evaluate(
+            x[S.ENGINE : S.ENGINE + propulsion.N_ENGINE_CONT],
+            x[S.ENGINE_MODE : S.ENGINE_MODE + propulsion.N_ENGINE_DISC],
+            ctrl[C.U_THROTTLE],
+            ctrl[C.U_MIXTURE],
+            ctrl[C.U_PROPELLER],
+            ctrl[C.U_STARTER],
+            ctrl[C.U_MAGNETOS],
+            fuel_ok,
+            rho,
+            p_pa,
+            T_K,
+            ua,
+            va,
+            wa,
+            oix,
+            oiy,
+            oiz,
+            cgx,
+            cgy,
+            cgz,
+            ep_,
+            model.eng_tables,
+        )
+        if qbar > 0.0:
+            slipstream = po[propulsion.PO_QBAR_INDUCED_PA] / qbar
+        dx[S.ENGINE + propulsion.EC_P_M_PA] = po[propulsion.PO_DPM_DT_PAPS]
+        dx[S.ENGINE + propulsion.EC_OMEGA_RADPS] = po[propulsion.PO_DOMEGA_DT_RADPS2]
+        dx[S.ENGINE + propulsion.EC_BLADE_RAD] = po[propulsion.PO_DBLADE_DT_RADPS]
+        _burn(x, dx, mask, po[propulsion.PO_FUEL_FLOW_KGPS])
+    else:
+        for j in range(propulsion.N_ENGINE_CONT):
+            dx[S.ENGINE + j] = 0.0
+        for j in range(mass_mod.MAX_TANKS):
+            dx[S.FUEL + j] = 0.0
+
     # Aerodynamic force and moment, body axes; moments moved to the CG.
     var = np.empty(aero.N_VARS)
+    var[aero.VAR_SLIPSTREAM] = slipstream
     var[aero.VAR_ALPHA] = alpha
     var[aero.VAR_BETA] = beta
     var[aero.VAR_MACH] = v_air / a_mps
@@ -357,7 +478,6 @@ def evaluate(x, ctrl, model, env, dx, out):
     c = np.empty(aero.N_OUT)
     aero.coefficients(model, var, rate_len, rho, v_air, c)
     _corrections(model, var, c)
-    qbar = 0.5 * rho * v_air * v_air
     if outside >= 0:
         status |= S.STATUS_AERO_DOMAIN
         if policy == environment.DOMAIN_STOP:
@@ -382,22 +502,83 @@ def evaluate(x, ctrl, model, env, dx, out):
     mx = s_m2 * b_m * c[aero.OUT_CL_ROLL]
     my = s_m2 * cbar_m * c[aero.OUT_CM]
     mz = s_m2 * b_m * c[aero.OUT_CN]
-    arm_x = p[VP_AERO_REF_B_M] - p[VP_CG_B_M]
-    arm_y = p[VP_AERO_REF_B_M + 1] - p[VP_CG_B_M + 1]
-    arm_z = p[VP_AERO_REF_B_M + 2] - p[VP_CG_B_M + 2]
+    arm_x = p[VP_AERO_REF_B_M] - cgx
+    arm_y = p[VP_AERO_REF_B_M + 1] - cgy
+    arm_z = p[VP_AERO_REF_B_M + 2] - cgz
     tx, ty, tz = frames.cross(arm_x, arm_y, arm_z, fx, fy, fz)
     mx += tx
     my += ty
     mz += tz
+    if model.surfaces.shape[0] > 0:
+        # Multipoint surfaces (seed 3.2): moments come about the body reference point.
+        sfx, sfy, sfz, smx, smy, smz = multipoint.multipoint_forces(
+            (ua, va, wa),
+            (var[aero.VAR_P], var[aero.VAR_Q], var[aero.VAR_R]),
+            rho,
+            (
+                var[aero.VAR_ELEVATOR],
+                var[aero.VAR_AILERON],
+                var[aero.VAR_RUDDER],
+                var[aero.VAR_FLAP],
+            ),
+            x[S.ALPHA_DOT_RADPS],
+            model.surfaces,
+        )
+        tx, ty, tz = frames.cross(-cgx, -cgy, -cgz, sfx, sfy, sfz)
+        fx += sfx
+        fy += sfy
+        fz += sfz
+        mx += smx + tx
+        my += smy + ty
+        mz += smz + tz
+    afx, afy, afz, amx, amy, amz = fx, fy, fz, mx, my, mz
+
+    # Propulsion, then landing gear (seed 4.2), both about the CG.
+    fx += po[propulsion.PO_FX_N]
+    fy += po[propulsion.PO_FY_N]
+    fz += po[propulsion.PO_FZ_N]
+    mx += po[propulsion.PO_MX_NM]
+    my += po[propulsion.PO_MY_NM]
+    mz += po[propulsion.PO_MZ_NM]
+    n_contacts = int(p[VP_N_CONTACTS])
+    wow = 0
+    scrape = 0
+    if n_contacts > 0:
+        gfx, gfy, gfz, gmx, gmy, gmz, wow, scrape, _bottom = gear.gear_forces(
+            (n_loc, e_loc, d_loc),
+            c_b2n,
+            (u, v, w),
+            (pr, qr, rr),
+            (cgx, cgy, cgz),
+            ctrl[C.U_BRAKE_LEFT],
+            ctrl[C.U_BRAKE_RIGHT],
+            ctrl[C.U_PARKING_BRAKE],
+            ctrl[C.U_YAW],
+            ep[E_H0_M],
+            env.ground[:n_contacts],
+            model.contacts[:n_contacts],
+            x[S.GEAR : S.GEAR + n_contacts * S.N_GEAR_STATE_PER_CONTACT],
+            env.ground[:0, : gear.N_GEAR_OUT],
+        )
+        fx += gfx
+        fy += gfy
+        fz += gfz
+        mx += gmx
+        my += gmy
+        mz += gmz
+        if scrape != 0:
+            status |= S.STATUS_SCRAPE
+    dx[S.WOW] = float(wow)
+    dx[S.SCRAPE] = float(scrape)
 
     # Thrust stand-in along body x.
     thrust = p[VP_THRUST_MAX_N] * max(0.0, min(1.0, ctrl[C.U_THROTTLE]))
     if thrust != 0.0:
         fx += thrust
         tx, ty, tz = frames.cross(
-            p[VP_THRUST_POINT_B_M] - p[VP_CG_B_M],
-            p[VP_THRUST_POINT_B_M + 1] - p[VP_CG_B_M + 1],
-            p[VP_THRUST_POINT_B_M + 2] - p[VP_CG_B_M + 2],
+            p[VP_THRUST_POINT_B_M] - cgx,
+            p[VP_THRUST_POINT_B_M + 1] - cgy,
+            p[VP_THRUST_POINT_B_M + 2] - cgz,
             thrust,
             0.0,
             0.0,
@@ -407,7 +588,6 @@ def evaluate(x, ctrl, model, env, dx, out):
         mz += tz
 
     # Translational dynamics (body axes).
-    mass = p[VP_MASS_KG]
     gbx, gby, gbz = frames.mat_t_vec(c_b2p, gx, gy, gz)
     cx, cy, cz = frames.cross(oix + ewx, oiy + ewy, oiz + ewz, u, v, w)
     ax, ay, az = fx / mass, fy / mass, fz / mass
@@ -416,11 +596,11 @@ def evaluate(x, ctrl, model, env, dx, out):
     dx[S.VEL + 2] = az + gbz - cz
 
     # Rotational dynamics: J omega' = M - omega x (J omega).
-    hx = p[VP_IXX] * oix - p[VP_IXY] * oiy - p[VP_IXZ] * oiz
-    hy = -p[VP_IXY] * oix + p[VP_IYY] * oiy - p[VP_IYZ] * oiz
-    hz = -p[VP_IXZ] * oix - p[VP_IYZ] * oiy + p[VP_IZZ] * oiz
+    hx = ixx * oix - ixy * oiy - ixz * oiz
+    hy = -ixy * oix + iyy * oiy - iyz * oiz
+    hz = -ixz * oix - iyz * oiy + izz * oiz
     gyx, gyy, gyz = frames.cross(oix, oiy, oiz, hx, hy, hz)
-    j_inv = _inverse_inertia(p)
+    j_inv = _inverse_inertia(ixx, iyy, izz, ixy, ixz, iyz)
     dpx, dpy, dpz = frames.mat_vec(j_inv, mx - gyx, my - gyy, mz - gyz)
     dx[S.OMEGA] = dpx
     dx[S.OMEGA + 1] = dpy
@@ -501,12 +681,12 @@ def evaluate(x, ctrl, model, env, dx, out):
         out[O_WIND_N_MPS] = wn
         out[O_WIND_E_MPS] = we
         out[O_WIND_D_MPS] = wd
-        out[O_FX_B_N] = fx
-        out[O_FY_B_N] = fy
-        out[O_FZ_B_N] = fz
-        out[O_L_B_NM] = mx
-        out[O_M_B_NM] = my
-        out[O_N_B_NM] = mz
+        out[O_FX_B_N] = afx
+        out[O_FY_B_N] = afy
+        out[O_FZ_B_N] = afz
+        out[O_L_B_NM] = amx
+        out[O_M_B_NM] = amy
+        out[O_N_B_NM] = amz
         out[O_ACC_X_B_MPS2] = ax
         out[O_ACC_Y_B_MPS2] = ay
         out[O_ACC_Z_B_MPS2] = az
@@ -515,4 +695,93 @@ def evaluate(x, ctrl, model, env, dx, out):
         out[O_RUDDER_DEG] = math.degrees(var[aero.VAR_RUDDER])
         out[O_FLAP_DEG] = math.degrees(x[S.FLAP_RAD])
         out[O_THROTTLE] = ctrl[C.U_THROTTLE]
+        out[O_RPM] = po[propulsion.PO_RPM]
+        out[O_MANIFOLD_INHG] = po[propulsion.PO_MANIFOLD_PA] / 3386.38
+        out[O_THRUST_N] = po[propulsion.PO_THRUST_N] + thrust
+        out[O_SHAFT_POWER_W] = po[propulsion.PO_SHAFT_POWER_W]
+        out[O_FUEL_FLOW_KGPS] = po[propulsion.PO_FUEL_FLOW_KGPS]
+        fuel = 0.0
+        for i in range(mass_mod.MAX_TANKS):
+            fuel += x[S.FUEL + i]
+        out[O_FUEL_KG] = fuel
+        out[O_MASS_KG] = mass
+        out[O_ENGINE_MODE] = x[S.ENGINE_MODE]
+        out[O_WOW] = float(wow)
+        out[O_QBAR_INDUCED_PA] = slipstream * qbar
     return status, v_air, h, ua, wa
+
+
+@kernel
+def _earth_relative_rates(x, env, c_b2p):
+    omega_e = env.params[E_OMEGA_RADPS] if env.params[E_EARTH] == EARTH_ROUND else 0.0
+    ewx, ewy, ewz = frames.mat_t_vec(c_b2p, 0.0, 0.0, omega_e)
+    return x[S.OMEGA] - ewx, x[S.OMEGA + 1] - ewy, x[S.OMEGA + 2] - ewz
+
+
+@kernel
+def gear_update(x, ctrl, model, env):
+    """Once per step, before the step's evaluations: advance the static-friction anchors
+    of the ground contacts (``sitl.gear.gear_state_step``) in x."""
+    p = model.params
+    n_contacts = int(p[VP_N_CONTACTS])
+    if n_contacts == 0:
+        return
+    c_b2p, c_b2n, n_loc, e_loc, d_loc, _h, _la, _lo, _x, _y, _z, _gx, _gy, _gz = kinematics(x, env)
+    _m, cgx, cgy, cgz, _a, _b, _c, _d, _e, _f = mass_mod.mass_properties(
+        p[VP_MASS_KG : VP_MASS_KG + 10],
+        model.tanks,
+        x[S.FUEL : S.FUEL + mass_mod.MAX_TANKS],
+        ctrl[C.U_PAYLOAD_KG],
+    )
+    gear.gear_state_step(
+        x[S.GEAR : S.GEAR + n_contacts * S.N_GEAR_STATE_PER_CONTACT],
+        (n_loc, e_loc, d_loc),
+        c_b2n,
+        (x[S.VEL], x[S.VEL + 1], x[S.VEL + 2]),
+        _earth_relative_rates(x, env, c_b2p),
+        (cgx, cgy, cgz),
+        ctrl[C.U_BRAKE_LEFT],
+        ctrl[C.U_BRAKE_RIGHT],
+        ctrl[C.U_PARKING_BRAKE],
+        ctrl[C.U_YAW],
+        env.params[E_H0_M],
+        env.ground[:n_contacts],
+        model.contacts[:n_contacts],
+    )
+
+
+@kernel
+def engine_update(x, ctrl, model, env, dt):
+    """Once per step, after it: the engine's discrete state machine
+    (``sitl.propulsion.engine_mode_step``) and empty tanks clamped at zero, in x."""
+    for i in range(mass_mod.MAX_TANKS):
+        x[S.FUEL + i] = max(0.0, x[S.FUEL + i])
+    ep_ = model.eng_params
+    if ep_.shape[0] == 0:
+        return
+    h = kinematics(x, env)[5]
+    T_K, p_pa, _rho, _a, _mu, _ok = environment.air(h, env.params)
+    mask = int(ep_[propulsion.EP_FEED_TANK_MASK])
+    fuel_ok = 0.0
+    for i in range(mass_mod.MAX_TANKS):
+        if (mask >> i) & 1 and x[S.FUEL + i] > 0.0:
+            fuel_ok = 1.0
+    mode, qs, pm, om, blade = propulsion.engine_mode_step(
+        x[S.ENGINE : S.ENGINE + propulsion.N_ENGINE_CONT],
+        x[S.ENGINE_MODE : S.ENGINE_MODE + propulsion.N_ENGINE_DISC],
+        ctrl[C.U_THROTTLE],
+        ctrl[C.U_MIXTURE],
+        ctrl[C.U_STARTER],
+        ctrl[C.U_MAGNETOS],
+        fuel_ok,
+        p_pa,
+        T_K,
+        dt,
+        ep_,
+        model.eng_tables,
+    )
+    x[S.ENGINE_MODE + propulsion.ED_MODE] = mode
+    x[S.ENGINE_MODE + propulsion.ED_MANIFOLD_QS] = qs
+    x[S.ENGINE + propulsion.EC_P_M_PA] = pm
+    x[S.ENGINE + propulsion.EC_OMEGA_RADPS] = om
+    x[S.ENGINE + propulsion.EC_BLADE_RAD] = blade

@@ -3,17 +3,20 @@
 Kernel side, the environment is an :class:`Env` of arrays:
 - ``params`` float64 (N_ENV,), laid out by the ``E_*`` offsets below;
 - ``wind`` float64, the mean-wind parameters laid out by ``sitl.wind``;
-- ``thermals`` float64 (K, n_fields), one row per thermal, laid out by ``sitl.wind``.
+- ``thermals`` float64 (K, n_fields), one row per thermal, laid out by ``sitl.wind``;
+- ``ground`` float64 (MAX_CONTACTS, N_GROUND_FIELDS): the ground plane under each
+  contact point (``sitl.gear``), here one plane for all: the ground height at the origin
+  and the slope of the scenario.
 """
 
 from collections import namedtuple
 
 import numpy as np
 
-from sitl import atmosphere, geodesy, wind
+from sitl import atmosphere, gear, geodesy, state, wind
 from sitl.jit import kernel
 
-Env = namedtuple("Env", ["params", "wind", "thermals"])
+Env = namedtuple("Env", ["params", "wind", "thermals", "ground"])
 
 EARTH_FLAT = 0
 EARTH_ROUND = 1
@@ -82,12 +85,19 @@ coefficients at their last in-domain values; zero the aerodynamic coefficients; 
 request a stop (the physics clamps meanwhile and raises ``STATUS_AERO_STOP``)."""
 
 
-def make_env(params, wind_params, thermals):
-    """Env from arrays; copies them to contiguous float64 arrays of the right shapes."""
+def make_env(params, wind_params, thermals, ground_normal_up_n=(0.0, 0.0, -1.0)):
+    """Env from arrays; copies them to contiguous float64 arrays of the right shapes.
+
+    The ground is the plane through the origin's ground height (``E_GROUND_H_M``) with
+    the upward normal ``ground_normal_up_n`` (NED)."""
+    ground = gear.plane_ground(
+        state.MAX_CONTACTS, float(params[E_GROUND_H_M]), tuple(ground_normal_up_n)
+    )
     return Env(
         np.ascontiguousarray(params, dtype=np.float64),
         np.ascontiguousarray(wind_params, dtype=np.float64),
         np.ascontiguousarray(np.reshape(thermals, (-1, wind.N_THERMAL_FIELDS)), dtype=np.float64),
+        np.ascontiguousarray(ground, dtype=np.float64),
     )
 
 

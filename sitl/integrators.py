@@ -62,6 +62,7 @@ def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work):
     """
     k1, k2, k3, k4, tmp, new = work[0], work[1], work[2], work[3], work[4], work[5]
     no_out = work[0, :0]
+    dynamics.gear_update(x, u, model, env)
     status, v_air_mps, h_m, ua, wa = evaluate(x, u, model, env, k1, no_out)
     new[:] = x
     if method == EULER:
@@ -125,6 +126,12 @@ def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work):
         x[S.AERO_OUTSIDE] = 0.0
         for j in range(S.AERO_HOLD, S.AERO_HOLD + 9):
             x[j] = k1[j]
+    touching = int(k1[S.SCRAPE])
+    if touching & ~int(x[S.SCRAPE]):
+        x[S.SCRAPE_EVENTS] += 1.0
+    x[S.SCRAPE] = float(touching)
+    x[S.WOW] = k1[S.WOW]
+    dynamics.engine_update(x, u, model, env, dt)
     v2 = ua * ua + wa * wa
     x[S.ALPHA_DOT_RADPS] = (ua * k1[S.VEL + 2] - wa * k1[S.VEL]) / v2 if v2 > 1.0 else 0.0
 

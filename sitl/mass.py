@@ -7,8 +7,8 @@ continuous states (``sitl.state.FUEL``), and the payload (``controls.U_PAYLOAD_K
 is a point mass at the dry CG. The total mass, CG and inertia about the total CG follow
 by the parallel-axis theorem; the body reference point stays fixed.
 
-Tanks are a float64 array (MAX_TANKS, N_TANK_FIELDS): ``T_POS_B_M`` (3), ``T_CAPACITY_KG``;
-unused rows have zero capacity.
+Tanks are a float64 array (MAX_TANKS, N_TANK_FIELDS): ``T_POS_B_M`` (3), ``T_CAPACITY_KG``,
+``T_INITIAL_KG`` (the contents the vehicle file starts with); unused rows are zero.
 """
 
 import numpy as np
@@ -18,7 +18,8 @@ from sitl.jit import kernel
 MAX_TANKS = 4
 T_POS_B_M = 0
 T_CAPACITY_KG = 3
-N_TANK_FIELDS = 4
+T_INITIAL_KG = 4
+N_TANK_FIELDS = 5
 
 
 @kernel

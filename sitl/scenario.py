@@ -20,6 +20,8 @@ conditions. See ``sitl/scenarios/*.toml`` for examples; the format::
     [origin]                         # flat-Earth origin; reference of local positions
     lat_deg, lon_deg, h_m            # h_m above the ellipsoid (= MSL here)
     ground_h_m = 0.0                 # ground height above MSL at the origin
+    ground_slope_deg = 0.0           # the ground plane's slope, falling toward
+    ground_downhill_deg = 0.0        #   this direction (deg true)
     [atmosphere]
     model = "us1976"                 # us1976 | seed_fit
     temperature_offset_K = 0.0       # added at every altitude
@@ -45,6 +47,9 @@ conditions. See ``sitl/scenarios/*.toml`` for examples; the format::
     v_ned_mps = [n, e, d]            # or v_body_mps = [u, v, w], relative to the Earth
     rates_dps = [p, q, r]            # body rates, deg/s
     rates_relative_to = "earth"      # or "inertial"
+    engine = "running"               # or "off"
+    [vehicle.controls]               # optional initial pilot inputs (sitl.controls)
+    throttle = 0.6
 
 A quaternion that is not unit length within 1e-6 is rejected (not silently normalised).
 """
@@ -55,7 +60,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl import atmosphere, environment, geodesy, integrators, wind
+from sitl import atmosphere, controls, environment, gear, geodesy, integrators, wind
 from sitl.config import ConfigError, Section, load_toml
 from sitl.environment import Env
 from vehicles import loader
@@ -72,6 +77,8 @@ class Initial:
     velocity: tuple  # ("ned", vn, ve, vd) or ("body", u, v, w), Earth-relative, m/s
     rates_radps: tuple
     rates_inertial: bool
+    engine_running: bool = True
+    controls: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -197,8 +204,23 @@ def _initial(sec, known_earth):
     vel = ("ned" if vk == "v_ned_mps" else "body", *sec.vector(vk, 3))
     rates = tuple(math.radians(v) for v in sec.vector("rates_dps", 3, [0.0, 0.0, 0.0]))
     rel = sec.choice("rates_relative_to", ("earth", "inertial"), "earth")
+    engine = sec.choice("engine", ("running", "off"), "running")
     sec.close()
-    return Initial(pos, att, vel, rates, rel == "inertial")
+    return Initial(pos, att, vel, rates, rel == "inertial", engine == "running")
+
+
+def _initial_controls(sec):
+    """[vehicle.controls]: initial pilot inputs by name (sitl.controls.NAMES)."""
+    values = {}
+    for key in list(sec.data):
+        if key not in controls.NAMES:
+            raise sec.error(
+                key, sec.data[key], f"unknown control; known: {', '.join(controls.NAMES)}"
+            )
+        lo, hi = controls.RANGES[controls.NAMES[key]]
+        values[key] = sec.number(key, lo=float(lo), hi=float(hi))
+    sec.close()
+    return values
 
 
 def load(name_or_path):
@@ -227,6 +249,8 @@ def load(name_or_path):
     )
     params[environment.E_H0_M] = origin.number("h_m", 0.0)
     params[environment.E_GROUND_H_M] = origin.number("ground_h_m", 0.0)
+    slope = math.radians(origin.number("ground_slope_deg", 0.0, lo=0.0, hi=30.0))
+    downhill = math.radians(origin.number("ground_downhill_deg", 0.0, lo=-360.0, hi=360.0))
     origin.close()
     atm_model = _atmosphere(top.section("atmosphere", {}), params)
     wind_ned, shear, h_ref, thermals = _wind(top.section("wind", {}))
@@ -235,7 +259,9 @@ def load(name_or_path):
     sigma = turb.number("sigma_mps", 0.0, lo=0.0, hi=20.0)
     turb.close()
     wind_params = wind.make_wind_params(wind_ned, shear, h_ref, w20, sigma)
-    env = environment.make_env(params, wind_params, wind.make_thermals(thermals))
+    env = environment.make_env(
+        params, wind_params, wind.make_thermals(thermals), gear.slope_normal(slope, downhill)
+    )
 
     scenario = Scenario(name, path, env, dt, method, norm, duration)
     names = set()
@@ -259,6 +285,7 @@ def load(name_or_path):
             raise vs.error("model", model_name, e.problem) from None
         vehicle = loader.load(model_name, relative_to=path)
         initial = _initial(vs.section("initial"), params[environment.E_EARTH])
+        initial.controls = _initial_controls(vs.section("controls", {}))
         h = initial.position[3]
         if not lo <= h <= hi:
             raise vs.error(

@@ -8,7 +8,7 @@ seed, the vehicle id and the step number).
 
 import numpy as np
 
-from sitl import controls, dynamics, environment, frames, geodesy, integrators
+from sitl import controls, dynamics, environment, frames, geodesy, integrators, mass, propulsion
 from sitl import state as S
 from sitl.environment import (
     E_A_M,
@@ -23,10 +23,15 @@ from sitl.environment import (
 )
 
 
-def initial_state(initial, env_params, vehicle_id):
-    """State row (NX,) for one ``scenario.Initial`` in the scenario's Earth model."""
+def initial_state(initial, env_params, vehicle_id, vehicle=None, throttle=0.0):
+    """State row (NX,) for one ``scenario.Initial`` in the scenario's Earth model; with
+    a ``vehicles.loader.Vehicle``, its tanks full as the file says and its engine
+    running or off as the initial condition says (at ``throttle``)."""
     ep = env_params
     x = np.zeros(S.NX)
+    x[S.AERO_DOMAIN_VAR] = -1.0
+    if vehicle is not None:
+        _initial_systems(x, initial, ep, vehicle, throttle)
     a, f = ep[E_A_M], ep[E_F]
     lat0, lon0, h0 = ep[E_LAT0_RAD], ep[E_LON0_RAD], ep[E_H0_M]
     pos_kind, *pos = initial.position
@@ -82,20 +87,35 @@ def initial_state(initial, env_params, vehicle_id):
     return x
 
 
+def _initial_systems(x, initial, ep, vehicle, throttle):
+    x[S.FUEL : S.FUEL + mass.MAX_TANKS] = vehicle.model.tanks[:, mass.T_INITIAL_KG]
+    eng, tables = vehicle.model.eng_params, vehicle.model.eng_tables
+    if eng.shape[0] > 0:
+        T_K, p_pa, *_ = environment.air(initial.position[3], ep)
+        cont, disc = propulsion.initial_engine_state(
+            eng, tables, p_pa, T_K, running=initial.engine_running, throttle=throttle
+        )
+        x[S.ENGINE : S.ENGINE + propulsion.N_ENGINE_CONT] = cont
+        x[S.ENGINE_MODE : S.ENGINE_MODE + propulsion.N_ENGINE_DISC] = disc
+
+
 class Fleet:
     """N vehicles of one model: state (N, NX), AB2 memory (N, NX), names."""
 
-    def __init__(self, model, names, x0):
+    def __init__(self, model, names, x0, u0=None):
         self.model = model
         self.names = list(names)
         self.x0 = np.array(x0, dtype=np.float64).reshape(len(self.names), S.NX)
         self.x = self.x0.copy()
-        self.u = np.tile(controls.DEFAULTS, (len(self.names), 1))
+        if u0 is None:
+            u0 = np.tile(controls.DEFAULTS, (len(self.names), 1))
+        self.u0 = np.array(u0, dtype=np.float64).reshape(len(self.names), controls.NU)
+        self.u = self.u0.copy()
         self.dx_prev = np.zeros_like(self.x)
 
     def reset(self):
         self.x[:] = self.x0
-        self.u[:] = controls.DEFAULTS
+        self.u[:] = self.u0
         self.dx_prev[:] = 0.0
 
 
@@ -113,11 +133,18 @@ class Simulation:
         for index, spec in enumerate(scenario.vehicles):
             vid = index if spec.vehicle_id is None else spec.vehicle_id
             key = str(spec.vehicle.file)
-            groups.setdefault(key, (spec.vehicle.model, [], []))
+            groups.setdefault(key, (spec.vehicle.model, [], [], []))
+            u0 = controls.DEFAULTS.copy()
+            controls.sanitize(u0, spec.initial.controls, controls.Counters())
             groups[key][1].append(spec.name)
-            groups[key][2].append(initial_state(spec.initial, self.env.params, vid))
-        for model, names, rows in groups.values():
-            self.fleets.append(Fleet(model, names, rows))
+            groups[key][2].append(
+                initial_state(
+                    spec.initial, self.env.params, vid, spec.vehicle, u0[controls.U_THROTTLE]
+                )
+            )
+            groups[key][3].append(u0)
+        for model, names, rows, u0 in groups.values():
+            self.fleets.append(Fleet(model, names, rows, u0))
         self.steps = 0
 
     @property

@@ -12,6 +12,9 @@ Continuous fields (seed 1.2.3):
 - ``ATT`` (4): attitude. Quaternion q_b2p, scalar first (default); Euler option (flat
   Earth only): (phi, theta, psi, 0) rad relative to local NED.
 - ``OMEGA`` (3): body angular velocity relative to inertial space, body axes, rad/s.
+- ``ENGINE`` (3): manifold pressure (Pa), shaft speed (rad/s), blade angle (rad); see
+  ``sitl.propulsion`` (``EC_*``).
+- ``FUEL`` (4): fuel in each tank, kg (``sitl.mass``).
 
 Discrete fields:
 - ``TIME`` simulated time, s; ``STEP`` step counter (an integer held in a float);
@@ -25,11 +28,16 @@ Discrete fields:
   -1 before any; ``AERO_DOMAIN_EVENTS`` the number of excursions so far (entering the
   outside counts once, however long it stays there); ``AERO_HOLD`` (9) the last
   in-domain coefficients (``sitl.aero.OUT_*``), for the "hold" policy;
-  ``TURB`` the Dryden filter states.
+  ``TURB`` the Dryden filter states; ``ENGINE_MODE`` and ``ENGINE_QS`` the engine's
+  discrete state (``sitl.propulsion.ED_*``); ``WOW`` and ``SCRAPE`` the bit masks of the
+  contacts touching the ground and of the scrape points touching (bit k = contact k);
+  ``SCRAPE_EVENTS`` the number of times a scrape point touched down; ``GEAR`` the
+  static-friction anchors (``sitl.gear``, N_GEAR_STATE_PER_CONTACT per contact, up to
+  ``MAX_CONTACTS``).
 
 The discrete slots of a derivative vector ``dx`` carry what one evaluation found for the
-step to apply (``AERO_OUTSIDE``, ``AERO_DOMAIN_VAR``, ``AERO_HOLD``); integrators never
-integrate them.
+step to apply (``AERO_OUTSIDE``, ``AERO_DOMAIN_VAR``, ``AERO_HOLD``, ``WOW``,
+``SCRAPE``); integrators never integrate them.
 """
 
 from sitl import wind
@@ -38,21 +46,31 @@ POS = 0
 VEL = 3
 ATT = 6
 OMEGA = 10
-N_CONT = 13
+ENGINE = 13
+FUEL = 16
+N_CONT = 20
 
-TIME = 13
-STEP = 14
-VEHICLE_ID = 15
-STATUS = 16
-HAS_PREV = 17
-FLAP_RAD = 18
-ALPHA_DOT_RADPS = 19
-AERO_OUTSIDE = 20
-AERO_DOMAIN_VAR = 21
-AERO_DOMAIN_EVENTS = 22
-AERO_HOLD = 23
+TIME = 20
+STEP = 21
+VEHICLE_ID = 22
+STATUS = 23
+HAS_PREV = 24
+FLAP_RAD = 25
+ALPHA_DOT_RADPS = 26
+AERO_OUTSIDE = 27
+AERO_DOMAIN_VAR = 28
+AERO_DOMAIN_EVENTS = 29
+AERO_HOLD = 30
 TURB = AERO_HOLD + 9
-NX = TURB + wind.N_TURB_STATES
+ENGINE_MODE = TURB + wind.N_TURB_STATES
+ENGINE_QS = ENGINE_MODE + 1
+WOW = ENGINE_QS + 1
+SCRAPE = WOW + 1
+SCRAPE_EVENTS = SCRAPE + 1
+GEAR = SCRAPE_EVENTS + 1
+MAX_CONTACTS = 16
+N_GEAR_STATE_PER_CONTACT = 4
+NX = GEAR + MAX_CONTACTS * N_GEAR_STATE_PER_CONTACT
 
 STATUS_ATMOSPHERE_RANGE = 1
 """Altitude outside the atmosphere model: the model's values at the bound were used."""
@@ -63,6 +81,8 @@ STATUS_NONFINITE = 4
 STATUS_AERO_DOMAIN = 8
 """The aerodynamic model left its domain of accuracy (seed 3.1.6); the scenario's
 policy applied."""
+STATUS_SCRAPE = 32
+"""A contact point that is not a wheel (tail, wing tip, propeller) touched the ground."""
 STATUS_AERO_STOP = 16
 """The aerodynamic model left its domain under the "stop" policy: the run should stop
 or reset (the physics clamps the inputs meanwhile)."""
@@ -73,6 +93,7 @@ STATUS_NAMES = {
     STATUS_NONFINITE: "non-finite derivative, step rejected",
     STATUS_AERO_DOMAIN: "aerodynamic model outside its domain of accuracy",
     STATUS_AERO_STOP: "aerodynamic model outside its domain: stop requested",
+    STATUS_SCRAPE: "a tail, wing tip or propeller touched the ground",
 }
 
 FIELDS = {
@@ -87,6 +108,10 @@ FIELDS = {
     "flap_rad": (FLAP_RAD, 1),
     "alpha_dot_radps": (ALPHA_DOT_RADPS, 1),
     "aero_domain_events": (AERO_DOMAIN_EVENTS, 1),
+    "engine": (ENGINE, 3),
+    "fuel_kg": (FUEL, 4),
+    "engine_mode": (ENGINE_MODE, 1),
+    "wow": (WOW, 1),
 }
 """Named views for Python callers: name -> (offset, length)."""
 

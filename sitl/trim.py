@@ -21,10 +21,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sitl import controls as C
-from sitl import dynamics, environment, frames
+from sitl import dynamics, environment, frames, mass, propulsion
 from sitl import state as S
 
 KT_MPS = 1852.0 / 3600.0
+OMEGA_SCALE_RADPS = 100.0
+"""The trim solves for the engine's shaft speed in units of this, to keep Newton's
+unknowns of one size."""
 FT_M = 0.3048
 
 
@@ -103,7 +106,21 @@ def _state(model, env, h_msl_m, v, alpha, beta, phi, theta, rates_b, flaps_cmd):
     x[S.OMEGA : S.OMEGA + 3] = rates_b
     # The flaps where their command puts them (the actuator has settled).
     x[S.FLAP_RAD] = model.params[dynamics.VP_FLAP_MAX_RAD] * max(0.0, min(1.0, flaps_cmd))
+    x[S.FUEL : S.FUEL + mass.MAX_TANKS] = model.tanks[:, mass.T_INITIAL_KG]
+    x[S.AERO_DOMAIN_VAR] = -1.0
+    if _has_engine(model):
+        # Running, on the quasi-static manifold (its pressure is eq. 65's steady state).
+        x[S.ENGINE_MODE + propulsion.ED_MODE] = propulsion.MODE_RUNNING
+        x[S.ENGINE_MODE + propulsion.ED_MANIFOLD_QS] = 1.0
+        eng = model.eng_params
+        fixed = int(eng[propulsion.EP_PITCH_CONTROL]) == propulsion.PITCH_FIXED
+        blade = eng[propulsion.EP_BLADE_FIXED_RAD] if fixed else eng[propulsion.EP_BLADE_MIN_RAD]
+        x[S.ENGINE + propulsion.EC_BLADE_RAD] = blade
     return x
+
+
+def _has_engine(model):
+    return model.eng_params.shape[0] > 0
 
 
 def _evaluate(x, u, model, env):
@@ -122,7 +139,7 @@ def trim(
     turn_rate_radps=0.0,
     u0=None,
     tol=1e-9,
-    max_iter=60,
+    max_iter=200,
 ):
     """Trim ``model`` in ``env`` (flat Earth) at true airspeed and altitude.
 
@@ -132,11 +149,28 @@ def trim(
         raise ValueError("trim works on a flat Earth only")
     u_base = np.array(C.DEFAULTS if u0 is None else u0, dtype=float)
     turning = turn_rate_radps != 0.0
-    # z = [alpha, beta, theta, phi, pitch, roll, yaw, throttle]
-    z = np.array([0.05, 0.0, 0.05 + gamma_rad, 0.0, 0.0, 0.0, 0.0, 0.5])
+    # z = [alpha, beta, theta, phi, pitch, roll, yaw, throttle, shaft speed / 100 rad/s]
+    engine = _has_engine(model)
+    z = np.array([0.05, 0.0, 0.05 + gamma_rad, 0.0, 0.0, 0.0, 0.0, 0.5, 2.4])
+    if engine:
+        T_K, p_pa, rho, *_ = environment.air(h_msl_m, env.params)
+        z[8] = (
+            propulsion.steady_state(
+                model.eng_params,
+                model.eng_tables,
+                z[7],
+                u_base[C.U_MIXTURE],
+                rho,
+                p_pa,
+                T_K,
+                v_tas_mps,
+            )["rpm"]
+            / propulsion.RPM_PER_RADPS
+            / OMEGA_SCALE_RADPS
+        )
     if turning:
         z[3] = math.atan(v_tas_mps * turn_rate_radps / 9.80665)
-    free = [0, 1, 2, 4, 5, 6, 7] + ([3] if turning else [])
+    free = [0, 1, 2, 4, 5, 6, 7] + ([3] if turning else []) + ([8] if engine else [])
 
     def build(z):
         alpha, beta, theta, phi = z[0], z[1], z[2], z[3]
@@ -150,6 +184,8 @@ def trim(
         )
         u = u_base.copy()
         u[C.U_PITCH], u[C.U_ROLL], u[C.U_YAW], u[C.U_THROTTLE] = z[4], z[5], z[6], z[7]
+        if engine:
+            x[S.ENGINE + propulsion.EC_OMEGA_RADPS] = z[8] * OMEGA_SCALE_RADPS
         return x, u
 
     def residual(z):
@@ -166,6 +202,8 @@ def trim(
         ]
         if turning:
             r.append(out[dynamics.O_ACC_Y_B_MPS2] / 9.8)
+        if engine:
+            r.append(dx[S.ENGINE + propulsion.EC_OMEGA_RADPS] / 100.0)
         return np.array(r)
 
     r = residual(z)
@@ -174,26 +212,42 @@ def trim(
             break
         jac = np.zeros((len(r), len(free)))
         for k, i in enumerate(free):
-            h = 1e-6
+            # Step inward at a command's upper bound, where the input is clamped.
+            h = -1e-6 if 4 <= i <= 7 and z[i] + 1e-6 > (1.0 if i == 7 else 1.0) else 1e-6
             zp = z.copy()
             zp[i] += h
             jac[:, k] = (residual(zp) - r) / h
-        step = np.linalg.lstsq(jac, -r, rcond=None)[0]
-        lam = 1.0
-        while lam > 1e-4:
+        # Levenberg-Marquardt: Gauss-Newton steps, damped more while they fail to reduce
+        # the sum of squared residuals.
+        jtj, jtr = jac.T @ jac, jac.T @ r
+        cost = r @ r
+        improved = False
+        for mu in (0.0, 1e-6, 1e-4, 1e-2, 1.0, 1e2):
+            a = jtj + mu * np.diag(np.diag(jtj) + 1e-12)
+            step = np.linalg.lstsq(a, -jtr, rcond=None)[0]
             zn = z.copy()
-            zn[free] += lam * step
+            zn[free] += step
+            # Commands stay in their ranges (a clamped input has no slope to follow).
+            zn[4:7] = np.clip(zn[4:7], -1.0, 1.0)
+            zn[7] = min(max(zn[7], 0.0), 1.0)
             rn = residual(zn)
-            if np.max(np.abs(rn)) < np.max(np.abs(r)):
+            if rn @ rn < cost:
                 z, r = zn, rn
+                improved = True
                 break
-            lam *= 0.5
-        else:
+        if not improved:
             break
     worst = float(np.max(np.abs(r)))
     if worst > 1e-6:
-        raise RuntimeError(f"trim did not converge: worst residual {worst:.3g} at {z}")
+        raise RuntimeError(
+            f"trim did not converge: worst residual {worst:.3g}; residuals {np.round(r, 6)}"
+            f" at unknowns {z}"
+        )
     x, u = build(z)
+    if engine:
+        # Hand the dynamic manifold its steady pressure, so either model starts trimmed.
+        _, out = _evaluate(x, u, model, env)
+        x[S.ENGINE + propulsion.EC_P_M_PA] = out[dynamics.O_MANIFOLD_INHG] * 3386.38
     result = Trim(x, u, z[0], z[1], z[2], z[3], v_tas_mps, worst)
     result.modes = modes(model, env, x, u)
     return result

@@ -83,15 +83,14 @@ def test_domain_policies_inside_and_outside():
 
 def _breeze_scenario(tmp_path, policy):
     path = tmp_path / "breeze.toml"
-    path.write_text(f'''
-name = "C172 on a runway heading north, 1 kt breeze from 89 deg right of the nose"
+    path.write_text(f"""
+name = "C172 parked on a runway heading north, 1 kt breeze from 89 deg right of the nose"
 [simulation]
 dt_s = 0.008333333333333333
 integrator = "ab2"
 aero_domain_policy = "{policy}"
 [earth]
 model = "flat"
-gravity_mps2 = 0.0  # no landing gear yet: the airplane is held on the runway this way
 [wind]
 speed_mps = {KT}
 from_deg = 89.0
@@ -101,9 +100,13 @@ model = "c172"
 [vehicle.initial]
 n_m = 0.0
 e_m = 0.0
-h_msl_m = 1.5
+h_msl_m = 1.40  # wheels just touching; it settles on its struts
+pitch_deg = 2.66
 v_ned_mps = [0.0, 0.0, 0.0]
-''')
+engine = "off"
+[vehicle.controls]
+parking_brake = 1.0
+""")
     return path
 
 

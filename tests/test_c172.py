@@ -131,16 +131,17 @@ def test_trim_alpha_matches_jsbsim(c172, kcas):
     j_thrust = fdm["propulsion/engine/thrust-lbs"] * 4.4482216152605
     alpha = math.degrees(t.alpha_rad)
     elev = out[D.O_ELEVATOR_DEG]
-    thrust = t.u[C.U_THROTTLE] * c172.model.params[D.VP_THRUST_MAX_N]
+    thrust = out[D.O_THRUST_N]
     print(
         f"\n{kcas:5.0f} KCAS  alpha ours {alpha:+.4f} JSBSim {j_alpha:+.4f} deg "
         f"(diff {alpha - j_alpha:+.4f})  elevator ours {elev:+.3f} JSBSim {j_elev:+.3f} deg "
-        f"(diff {elev - j_elev:+.3f}; slipstream not modelled)  throttle ours "
-        f"{t.u[C.U_THROTTLE]:.4f} (stand-in, {thrust:.0f} N) JSBSim {j_thr:.4f} "
+        f"(diff {elev - j_elev:+.3f})  throttle ours "
+        f"{t.u[C.U_THROTTLE]:.4f} ({thrust:.0f} N) JSBSim {j_thr:.4f} "
         f"({j_thrust:.0f} N)"
     )
     assert abs(fdm["velocities/vc-kts"] - kcas) < 1e-6, "JSBSim did not trim at the speed"
     assert abs(alpha - j_alpha) < 0.5
+    assert abs(elev - j_elev) < 1.0  # with the propeller's slipstream over the tail
 
 
 def test_cli_trim_converges(sitl):
@@ -162,6 +163,7 @@ def test_hands_off_60_s(c172, tmp_path):
     sim, sc = scenario_from_trim(tmp_path, t, env)
     assert sc.integrator == "ab2" and sc.dt_s == DT_S
     fleet = sim.fleets[0]
+    fleet.x[0] = t.x  # the whole trimmed state: engine speed and manifold included
     fleet.u[0] = t.u  # controls fixed at the trim values for the whole flight
     start = _outputs(sim)
     n = round(60.0 / DT_S)

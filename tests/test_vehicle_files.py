@@ -138,6 +138,7 @@ def _fly_airplane(vehicle, condition, tmp_path):
     sc = _trimmed_scenario(tmp_path, vehicle, t, env)
     sim = Simulation(sc)
     fleet = sim.fleets[0]
+    fleet.x[0] = t.x  # the whole trimmed state, engine and fuel included
     fleet.u[0] = t.u  # controls fixed at the trim values
     out = _fly(sim, fleet, 0)
     dh = (out[:, D.O_H_MSL_M] - out[0, D.O_H_MSL_M]) / FT_M

@@ -5,7 +5,7 @@ the body reference point, seed 1.2.1)::
 
     name = "..."                      # required
     description = "..."               # optional
-    [mass]
+    [mass]                            # without the fuel in the tanks
     mass_kg = 1043.0                  # > 0
     cg_m = [x, y, z]                  # CG in body axes, m
     [mass.inertia_kgm2]               # about the CG, body axes; the tensor must be
@@ -35,6 +35,12 @@ the body reference point, seed 1.2.1)::
     pilot_sign = -1                   # pitch +1 (stick back) -> trailing edge up
     [controls.flaps]
     max_deg = 30.0; rate_dps = 5.0    # full deflection and actuator rate
+    [[tank]]                          # optional, up to 4 fuel tanks (point masses)
+    position_m = [x, y, z]; capacity_kg = 84.0; fuel_kg = 45.4
+    [propulsion]                      # optional: piston engine and propeller, keys in
+                                      # sitl/propulsion.py (load_engine)
+    [[gear]]                          # optional: ground contacts, keys in sitl/gear.py
+    [[aerodynamics.surfaces]]         # optional multipoint surfaces, sitl/multipoint.py
     [thrust_standin]                  # optional, until an engine exists:
     max_n = 2000.0                    # throttle times max_n along body x
     point_m = [x, y, z]               # at this point
@@ -49,7 +55,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl import aero, dynamics, tables
+from sitl import aero, dynamics, gear, multipoint, propulsion, state, tables
+from sitl import mass as mass_mod
 from sitl.atmosphere import H_MAX_M, H_MIN_M
 from sitl.config import ConfigError, Section, load_toml
 
@@ -337,6 +344,23 @@ def _check_signs(sec, factors, coef, out):
             )
 
 
+def _tanks(sections):
+    """[[tank]]: position_m, capacity_kg, fuel_kg (initial contents) -> (tanks, fuel)."""
+    if len(sections) > mass_mod.MAX_TANKS:
+        raise sections[mass_mod.MAX_TANKS].error(
+            "(table)", len(sections), f"at most {mass_mod.MAX_TANKS} tanks"
+        )
+    tanks = np.zeros((mass_mod.MAX_TANKS, mass_mod.N_TANK_FIELDS))
+    for i, t in enumerate(sections):
+        t.string("name", f"tank{i}")
+        tanks[i, mass_mod.T_POS_B_M : mass_mod.T_POS_B_M + 3] = t.vector("position_m", 3)
+        cap = t.number("capacity_kg", lo=0.0, lo_open=True)
+        tanks[i, mass_mod.T_CAPACITY_KG] = cap
+        tanks[i, mass_mod.T_INITIAL_KG] = t.number("fuel_kg", lo=0.0, hi=cap)
+        t.close()
+    return tanks, len(sections)
+
+
 def _controls(sec, params):
     """Surface deflection limits and pilot signs; flap travel and rate."""
     for name, slot in (
@@ -389,7 +413,7 @@ def load(name_or_path, relative_to=None):
     ref.close()
 
     ae = top.section("aerodynamics")
-    ae.choice("model", ("polynomial",))
+    ae.choice("model", ("polynomial", "tabular", "multipoint"))
     conv = ae.choice("rate_convention", ("b/2V", "b/V"))
     params[dynamics.VP_RATE_LENGTH_FACTOR] = 0.5 if conv == "b/2V" else 1.0
     rates = ae.choice("rates_relative_to", ("air", "inertial"), "air")
@@ -399,7 +423,31 @@ def load(name_or_path, relative_to=None):
     _compressibility(ae, params)
     tabs = _tables(ae, path, params)
     domain = _domain(ae.section("domain", {}))
+    if ae.has("surfaces"):
+        surfaces, _surface_names = multipoint.load_multipoint(ae)
+    else:
+        surfaces = np.zeros((0, multipoint.N_SURF_FIELDS))
     ae.close()
+    tanks, n_tanks = _tanks(top.sections("tank"))
+    if top.has("propulsion"):
+        eng_params, eng_tables = propulsion.load_engine(top.section("propulsion"))
+        if int(eng_params[propulsion.EP_FEED_TANK_MASK]) >> n_tanks > 0:
+            raise top.error(
+                "propulsion.feed_tanks",
+                top.data["propulsion"]["feed_tanks"],
+                f"the file has {n_tanks} tank(s)",
+            )
+    else:
+        eng_params, eng_tables = np.zeros(0), np.zeros(0)
+    gear_sections = top.sections("gear")
+    if len(gear_sections) > state.MAX_CONTACTS:
+        raise top.error("gear", len(gear_sections), f"at most {state.MAX_CONTACTS} contacts")
+    contacts = gear.load_gear(
+        gear_sections, tuple(params[dynamics.VP_CG_B_M : dynamics.VP_CG_B_M + 3])
+    ).contacts
+    params[dynamics.VP_N_CONTACTS] = contacts.shape[0]
+    if contacts.shape[0] == 0:
+        contacts = np.zeros((1, gear.N_GEAR_FIELDS))
     _controls(top.section("controls", {}), params)
     thrust = top.section("thrust_standin", {})
     params[dynamics.VP_THRUST_MAX_N] = thrust.number("max_n", 0.0, lo=0.0)
@@ -416,5 +464,17 @@ def load(name_or_path, relative_to=None):
         )
         ini.close()
     top.close()
-    model = dynamics.Model(params, factors, coef, out, *tabs, domain)
+    model = dynamics.Model(
+        params,
+        factors,
+        coef,
+        out,
+        *tabs,
+        domain,
+        surfaces,
+        tanks,
+        eng_params,
+        eng_tables,
+        contacts,
+    )
     return Vehicle(name, path, model, initial)
