@@ -113,6 +113,12 @@ class Gcs:
         self.thread.start()
 
     def run(self):
+        try:
+            self._run()
+        except OSError:  # the simulator went away
+            self.stop.set()
+
+    def _run(self):
         next_hb = next_stick = 0.0
         while not self.stop.is_set() and self.alive():
             now = time.monotonic()

@@ -857,3 +857,36 @@ def test_loader_rejects_span_along_body_x_and_duplicates():
         _load_text(bad)
     with pytest.raises(ConfigError, match="duplicate"):
         _load_text(_MINIMAL + _MINIMAL)
+
+
+def test_vehicle_file_roll_damping_matches_single_point():
+    """The shipped vehicles/c172_multipoint.toml, through the equations of motion: the
+    roll-damping moment of a steady roll is within 10 % of the single-point C172's."""
+    from sitl import controls as C
+    from sitl import dynamics as D
+    from sitl import environment, frames
+    from sitl import state as S
+    from vehicles import loader
+
+    env = environment.standard_env()
+
+    def roll_moment(model, p_radps):
+        x = np.zeros(S.NX)
+        x[S.POS + 2] = -1000.0
+        a = math.radians(3.0)
+        x[S.VEL : S.VEL + 3] = (50.0 * math.cos(a), 0.0, 50.0 * math.sin(a))
+        x[S.ATT : S.ATT + 4] = frames.euler_to_quat(0.0, a, 0.0)
+        x[S.OMEGA] = p_radps
+        dx, out = np.zeros(S.NX), np.zeros(D.N_OUT)
+        D.evaluate(x, C.DEFAULTS.copy(), model, env, dx, out)
+        return out[D.O_L_B_NM]
+
+    p = 0.05 * 2.0 * 50.0 / 10.91184  # p b / 2V = 0.05
+    single = loader.load("c172").model
+    multi = loader.load("c172_multipoint").model
+    assert multi.surfaces.shape[0] > 0 and single.surfaces.shape[0] == 0
+    d_single = roll_moment(single, p) - roll_moment(single, 0.0)
+    d_multi = roll_moment(multi, p) - roll_moment(multi, 0.0)
+    print(f"\nroll damping moment: single-point {d_single:.1f} N m, multipoint {d_multi:.1f} N m")
+    assert d_single < 0.0
+    assert d_multi == pytest.approx(d_single, rel=0.10)

@@ -245,7 +245,9 @@ def test_nan_number_fails(path, tmp_path):
     copy.write_text(broken)
     e = _expect_error(copy, "mass.mass_kg")
     assert "finite" in e.problem
-    broken, n = re.subn(r"(?m)^span_m = .*$", "span_m = -nan", text)
+    head, ref = text.split("[reference]", 1)
+    ref, n = re.subn(r"(?m)^span_m = .*$", "span_m = -nan", ref, count=1)
+    broken = head + "[reference]" + ref
     assert n == 1
     copy.write_text(broken)
     _expect_error(copy, "reference.span_m")
