@@ -43,11 +43,12 @@ loop goes on.
 Commands
 --------
 :meth:`Loop.pause`, :meth:`Loop.resume`, :meth:`Loop.step`, :meth:`Loop.reset`,
-:meth:`Loop.set_speedup` and :meth:`Loop.stop` may be called from any thread: they are
-queued and carried out by the loop's thread at the start of its next frame; each
-returns a ``threading.Event`` set when done. While paused the loop keeps calling the
-outputs and inputs at ``rate_hz`` (ground stations still see heartbeats and can
-resume); on resume the schedule restarts from the current state.
+:meth:`Loop.set_speedup` may be called from any thread: they are queued and carried out
+by the loop's thread at the start of its next frame; each returns a ``threading.Event``
+set when done. :meth:`Loop.stop` only sets a flag (a signal handler may call it).
+While paused the loop keeps calling the outputs and inputs at ``rate_hz`` (ground
+stations still see heartbeats and can resume); on resume the schedule restarts from
+the current state.
 
 Lockstep
 --------
@@ -285,6 +286,7 @@ class Loop:
         self._commands = queue.Queue()
         self._lock = threading.RLock()
         self._stop = False
+        self._stopped = threading.Event()
         self._hook_failed = set()
         self._last_output_wall = -math.inf
         self._a_s = 0.0  # median of the recent outputs + inputs times per frame, s
@@ -378,8 +380,10 @@ class Loop:
         return self._command("speedup", float(speedup))
 
     def stop(self):
+        """Ask :meth:`run` to return (safe from a signal handler: it only sets a flag);
+        the Event returned is set when it has."""
         self._stop = True
-        return self._command("stop")
+        return self._stopped
 
     def process_commands(self):
         """Carry out the queued commands (the loop does this at the start of each frame)."""
@@ -424,8 +428,6 @@ class Loop:
             self._set_speedup(args[0])
             self._rebase()
             self.report(f"speedup {args[0]:g}", SEV_INFO)
-        elif name == "stop":
-            self._stop = True
 
     # ----------------------------------------------------------------------- events
     def report(self, text, severity=SEV_INFO, vehicle=None):
@@ -520,6 +522,7 @@ class Loop:
     def run(self, duration_s=None):
         """Run until :meth:`stop` or until ``duration_s`` more simulated seconds."""
         total = None if duration_s is None else self.sim.steps + round(duration_s / self.dt_s)
+        self._stopped.clear()
         with self._lock:
             self._stop = False
             self.sim.step(0)  # loads the compiled kernels before the clock starts
@@ -536,6 +539,7 @@ class Loop:
                 self._frame(total)
         for h in self._hooks():
             self._hook(h, "on_finish", self.sim)
+        self._stopped.set()
         return self.stats()
 
     def _idle_frame(self):

@@ -41,6 +41,11 @@ the body reference point, seed 1.2.1)::
                                       # sitl/propulsion.py (load_engine)
     [[gear]]                          # optional: ground contacts, keys in sitl/gear.py
     [[aerodynamics.surfaces]]         # optional multipoint surfaces, sitl/multipoint.py
+    [[geometry.parts]]                # optional outlines for the view, body FRD m:
+    name = "wing"; color = "#d8d8d0"  # a name or #rrggbb
+    points_m = [[x, y, z], ...]       # a planar polygon, 3 or more points
+    moves = "elevator"                # optional: elevator | aileron | aileron_right |
+    hinge_m = [[x, y, z], [x, y, z]]  #   rudder | flap, turning about this hinge line
     [thrust_standin]                  # optional, until an engine exists:
     max_n = 2000.0                    # throttle times max_n along body x
     point_m = [x, y, z]               # at this point
@@ -50,7 +55,7 @@ the body reference point, seed 1.2.1)::
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +77,28 @@ class InitialTrim:
     alt_ft: float
 
 
+GEOMETRY_COLORS = {
+    "white": "#f2f2ee",
+    "grey": "#9a9a9a",
+    "red": "#c0392b",
+    "blue": "#2e5fa8",
+    "black": "#202020",
+    "yellow": "#e0b020",
+}
+MOVING_SURFACES = ("elevator", "aileron", "aileron_right", "rudder", "flap")
+
+
+@dataclass
+class Part:
+    """One outline of the vehicle's geometry: a planar polygon in body axes (m)."""
+
+    name: str
+    color: str
+    points_m: np.ndarray
+    moves: str | None = None
+    hinge_m: np.ndarray | None = None
+
+
 @dataclass
 class Vehicle:
     """A loaded vehicle: its name, file, the kernel model built from it and its
@@ -81,6 +108,8 @@ class Vehicle:
     file: Path
     model: dynamics.Model
     initial: InitialTrim | None = None
+    geometry: list = field(default_factory=list)
+    """Outlines for the view (:class:`Part`), empty when the file has none."""
 
 
 def resolve(name_or_path, relative_to=None):
@@ -344,6 +373,46 @@ def _check_signs(sec, factors, coef, out):
             )
 
 
+def _geometry(sec):
+    """[[geometry.parts]] -> list of Part; errors name the part and the key."""
+    parts = []
+    for part in sec.sections("parts"):
+        name = part.string("name")
+        color = part.string("color", "white")
+        if color in GEOMETRY_COLORS:
+            color = GEOMETRY_COLORS[color]
+        elif not (len(color) == 7 and color[0] == "#" and _is_hex(color[1:])):
+            raise part.error(
+                "color", color, f"a #rrggbb colour or one of {', '.join(GEOMETRY_COLORS)}"
+            )
+        raw = part.raw("points_m")
+        try:
+            pts = np.array(raw, dtype=float)
+        except (TypeError, ValueError):
+            raise part.error("points_m", raw, "expected a list of [x, y, z] points") from None
+        if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 3:
+            raise part.error("points_m", raw, "expected 3 or more [x, y, z] points")
+        if not np.all(np.isfinite(pts)):
+            raise part.error("points_m", raw, "points must be finite")
+        moves = part.raw("moves", None)
+        hinge = None
+        if moves is not None:
+            if moves not in MOVING_SURFACES:
+                raise part.error("moves", moves, f"one of {', '.join(MOVING_SURFACES)}")
+            h = np.array(part.raw("hinge_m"), dtype=float)
+            if h.shape != (2, 3) or not np.all(np.isfinite(h)) or np.allclose(h[0], h[1]):
+                raise part.error("hinge_m", part.data["hinge_m"], "two distinct [x, y, z] points")
+            hinge = h
+        part.close()
+        parts.append(Part(name, color, pts, moves, hinge))
+    sec.close()
+    return parts
+
+
+def _is_hex(text):
+    return all(c in "0123456789abcdefABCDEF" for c in text)
+
+
 def _tanks(sections):
     """[[tank]]: position_m, capacity_kg, fuel_kg (initial contents) -> (tanks, fuel)."""
     if len(sections) > mass_mod.MAX_TANKS:
@@ -463,6 +532,7 @@ def load(name_or_path, relative_to=None):
             ini.number("alt_ft", lo=H_MIN_M / FT_M, hi=H_MAX_M / FT_M),
         )
         ini.close()
+    geometry = _geometry(top.section("geometry", {}))
     top.close()
     model = dynamics.Model(
         params,
@@ -477,4 +547,4 @@ def load(name_or_path, relative_to=None):
         eng_tables,
         contacts,
     )
-    return Vehicle(name, path, model, initial)
+    return Vehicle(name, path, model, initial, geometry)
