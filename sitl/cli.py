@@ -37,7 +37,7 @@ def cmd_run(args):
     from sitl import loop as loop_mod
     from sitl.log import Progress
 
-    sc = scenario_mod.load(args.scenario)
+    sc = scenario_mod.load(args.scenario, vehicle=args.vehicle, start=args.start)
     sim = Simulation(sc)
     duration = args.duration if args.duration is not None else sc.duration_s
     dt = sc.dt_s
@@ -227,6 +227,12 @@ def build_parser():
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run a scenario")
     r.add_argument("--scenario", default=DEFAULT_SCENARIO, help="scenario file or name")
+    r.add_argument("--vehicle", help="fly this vehicle (name or file) in the scenario")
+    r.add_argument(
+        "--start",
+        choices=("runway", "air"),
+        help="runway: at rest on the gear, engine idling; air: trimmed level flight",
+    )
     r.add_argument(
         "--duration",
         type=_positive,

@@ -7,8 +7,10 @@ run interpreted, which is the reference the tests compare with.
 
 numba's cache is keyed per source file, so a kernel that inlines a constant or a
 function from another module would keep a stale compiled copy when only that other
-module changes. The cache directory is therefore named after a hash of all of
-``sitl/``'s sources: any change to the physics starts a fresh cache.
+module changes. The cache directory is therefore named after a hash of the sources of
+every ``sitl/`` module that defines kernels (and the modules whose constants they
+use): any change to the physics starts a fresh cache, a change to the command line
+does not.
 """
 
 import hashlib
@@ -17,12 +19,17 @@ from pathlib import Path
 
 import numba
 
+_CONSTANT_MODULES = ("state.py", "controls.py", "environment.py", "jit.py")
+"""Modules without kernels whose constants kernels compile in."""
+
 
 def _cache_dir():
     digest = hashlib.sha256()
     for path in sorted(Path(__file__).resolve().parent.glob("*.py")):
-        digest.update(path.name.encode())
-        digest.update(path.read_bytes())
+        source = path.read_bytes()
+        if b"@kernel" in source or path.name in _CONSTANT_MODULES:
+            digest.update(path.name.encode())
+            digest.update(source)
     base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "sitl" / "numba"
     return str(base / digest.hexdigest()[:16])
 

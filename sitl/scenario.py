@@ -48,6 +48,11 @@ conditions. See ``sitl/scenarios/*.toml`` for examples; the format::
     rates_dps = [p, q, r]            # body rates, deg/s
     rates_relative_to = "earth"      # or "inertial"
     engine = "running"               # or "off"
+    on_ground = false                # true: at rest on its gear, the height and pitch
+                                     # found by settling (h_msl_m and velocity optional)
+    trim_kcas = 100.0                # optional: start trimmed in level flight at this
+                                     # calibrated airspeed (flat Earth; attitude, speed
+                                     # and controls from the trim, heading from yaw_deg)
     [vehicle.controls]               # optional initial pilot inputs (sitl.controls)
     throttle = 0.6
 
@@ -79,6 +84,8 @@ class Initial:
     rates_inertial: bool
     engine_running: bool = True
     controls: dict = field(default_factory=dict)
+    on_ground: bool = False
+    trim_kcas: float | None = None
 
 
 @dataclass
@@ -181,14 +188,20 @@ def _wind(sec):
     return (wn, we, wd), shear, h_ref, rows
 
 
-def _initial(sec, known_earth):
+def _initial(sec, ground_h_m):
+    on_ground = sec.boolean("on_ground", False)
+    trim_kcas = (
+        sec.number("trim_kcas", None, lo=0.0, lo_open=True) if sec.has("trim_kcas") else None
+    )
+    # On the ground the height is found by settling on the gear (sim.settle_on_ground).
+    h = sec.number("h_msl_m", ground_h_m) if on_ground else sec.number("h_msl_m")
     which = sec.exclusive("lat_deg", "n_m")
     if which == "lat_deg":
         lat = sec.number("lat_deg", lo=-90.0, hi=90.0)
         lon = sec.number("lon_deg", lo=-180.0, hi=180.0)
-        pos = ("geodetic", math.radians(lat), math.radians(lon), sec.number("h_msl_m"))
+        pos = ("geodetic", math.radians(lat), math.radians(lon), h)
     else:
-        pos = ("local", sec.number("n_m"), sec.number("e_m"), sec.number("h_msl_m"))
+        pos = ("local", sec.number("n_m"), sec.number("e_m"), h)
     if sec.has("quaternion"):
         q = sec.vector("quaternion", 4)
         n = math.sqrt(sum(v * v for v in q))
@@ -200,13 +213,46 @@ def _initial(sec, known_earth):
             "euler",
             *(math.radians(sec.number(k, 0.0)) for k in ("roll_deg", "pitch_deg", "yaw_deg")),
         )
-    vk = sec.exclusive("v_ned_mps", "v_body_mps")
-    vel = ("ned" if vk == "v_ned_mps" else "body", *sec.vector(vk, 3))
+    if (on_ground or trim_kcas) and not (sec.has("v_ned_mps") or sec.has("v_body_mps")):
+        vel = ("ned", 0.0, 0.0, 0.0)
+    else:
+        vk = sec.exclusive("v_ned_mps", "v_body_mps")
+        vel = ("ned" if vk == "v_ned_mps" else "body", *sec.vector(vk, 3))
     rates = tuple(math.radians(v) for v in sec.vector("rates_dps", 3, [0.0, 0.0, 0.0]))
     rel = sec.choice("rates_relative_to", ("earth", "inertial"), "earth")
     engine = sec.choice("engine", ("running", "off"), "running")
     sec.close()
-    return Initial(pos, att, vel, rates, rel == "inertial", engine == "running")
+    return Initial(
+        pos,
+        att,
+        vel,
+        rates,
+        rel == "inertial",
+        engine == "running",
+        on_ground=on_ground,
+        trim_kcas=trim_kcas,
+    )
+
+
+def _override(data, path, vehicle, start):
+    if start not in (None, "runway", "air"):
+        raise ConfigError("(command line)", "start", start, "expected runway or air")
+    ground = float(data.get("origin", {}).get("ground_h_m", 0.0))
+    for v in data.get("vehicle", []):
+        if vehicle is not None:
+            v["model"] = str(vehicle)
+        ini = v.setdefault("initial", {})
+        keep = {k: ini[k] for k in ("lat_deg", "lon_deg", "n_m", "e_m", "yaw_deg") if k in ini}
+        if start == "runway":
+            v["initial"] = {**keep, "on_ground": True, "engine": "running"}
+            v["controls"] = {"throttle": 0.0, "parking_brake": 1.0}
+        elif start == "air":
+            trim_at = loader.load(v["model"], relative_to=path).initial
+            kcas = trim_at.kcas if trim_at else 100.0
+            h = max(trim_at.alt_ft * 0.3048 if trim_at else 0.0, ground + 1000.0)
+            v["initial"] = {**keep, "h_msl_m": h, "trim_kcas": kcas, "engine": "running"}
+            v.pop("controls", None)
+    return data
 
 
 def _initial_controls(sec):
@@ -223,10 +269,18 @@ def _initial_controls(sec):
     return values
 
 
-def load(name_or_path):
-    """Load and validate a scenario file; raises ConfigError naming file, key and value."""
+def load(name_or_path, vehicle=None, start=None):
+    """Load and validate a scenario file; raises ConfigError naming file, key and value.
+
+    ``vehicle`` replaces every vehicle's model (a vehicle name or file); ``start``
+    replaces every initial condition: "runway" (at rest on the gear where the scenario
+    puts it) or "air" (trimmed level flight at the vehicle file's [initial] KCAS, at
+    its altitude or 1000 m above the scenario's ground, whichever is higher)."""
     path = resolve(name_or_path)
-    top = Section(load_toml(path), path)
+    data = load_toml(path)
+    if vehicle is not None or start is not None:
+        data = _override(data, path, vehicle, start)
+    top = Section(data, path)
     name = top.string("name", path.stem)
     top.raw("description", "")
     params = np.zeros(environment.N_ENV)
@@ -284,7 +338,7 @@ def load(name_or_path):
         except ConfigError as e:
             raise vs.error("model", model_name, e.problem) from None
         vehicle = loader.load(model_name, relative_to=path)
-        initial = _initial(vs.section("initial"), params[environment.E_EARTH])
+        initial = _initial(vs.section("initial"), params[environment.E_GROUND_H_M])
         initial.controls = _initial_controls(vs.section("controls", {}))
         h = initial.position[3]
         if not lo <= h <= hi:

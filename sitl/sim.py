@@ -6,6 +6,8 @@ pure: no clock, no I/O, no hidden randomness (random streams come from the scena
 seed, the vehicle id and the step number).
 """
 
+import math
+
 import numpy as np
 
 from sitl import controls, dynamics, environment, frames, geodesy, integrators, mass, propulsion
@@ -99,6 +101,98 @@ def _initial_systems(x, initial, ep, vehicle, throttle):
         x[S.ENGINE_MODE : S.ENGINE_MODE + propulsion.N_ENGINE_DISC] = disc
 
 
+def trimmed_start(x, u, model, env, initial):
+    """(x, u) for a start in trimmed level flight at initial.trim_kcas, in still air,
+    at x's position and the initial yaw (flat Earth)."""
+    from sitl import trim
+
+    if env.params[environment.E_EARTH] != environment.EARTH_FLAT:
+        raise ValueError("trim_kcas needs a flat Earth")
+    h = initial.position[3]
+    T_K, p_pa, rho, *_ = environment.air(h, env.params)
+    v_tas = trim.tas_from_cas(initial.trim_kcas * trim.KT_MPS, p_pa, rho)
+    still = environment.make_env(env.params, np.zeros_like(env.wind), env.thermals[:0])
+    t = trim.trim(model, still, v_tas, h, u0=u)
+    out = t.x.copy()
+    out[S.POS : S.POS + 3] = x[S.POS : S.POS + 3]
+    psi = initial.attitude[3] if initial.attitude[0] == "euler" else 0.0
+    q_yaw = (math.cos(0.5 * psi), 0.0, 0.0, math.sin(0.5 * psi))
+    out[S.ATT : S.ATT + 4] = frames.quat_mul(*q_yaw, *t.x[S.ATT : S.ATT + 4])
+    out[S.VEHICLE_ID] = x[S.VEHICLE_ID]
+    # Trimmed relative to the air: over the ground it also moves with the mean wind.
+    c_b2n = frames.quat_to_dcm(*out[S.ATT : S.ATT + 4])
+    n, e, d = out[S.POS : S.POS + 3]
+    wind_b = frames.mat_t_vec(c_b2n, *environment.mean_wind_ned(n, e, h, 0.0, env))
+    out[S.VEL : S.VEL + 3] += wind_b
+    return out, t.u
+
+
+SETTLE_S = 8.0
+"""How long a vehicle starting on the ground settles on its gear before t = 0."""
+
+
+def settle_on_ground(x, u, model, env, dt_s):
+    """The state row x at rest on its gear: dropped from just above the ground with the
+    controls u but the parking brake on, settled for SETTLE_S (the engine, if running,
+    settles to its speed at u's throttle), then put back at its horizontal position and
+    heading with zero velocity, time 0 and its fuel as it was."""
+    keep = x.copy()
+    n_contacts = int(model.params[dynamics.VP_N_CONTACTS])
+    if n_contacts == 0:
+        raise ValueError("on_ground needs a vehicle with [[gear]] contacts")
+    xs = x[None, :].copy()
+    # Lowest point of the gear at the attitude given, 2 cm above the ground.
+    _, c_b2n, n0, e0, d0, *_ = dynamics.kinematics(xs[0], env)
+    cg = model.params[dynamics.VP_CG_B_M : dynamics.VP_CG_B_M + 3]
+    lowest = max(frames.mat_vec(c_b2n, *(model.contacts[k, :3] - cg))[2] for k in range(n_contacts))
+    ground_d = env.params[environment.E_H0_M] - env.params[environment.E_GROUND_H_M]
+    _shift_down(xs[0], env, ground_d - lowest - 0.02 - d0)
+    us = np.array(u, dtype=np.float64)[None, :]
+    us[0, controls.U_PARKING_BRAKE] = 1.0
+    dx_prev = np.zeros_like(xs)
+    integrators.advance(
+        xs, us, dx_prev, model, env, dt_s, round(SETTLE_S / dt_s), integrators.RK4, 1
+    )
+    out = xs[0]
+    _, _, n1, e1, _d1, *_ = dynamics.kinematics(out, env)
+    _shift_horizontal(out, env, n0 - n1, e0 - e1)
+    out[S.VEL : S.VEL + 3] = 0.0
+    out[S.OMEGA : S.OMEGA + 3] = keep[S.OMEGA : S.OMEGA + 3]
+    out[S.FUEL : S.FUEL + mass.MAX_TANKS] = keep[S.FUEL : S.FUEL + mass.MAX_TANKS]
+    for j in (S.TIME, S.STEP, S.HAS_PREV, S.STATUS, S.ALPHA_DOT_RADPS):
+        out[j] = keep[j]
+    # Anchors re-centred under the moved contacts, their preload kept: the state is
+    # shifted rigidly, so each anchor moves with it.
+    n_state = n_contacts * S.N_GEAR_STATE_PER_CONTACT
+    for k in range(0, n_state, S.N_GEAR_STATE_PER_CONTACT):
+        out[S.GEAR + k] += n0 - n1
+        out[S.GEAR + k + 1] += e0 - e1
+    return out
+
+
+def _shift_down(x, env, dd_m):
+    """Move the state row's CG down by dd_m along the local vertical."""
+    _shift_local(x, env, 0.0, 0.0, dd_m)
+
+
+def _shift_horizontal(x, env, dn_m, de_m):
+    _shift_local(x, env, dn_m, de_m, 0.0)
+
+
+def _shift_local(x, env, dn, de, dd):
+    ep = env.params
+    if ep[environment.E_EARTH] == environment.EARTH_ROUND:
+        lat0, lon0 = ep[environment.E_LAT0_RAD], ep[environment.E_LON0_RAD]
+        dx, dy, dz = geodesy.ned_to_ecef_vec(dn, de, dd, lat0, lon0)
+        if ep[environment.E_POSITION] == environment.POSITION_SPHERICAL:
+            r = geodesy.spherical_to_ecef(*x[S.POS : S.POS + 3])
+            x[S.POS : S.POS + 3] = geodesy.ecef_to_spherical(r[0] + dx, r[1] + dy, r[2] + dz)
+        else:
+            x[S.POS : S.POS + 3] += (dx, dy, dz)
+    else:
+        x[S.POS : S.POS + 3] += (dn, de, dd)
+
+
 class Fleet:
     """N vehicles of one model: state (N, NX), AB2 memory (N, NX), names."""
 
@@ -137,11 +231,14 @@ class Simulation:
             u0 = controls.DEFAULTS.copy()
             controls.sanitize(u0, spec.initial.controls, controls.Counters())
             groups[key][1].append(spec.name)
-            groups[key][2].append(
-                initial_state(
-                    spec.initial, self.env.params, vid, spec.vehicle, u0[controls.U_THROTTLE]
-                )
+            x0 = initial_state(
+                spec.initial, self.env.params, vid, spec.vehicle, u0[controls.U_THROTTLE]
             )
+            if spec.initial.on_ground:
+                x0 = settle_on_ground(x0, u0, spec.vehicle.model, self.env, self.dt_s)
+            if spec.initial.trim_kcas is not None:
+                x0, u0 = trimmed_start(x0, u0, spec.vehicle.model, self.env, spec.initial)
+            groups[key][2].append(x0)
             groups[key][3].append(u0)
         for model, names, rows, u0 in groups.values():
             self.fleets.append(Fleet(model, names, rows, u0))

@@ -1,0 +1,68 @@
+"""The command line: sitl run --vehicle/--start, sitl vehicles, the embedded default."""
+
+import numpy as np
+import pytest
+from conftest import read_log
+
+
+@pytest.mark.parametrize("vehicle", ["c172", "pa28", "c172_multipoint"])
+def test_start_air_is_trimmed(sitl, tmp_path, vehicle):
+    log = tmp_path / "air.csv"
+    sitl(
+        "run",
+        "--vehicle",
+        vehicle,
+        "--start",
+        "air",
+        "--duration",
+        10,
+        "--speedup",
+        "max",
+        "--no-mavlink",
+        "--log",
+        log,
+    )
+    c = read_log(log)
+    assert np.ptp(c["h_msl_m"]) < 2.0  # level: trimmed relative to the air, wind included
+    assert np.ptp(c["airspeed_mps"]) < 0.5
+    assert c["airspeed_mps"][0] > 30.0
+
+
+def test_start_runway_rests_on_gear_engine_idling(sitl, tmp_path):
+    log = tmp_path / "runway.csv"
+    sitl(
+        "run",
+        "--start",
+        "runway",
+        "--duration",
+        10,
+        "--speedup",
+        "max",
+        "--no-mavlink",
+        "--log",
+        log,
+    )
+    c = read_log(log)
+    assert np.all(c["wow"] == 7)  # nose and both mains on the ground, nothing else
+    assert np.hypot(np.ptp(c["n_m"]), np.ptp(c["e_m"])) < 0.01
+    assert np.all(c["rpm"][-10:] > 500.0)  # idling, not stopped
+    assert 0.0 < c["pitch_deg"][-1] < 5.0
+
+
+def test_default_scenario_is_the_c172_on_the_runway(sitl, tmp_path):
+    log = tmp_path / "default.csv"
+    proc = sitl("run", "--duration", 2, "--speedup", "max", "--no-mavlink", "--log", log)
+    assert "C172" in proc.stdout
+    c = read_log(log)
+    assert np.all(c["wow"] == 7) and np.all(np.abs(c["vn_mps"]) < 0.01)
+
+
+def test_vehicles_lists_airplanes(sitl):
+    out = sitl("vehicles").stdout
+    for name in ("c172", "c172_multipoint", "pa28"):
+        assert name in out
+
+
+def test_unknown_start_or_vehicle_is_a_clear_error(sitl):
+    proc = sitl("run", "--vehicle", "no_such_plane", "--duration", 1, "--no-mavlink", check=False)
+    assert proc.returncode == 2 and "no_such_plane" in proc.stderr
