@@ -222,6 +222,12 @@ def cmd_trim(args):
     return 0
 
 
+def _cmd_bench(args):
+    from sitl import bench
+
+    return bench.main(args)
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="sitl", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -352,6 +358,10 @@ def build_parser():
     t.add_argument("--turn-rate-dps", type=float, default=0.0, help="turn rate, deg/s")
     t.add_argument("--json", action="store_true", help="print one JSON object")
     t.set_defaults(func=cmd_trim)
+    b = sub.add_parser("bench", help="print the physics' speed figures (and JSBSim's)")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.add_argument("--budget-s", type=_positive, default=1.0, help="seconds per figure")
+    b.set_defaults(func=_cmd_bench)
     v = sub.add_parser("vehicles", help="list the airplanes")
     v.set_defaults(func=cmd_vehicles)
     c = sub.add_parser("check", help="validate a vehicle or scenario file")
