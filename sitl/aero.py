@@ -50,9 +50,10 @@ VAR_XI = 11
 VAR_PHI = 12
 VAR_H_OVER_B = 13
 VAR_SLIPSTREAM = 14
-VAR_CL = 15
-VAR_CZ = 16
-N_VARS = 17
+VAR_GEAR = 15
+VAR_CL = 16
+VAR_CZ = 17
+N_VARS = 18
 
 VARIABLES = {
     "alpha": VAR_ALPHA,
@@ -70,6 +71,7 @@ VARIABLES = {
     "phi": VAR_PHI,
     "h_over_b": VAR_H_OVER_B,
     "slipstream": VAR_SLIPSTREAM,
+    "gear": VAR_GEAR,
     "C_L": VAR_CL,
     "C_Z": VAR_CZ,
 }
@@ -78,7 +80,8 @@ rates in rad/s (made nondimensional as described above), mach, xi = b / h (span 
 height above ground, seed 3.1.5), phi the roll angle (rad), h_over_b its inverse (for
 empirical ground-effect factors, as JSBSim's kCLge and kCDge), slipstream the ratio of
 the propeller slipstream's dynamic pressure to the free stream's (1 without a
-propeller: a tail term times it sees JSBSim's qbar-induced), and the lift and body
+propeller: a tail term times it sees JSBSim's qbar-induced), gear the landing gear's
+position (0 up .. 1 down, for gear drag), and the lift and body
 Z-force coefficients C_L and C_Z, for mixed terms such as C_n(aileron C_Z) of seed
 eq. 59: terms with a C_L or C_Z factor are evaluated after all the others."""
 

@@ -117,7 +117,11 @@ VP_GE_DRAG_TABLE = 35
 multiplying C_L and C_D; -1 for none."""
 VP_N_CONTACTS = 36
 """Number of ground contact rows in ``Model.contacts`` (at most state.MAX_CONTACTS)."""
-N_VP = 37
+VP_N_FIXED_CONTACTS = 37
+"""The first this many contacts are always there; the rest retract with the gear."""
+VP_GEAR_RATE_PER_S = 38
+"""Retractable gear: the fraction of its travel the gear moves per second (0: fixed)."""
+N_VP = 39
 
 O_LAT_DEG = 0
 O_LON_DEG = 1
@@ -248,6 +252,15 @@ EULER_SINGULAR_COS = 1e-6
 XI_MAX = 10.0
 """Largest span-over-height ratio given to the aerodynamic model (h >= b / 10)."""
 """|cos(theta)| below which the Euler kinematics are treated as singular."""
+
+
+@kernel
+def active_contacts(x, p):
+    """How many of the contact rows touch the ground now: all of them with the gear
+    down, only the fixed ones (scrape points first in the file's order) otherwise."""
+    if x[S.GEAR_POS] >= 1.0:
+        return int(p[VP_N_CONTACTS])
+    return int(p[VP_N_FIXED_CONTACTS])
 
 
 @kernel
@@ -449,6 +462,7 @@ def evaluate(x, ctrl, model, env, dx, out):
     # Aerodynamic force and moment, body axes; moments moved to the CG.
     var = np.empty(aero.N_VARS)
     var[aero.VAR_SLIPSTREAM] = slipstream
+    var[aero.VAR_GEAR] = x[S.GEAR_POS]
     var[aero.VAR_ALPHA] = alpha
     var[aero.VAR_BETA] = beta
     var[aero.VAR_MACH] = v_air / a_mps
@@ -540,7 +554,7 @@ def evaluate(x, ctrl, model, env, dx, out):
     mx += po[propulsion.PO_MX_NM]
     my += po[propulsion.PO_MY_NM]
     mz += po[propulsion.PO_MZ_NM]
-    n_contacts = int(p[VP_N_CONTACTS])
+    n_contacts = active_contacts(x, p)
     wow = 0
     scrape = 0
     if n_contacts > 0:
@@ -723,7 +737,7 @@ def gear_update(x, ctrl, model, env):
     """Once per step, before the step's evaluations: advance the static-friction anchors
     of the ground contacts (``sitl.gear.gear_state_step``) in x."""
     p = model.params
-    n_contacts = int(p[VP_N_CONTACTS])
+    n_contacts = active_contacts(x, p)
     if n_contacts == 0:
         return
     c_b2p, c_b2n, n_loc, e_loc, d_loc, _h, _la, _lo, _x, _y, _z, _gx, _gy, _gz = kinematics(x, env)
@@ -751,9 +765,16 @@ def gear_update(x, ctrl, model, env):
 
 
 @kernel
-def engine_update(x, ctrl, model, env, dt):
-    """Once per step, after it: the engine's discrete state machine
-    (``sitl.propulsion.engine_mode_step``) and empty tanks clamped at zero, in x."""
+def systems_update(x, ctrl, model, env, dt):
+    """Once per step, after it: the retractable gear moving toward its lever, empty tanks
+    clamped at zero, and the engine's discrete state machine
+    (``sitl.propulsion.engine_mode_step``), in x."""
+    rate = model.params[VP_GEAR_RATE_PER_S]
+    if rate > 0.0:
+        # A squat switch keeps the gear down while a wheel carries weight.
+        target = 1.0 if ctrl[C.U_GEAR_DOWN] >= 0.5 or int(x[S.WOW]) != 0 else 0.0
+        travel = rate * dt
+        x[S.GEAR_POS] += max(-travel, min(travel, target - x[S.GEAR_POS]))
     for i in range(mass_mod.MAX_TANKS):
         x[S.FUEL + i] = max(0.0, x[S.FUEL + i])
     ep_ = model.eng_params

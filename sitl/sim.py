@@ -32,6 +32,7 @@ def initial_state(initial, env_params, vehicle_id, vehicle=None, throttle=0.0):
     ep = env_params
     x = np.zeros(S.NX)
     x[S.AERO_DOMAIN_VAR] = -1.0
+    x[S.GEAR_POS] = 1.0
     if vehicle is not None:
         _initial_systems(x, initial, ep, vehicle, throttle)
     a, f = ep[E_A_M], ep[E_F]
@@ -154,8 +155,17 @@ def settle_on_ground(x, u, model, env, dt_s):
         xs, us, dx_prev, model, env, dt_s, round(SETTLE_S / dt_s), integrators.RK4, 1
     )
     out = xs[0]
-    _, _, n1, e1, _d1, *_ = dynamics.kinematics(out, env)
+    c_b2p1, c_b2n1, n1, e1, _d1, *_ = dynamics.kinematics(out, env)
     _shift_horizontal(out, env, n0 - n1, e0 - e1)
+    # The heading back where it was asked (on a side slope settling turns it a little).
+    dpsi = frames.dcm_to_euler(c_b2n)[2] - frames.dcm_to_euler(c_b2n1)[2]
+    c_p2n = frames.mat_mul(c_b2n1, frames.mat_transpose(c_b2p1))
+    rz = (math.cos(dpsi), -math.sin(dpsi), 0.0, math.sin(dpsi), math.cos(dpsi), 0.0, 0, 0, 1.0)
+    c_new = frames.mat_mul(frames.mat_transpose(c_p2n), frames.mat_mul(rz, c_b2n1))
+    if env.params[environment.E_ATTITUDE] == environment.ATTITUDE_EULER:
+        out[S.ATT : S.ATT + 4] = (*frames.dcm_to_euler(c_new), 0.0)
+    else:
+        out[S.ATT : S.ATT + 4] = frames.dcm_to_quat(c_new)
     out[S.VEL : S.VEL + 3] = 0.0
     out[S.OMEGA : S.OMEGA + 3] = keep[S.OMEGA : S.OMEGA + 3]
     out[S.FUEL : S.FUEL + mass.MAX_TANKS] = keep[S.FUEL : S.FUEL + mass.MAX_TANKS]

@@ -31,7 +31,8 @@ Discrete fields:
   ``TURB`` the Dryden filter states; ``ENGINE_MODE`` and ``ENGINE_QS`` the engine's
   discrete state (``sitl.propulsion.ED_*``); ``WOW`` and ``SCRAPE`` the bit masks of the
   contacts touching the ground and of the scrape points touching (bit k = contact k);
-  ``SCRAPE_EVENTS`` the number of times a scrape point touched down; ``GEAR`` the
+  ``SCRAPE_EVENTS`` the number of times a scrape point touched down; ``GEAR_POS`` the
+  retractable gear's position, 0 up .. 1 down (always 1 for fixed gear); ``GEAR`` the
   static-friction anchors (``sitl.gear``, N_GEAR_STATE_PER_CONTACT per contact, up to
   ``MAX_CONTACTS``).
 
@@ -67,7 +68,8 @@ ENGINE_QS = ENGINE_MODE + 1
 WOW = ENGINE_QS + 1
 SCRAPE = WOW + 1
 SCRAPE_EVENTS = SCRAPE + 1
-GEAR = SCRAPE_EVENTS + 1
+GEAR_POS = SCRAPE_EVENTS + 1
+GEAR = GEAR_POS + 1
 MAX_CONTACTS = 16
 N_GEAR_STATE_PER_CONTACT = 4
 NX = GEAR + MAX_CONTACTS * N_GEAR_STATE_PER_CONTACT
@@ -112,6 +114,7 @@ FIELDS = {
     "fuel_kg": (FUEL, 4),
     "engine_mode": (ENGINE_MODE, 1),
     "wow": (WOW, 1),
+    "gear_pos": (GEAR_POS, 1),
 }
 """Named views for Python callers: name -> (offset, length)."""
 

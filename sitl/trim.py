@@ -94,7 +94,7 @@ def euler_angles(x, env):
     return frames.dcm_to_euler(frames.quat_to_dcm(*x[S.ATT : S.ATT + 4]))
 
 
-def _state(model, env, h_msl_m, v, alpha, beta, phi, theta, rates_b, flaps_cmd):
+def _state(model, env, h_msl_m, v, alpha, beta, phi, theta, rates_b, flaps_cmd, u_gear_down=1.0):
     x = np.zeros(S.NX)
     x[S.POS + 2] = env.params[environment.E_H0_M] - h_msl_m
     x[S.VEL : S.VEL + 3] = (
@@ -108,6 +108,7 @@ def _state(model, env, h_msl_m, v, alpha, beta, phi, theta, rates_b, flaps_cmd):
     x[S.FLAP_RAD] = model.params[dynamics.VP_FLAP_MAX_RAD] * max(0.0, min(1.0, flaps_cmd))
     x[S.FUEL : S.FUEL + mass.MAX_TANKS] = model.tanks[:, mass.T_INITIAL_KG]
     x[S.AERO_DOMAIN_VAR] = -1.0
+    x[S.GEAR_POS] = 1.0 if u_gear_down >= 0.5 else 0.0
     if _has_engine(model):
         # Running, on the quasi-static manifold (its pressure is eq. 65's steady state).
         x[S.ENGINE_MODE + propulsion.ED_MODE] = propulsion.MODE_RUNNING
@@ -180,7 +181,17 @@ def trim(
             turn_rate_radps * math.cos(phi) * math.cos(theta),
         )
         x = _state(
-            model, env, h_msl_m, v_tas_mps, alpha, beta, phi, theta, rates, u_base[C.U_FLAPS]
+            model,
+            env,
+            h_msl_m,
+            v_tas_mps,
+            alpha,
+            beta,
+            phi,
+            theta,
+            rates,
+            u_base[C.U_FLAPS],
+            u_base[C.U_GEAR_DOWN],
         )
         u = u_base.copy()
         u[C.U_PITCH], u[C.U_ROLL], u[C.U_YAW], u[C.U_THROTTLE] = z[4], z[5], z[6], z[7]

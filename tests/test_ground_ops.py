@@ -16,9 +16,9 @@ import pytest
 
 from sitl import controls as C
 from sitl import dynamics as D
+from sitl import environment, scenario
 from sitl import gear as G
 from sitl import mass as M
-from sitl import scenario
 from sitl import state as S
 from sitl.sim import Simulation
 from vehicles import loader
@@ -84,7 +84,7 @@ def contact_diagnostics(sim):
     x, u, model, env = fl.x[0], fl.u[0], fl.model, sim.env
     p = model.params
     n = int(p[D.VP_N_CONTACTS])
-    c_b2p, c_b2n, n_l, e_l, d_l, *_ = D.kinematics(x, env)
+    _c_b2p, c_b2n, n_l, e_l, d_l, *_ = D.kinematics(x, env)
     _m, cgx, cgy, cgz, *_ = M.mass_properties(
         p[D.VP_MASS_KG : D.VP_MASS_KG + 10],
         model.tanks,
@@ -96,13 +96,13 @@ def contact_diagnostics(sim):
         (n_l, e_l, d_l),
         c_b2n,
         (x[S.VEL], x[S.VEL + 1], x[S.VEL + 2]),
-        D._earth_relative_rates(x, env, c_b2p),
+        (x[S.OMEGA], x[S.OMEGA + 1], x[S.OMEGA + 2]),  # flat Earth: inertial = Earth
         (cgx, cgy, cgz),
         u[C.U_BRAKE_LEFT],
         u[C.U_BRAKE_RIGHT],
         u[C.U_PARKING_BRAKE],
         u[C.U_YAW],
-        env.params[D.E_H0_M],
+        env.params[environment.E_H0_M],
         env.ground[:n],
         model.contacts[:n],
         x[S.GEAR : S.GEAR + n * S.N_GEAR_STATE_PER_CONTACT].copy(),
@@ -271,8 +271,8 @@ def test_touchdown_at_700_fpm_compresses_rebounds_and_stops_upright(tmp_path):
     end = rows[-1]
     print(
         f"\ntouch-down: sink at contact {sink:.3f} m/s ({sink / FT_M * 60:.0f} ft/min), "
-        f"{rows[contact, D.O_AIRSPEED_MPS] / KT_MPS:.1f} kt, pitch {rows[contact, D.O_PITCH_DEG]:.2f}"
-        f" deg, first contacts 0b{wow[contact]:b}\n"
+        f"{rows[contact, D.O_AIRSPEED_MPS] / KT_MPS:.1f} kt, pitch "
+        f"{rows[contact, D.O_PITCH_DEG]:.2f} deg, first contacts 0b{wow[contact]:b}\n"
         f"  peak compression nose/left/right {np.round(peak_comp, 4)} m, peak normal force "
         f"{np.round(peak_fn)} N (weight {weight:.0f} N), peak |a_z| {peak_g:.1f} g\n"
         f"  compression rates {np.round(rate[contact:w3].min(axis=0), 3)} .. "
@@ -359,7 +359,12 @@ def _crosswind_roll(tmp_path, from_deg):
     fleet(sim).u[0, C.U_THROTTLE] = 0.45
     rows = run_for(sim, 6.0)
     assert_healthy(sim)
-    assert (rows[:, D.O_WOW].astype(int) == WHEELS).all()
+    wow = rows[:, D.O_WOW].astype(int)
+    # A hard turn into the wind may unload the inner main wheel for a moment (the
+    # tricycle's tipping line runs from the nose wheel to the outer main): at least two
+    # wheels on the ground, and nothing else.
+    wheels_down = np.array([bin(w & WHEELS).count("1") for w in wow])
+    assert (wheels_down >= 2).all() and not (wow & ~WHEELS).any()
     assert (fleet(sim).u[0, [C.U_YAW, C.U_YAW_TRIM]] == 0.0).all()
     speeds = np.hypot(rows[:, D.O_VN_MPS], rows[:, D.O_VE_MPS])
     return (
@@ -367,6 +372,7 @@ def _crosswind_roll(tmp_path, from_deg):
         wrap_deg(rows[-1, D.O_YAW_DEG] - start[D.O_YAW_DEG]),
         speeds.min(),
         speeds.max(),
+        np.count_nonzero(wheels_down < 3) * DT_S,
     )
 
 
@@ -374,12 +380,12 @@ def _crosswind_roll(tmp_path, from_deg):
 def test_crosswind_weathervanes_into_the_wind(tmp_path, from_deg, sign):
     """Heading north, 10 kt from the right (090) or the left (270), neutral rudder and
     so a centred nose wheel: accelerate to 15 m/s, then 6 s at throttle 0.45."""
-    calm_acc, calm_roll, _, _ = _crosswind_roll(tmp_path, None)
-    acc, roll, vmin, vmax = _crosswind_roll(tmp_path, from_deg)
+    calm_acc, calm_roll, _, _, _ = _crosswind_roll(tmp_path, None)
+    acc, roll, vmin, vmax, lifted_s = _crosswind_roll(tmp_path, from_deg)
     print(
         f"\nwind 10 kt from {from_deg:.0f}: heading change accelerating to 15 m/s "
         f"{acc:+.2f} deg (calm {calm_acc:+.2f}), then 6 s at {vmin:.1f}..{vmax:.1f} m/s "
-        f"{roll:+.2f} deg (calm {calm_roll:+.2f})"
+        f"{roll:+.2f} deg (calm {calm_roll:+.2f}); a wheel off the ground {lifted_s:.2f} s"
     )
     assert 14.5 < vmin and vmax < 20.0
     # toward the wind, clearly more than the calm run's left-turning tendencies
@@ -577,7 +583,9 @@ def test_takeoff_ground_roll_matches_jsbsim(tmp_path):
             f"KIAS, pitch {th_lo:.2f} deg: ground roll {d_lo / FT_M:.0f} ft"
         )
     ratio = ours["liftoff"][1] / ref["liftoff"][1]
-    lines.append(f"  ours / JSBSim {ratio:.3f}; POH (C172P) {POH_GROUND_ROLL_FT:.0f} ft (reference)")
+    lines.append(
+        f"  ours / JSBSim {ratio:.3f}; POH (C172P) {POH_GROUND_ROLL_FT:.0f} ft (reference)"
+    )
     print("\n".join(lines))
     for r in (ours, ref):
         assert r["weight_lb"] == pytest.approx(2300.0, abs=1.0)

@@ -39,7 +39,12 @@ the body reference point, seed 1.2.1)::
     position_m = [x, y, z]; capacity_kg = 84.0; fuel_kg = 45.4
     [propulsion]                      # optional: piston engine and propeller, keys in
                                       # sitl/propulsion.py (load_engine)
-    [[gear]]                          # optional: ground contacts, keys in sitl/gear.py
+    [[gear]]                          # optional: ground contacts, keys in sitl/gear.py,
+                                      # plus retractable = true for gear that retracts
+                                      # (loaded after the fixed contacts: weight-on-
+                                      # wheels bit k is the k-th contact so ordered)
+    [landing_gear]                    # with retractable gear: transition_s = 6.0, the
+                                      # time the gear takes up or down
     [[aerodynamics.surfaces]]         # optional multipoint surfaces, sitl/multipoint.py
     [[geometry.parts]]                # optional outlines for the view, body FRD m:
     name = "wing"; color = "#d8d8d0"  # a name or #rrggbb
@@ -511,6 +516,20 @@ def load(name_or_path, relative_to=None):
     gear_sections = top.sections("gear")
     if len(gear_sections) > state.MAX_CONTACTS:
         raise top.error("gear", len(gear_sections), f"at most {state.MAX_CONTACTS} contacts")
+    # Retractable contacts go last, so that with the gear up the fixed ones are a prefix.
+    retracts = [sec.boolean("retractable", False) for sec in gear_sections]
+    for sec in gear_sections:
+        sec.data.pop("retractable", None)
+    gear_sections = [s for s, r in zip(gear_sections, retracts, strict=True) if not r] + [
+        s for s, r in zip(gear_sections, retracts, strict=True) if r
+    ]
+    params[dynamics.VP_N_FIXED_CONTACTS] = len(retracts) - sum(retracts)
+    system = top.section("landing_gear", {})
+    if any(retracts):
+        params[dynamics.VP_GEAR_RATE_PER_S] = 1.0 / system.number(
+            "transition_s", lo=0.0, lo_open=True
+        )
+    system.close()
     contacts = gear.load_gear(
         gear_sections, tuple(params[dynamics.VP_CG_B_M : dynamics.VP_CG_B_M + 3])
     ).contacts
