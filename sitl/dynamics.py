@@ -121,7 +121,15 @@ VP_N_FIXED_CONTACTS = 37
 """The first this many contacts are always there; the rest retract with the gear."""
 VP_GEAR_RATE_PER_S = 38
 """Retractable gear: the fraction of its travel the gear moves per second (0: fixed)."""
-N_VP = 39
+VP_FREE_ELEVATOR = 39
+"""Stick-free elevator (seed 1.2.4), 0 for a stick-fixed vehicle; then 9 slots: hinge
+inertia (kg m^2), hinge damping (N m s/rad), elevator area (m^2) and chord (m), the
+hinge-moment coefficients C_h0, C_h_alpha, C_h_delta, C_h_tab (per rad), and the largest
+hinge moment the pilot's stick force makes (N m). The trim tab's deflection is the pitch
+trim command times the tab travel in slot 10 (rad)."""
+N_VP = 50
+FREE_STOP_STIFFNESS = 200.0
+"""Stop spring of a stick-free surface beyond its travel, per unit hinge inertia (1/s^2)."""
 
 O_LAT_DEG = 0
 O_LON_DEG = 1
@@ -252,6 +260,32 @@ EULER_SINGULAR_COS = 1e-6
 XI_MAX = 10.0
 """Largest span-over-height ratio given to the aerodynamic model (h >= b / 10)."""
 """|cos(theta)| below which the Euler kinematics are treated as singular."""
+
+
+@kernel
+def _free_elevator(x, ctrl, p, alpha, qbar_tail_pa, dx):
+    """Seed 1.2.4's stick-free elevator: I d2/dt2 delta = H_aero + H_pilot - c d/dt delta,
+    with stiff stops at the elevator's travel; pitch +1 (a pull) moves the trailing edge
+    up with the largest stick hinge moment."""
+    k = VP_FREE_ELEVATOR
+    if p[k] <= 0.0:
+        dx[S.ELEVATOR_FREE] = 0.0
+        dx[S.ELEVATOR_FREE + 1] = 0.0
+        return
+    delta, rate = x[S.ELEVATOR_FREE], x[S.ELEVATOR_FREE + 1]
+    inertia, damping, area, chord = p[k + 1], p[k + 2], p[k + 3], p[k + 4]
+    tab = max(-1.0, min(1.0, ctrl[C.U_PITCH_TRIM])) * p[k + 10]
+    ch = p[k + 5] + p[k + 6] * alpha + p[k + 7] * delta + p[k + 8] * tab
+    h_aero = qbar_tail_pa * area * chord * ch
+    h_pilot = -max(-1.0, min(1.0, ctrl[C.U_PITCH])) * p[k + 9]
+    stop = 0.0
+    hi, lo = p[VP_ELEVATOR], -p[VP_ELEVATOR + 1]
+    if delta > hi:
+        stop = -FREE_STOP_STIFFNESS * inertia * (delta - hi)
+    elif delta < lo:
+        stop = -FREE_STOP_STIFFNESS * inertia * (delta - lo)
+    dx[S.ELEVATOR_FREE] = rate
+    dx[S.ELEVATOR_FREE + 1] = (h_aero + h_pilot + stop - damping * rate) / inertia
 
 
 @kernel
@@ -471,7 +505,10 @@ def evaluate(x, ctrl, model, env, dx, out):
     else:
         var[aero.VAR_P], var[aero.VAR_Q], var[aero.VAR_R] = pr, qr, rr
     var[aero.VAR_ALPHA_DOT] = x[S.ALPHA_DOT_RADPS]
-    var[aero.VAR_ELEVATOR] = surface_rad(ctrl[C.U_PITCH] + ctrl[C.U_PITCH_TRIM], p, VP_ELEVATOR)
+    if p[VP_FREE_ELEVATOR] > 0.0:
+        var[aero.VAR_ELEVATOR] = x[S.ELEVATOR_FREE]
+    else:
+        var[aero.VAR_ELEVATOR] = surface_rad(ctrl[C.U_PITCH] + ctrl[C.U_PITCH_TRIM], p, VP_ELEVATOR)
     var[aero.VAR_AILERON] = surface_rad(ctrl[C.U_ROLL] + ctrl[C.U_ROLL_TRIM], p, VP_AILERON)
     var[aero.VAR_RUDDER] = surface_rad(ctrl[C.U_YAW] + ctrl[C.U_YAW_TRIM], p, VP_RUDDER)
     var[aero.VAR_FLAP] = x[S.FLAP_RAD]
@@ -501,6 +538,7 @@ def evaluate(x, ctrl, model, env, dx, out):
         elif policy == environment.DOMAIN_HOLD:
             for j in range(aero.N_OUT):
                 c[j] = qbar * x[S.AERO_HOLD + j]
+    _free_elevator(x, ctrl, p, alpha, qbar * slipstream, dx)
     dx[S.AERO_OUTSIDE] = 1.0 if outside >= 0 else 0.0
     dx[S.AERO_DOMAIN_VAR] = float(outside)
     for j in range(aero.N_OUT):

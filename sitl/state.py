@@ -15,6 +15,9 @@ Continuous fields (seed 1.2.3):
 - ``ENGINE`` (3): manifold pressure (Pa), shaft speed (rad/s), blade angle (rad); see
   ``sitl.propulsion`` (``EC_*``).
 - ``FUEL`` (4): fuel in each tank, kg (``sitl.mass``).
+- ``ELEVATOR_FREE`` (2): the elevator's deflection (rad) and rate (rad/s) when the
+  vehicle flies stick-free (seed 1.2.4): the surface is a state driven by its hinge
+  moment and the pilot's stick force; unused otherwise.
 
 Discrete fields:
 - ``TIME`` simulated time, s; ``STEP`` step counter (an integer held in a float);
@@ -49,19 +52,20 @@ ATT = 6
 OMEGA = 10
 ENGINE = 13
 FUEL = 16
-N_CONT = 20
+ELEVATOR_FREE = 20
+N_CONT = 22
 
-TIME = 20
-STEP = 21
-VEHICLE_ID = 22
-STATUS = 23
-HAS_PREV = 24
-FLAP_RAD = 25
-ALPHA_DOT_RADPS = 26
-AERO_OUTSIDE = 27
-AERO_DOMAIN_VAR = 28
-AERO_DOMAIN_EVENTS = 29
-AERO_HOLD = 30
+TIME = 22
+STEP = 23
+VEHICLE_ID = 24
+STATUS = 25
+HAS_PREV = 26
+FLAP_RAD = 27
+ALPHA_DOT_RADPS = 28
+AERO_OUTSIDE = 29
+AERO_DOMAIN_VAR = 30
+AERO_DOMAIN_EVENTS = 31
+AERO_HOLD = 32
 TURB = AERO_HOLD + 9
 ENGINE_MODE = TURB + wind.N_TURB_STATES
 ENGINE_QS = ENGINE_MODE + 1
@@ -115,6 +119,7 @@ FIELDS = {
     "engine_mode": (ENGINE_MODE, 1),
     "wow": (WOW, 1),
     "gear_pos": (GEAR_POS, 1),
+    "elevator_free": (ELEVATOR_FREE, 2),
 }
 """Named views for Python callers: name -> (offset, length)."""
 

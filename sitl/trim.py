@@ -150,7 +150,8 @@ def trim(
         raise ValueError("trim works on a flat Earth only")
     u_base = np.array(C.DEFAULTS if u0 is None else u0, dtype=float)
     turning = turn_rate_radps != 0.0
-    # z = [alpha, beta, theta, phi, pitch, roll, yaw, throttle, shaft speed / 100 rad/s]
+    # z = [alpha, beta, theta, phi, pitch, roll, yaw, throttle, shaft speed / 100 rad/s,
+    #      stick-free elevator deflection rad]
     engine = _has_engine(model)
     z = np.array([0.05, 0.0, 0.05 + gamma_rad, 0.0, 0.0, 0.0, 0.0, 0.5, 2.4])
     if engine:
@@ -171,7 +172,10 @@ def trim(
         )
     if turning:
         z[3] = math.atan(v_tas_mps * turn_rate_radps / 9.80665)
+    stick_free = model.params[dynamics.VP_FREE_ELEVATOR] > 0.0
+    z = np.append(z, 0.0)  # z[9]: a stick-free elevator's deflection, rad
     free = [0, 1, 2, 4, 5, 6, 7] + ([3] if turning else []) + ([8] if engine else [])
+    free += [9] if stick_free else []
 
     def build(z):
         alpha, beta, theta, phi = z[0], z[1], z[2], z[3]
@@ -197,6 +201,7 @@ def trim(
         u[C.U_PITCH], u[C.U_ROLL], u[C.U_YAW], u[C.U_THROTTLE] = z[4], z[5], z[6], z[7]
         if engine:
             x[S.ENGINE + propulsion.EC_OMEGA_RADPS] = z[8] * OMEGA_SCALE_RADPS
+        x[S.ELEVATOR_FREE] = z[9]
         return x, u
 
     def residual(z):
@@ -215,6 +220,8 @@ def trim(
             r.append(out[dynamics.O_ACC_Y_B_MPS2] / 9.8)
         if engine:
             r.append(dx[S.ENGINE + propulsion.EC_OMEGA_RADPS] / 100.0)
+        if stick_free:
+            r.append(dx[S.ELEVATOR_FREE + 1] / 100.0)
         return np.array(r)
 
     r = residual(z)

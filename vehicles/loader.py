@@ -33,6 +33,10 @@ the body reference point, seed 1.2.1)::
     positive_deg = 23.0               # the largest positive and negative deflections,
     negative_deg = 28.0               # and which way the pilot input moves it:
     pilot_sign = -1                   # pitch +1 (stick back) -> trailing edge up
+    [controls.elevator.free]          # optional: fly stick-free (seed 1.2.4): the elevator
+    hinge_inertia_kgm2, hinge_damping_nmps, area_m2, chord_m,  # is a state driven by
+    c_h0, c_h_alpha, c_h_delta, c_h_tab,  # its hinge moment (per rad) and the stick:
+    stick_hinge_moment_max_nm, tab_travel_deg  # pitch +1 = the largest pull
     [controls.flaps]
     max_deg = 30.0; rate_dps = 5.0    # full deflection and actuator rate
     [[tank]]                          # optional, up to 4 fuel tanks (point masses)
@@ -435,6 +439,23 @@ def _tanks(sections):
     return tanks, len(sections)
 
 
+def _free_elevator(sec, params):
+    """[controls.elevator.free]: fly stick-free (seed 1.2.4), the elevator a state."""
+    k = dynamics.VP_FREE_ELEVATOR
+    params[k] = 1.0
+    params[k + 1] = sec.number("hinge_inertia_kgm2", lo=0.0, lo_open=True)
+    params[k + 2] = sec.number("hinge_damping_nmps", lo=0.0)
+    params[k + 3] = sec.number("area_m2", lo=0.0, lo_open=True)
+    params[k + 4] = sec.number("chord_m", lo=0.0, lo_open=True)
+    params[k + 5] = sec.number("c_h0", 0.0)
+    params[k + 6] = sec.number("c_h_alpha")
+    params[k + 7] = sec.number("c_h_delta", hi=0.0)
+    params[k + 8] = sec.number("c_h_tab")
+    params[k + 9] = sec.number("stick_hinge_moment_max_nm", lo=0.0, lo_open=True)
+    params[k + 10] = math.radians(sec.number("tab_travel_deg", 0.0, lo=0.0, hi=45.0))
+    sec.close()
+
+
 def _controls(sec, params):
     """Surface deflection limits and pilot signs; flap travel and rate."""
     for name, slot in (
@@ -452,6 +473,8 @@ def _controls(sec, params):
         if sign not in (-1, 1):
             raise s.error("pilot_sign", sign, "must be +1 or -1")
         params[slot + 2] = float(sign)
+        if name == "elevator" and s.has("free"):
+            _free_elevator(s.section("free"), params)
         s.close()
     if sec.has("flaps"):
         f = sec.section("flaps")
