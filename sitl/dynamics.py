@@ -253,6 +253,11 @@ OUTPUT_COLUMNS = (
 the Earth; p_i, q_i, r_i relative to inertial space; ax..az is the specific force
 (non-gravitational acceleration) at the CG in body axes."""
 
+CARB_HEAT_DT_K = 30.0
+"""Carburettor heat warms the intake air by this much (an estimate: alternate air from
+the exhaust shroud), which costs power through the air's density; icing is not
+modelled."""
+
 _NO_ENGINE = (0.0,) * propulsion.N_PO
 """Propulsion outputs of a vehicle without an engine."""
 
@@ -468,7 +473,7 @@ def evaluate(x, ctrl, model, env, dx, out):
             fuel_ok,
             rho,
             p_pa,
-            T_K,
+            T_K + CARB_HEAT_DT_K * max(0.0, min(1.0, ctrl[C.U_CARB_HEAT])),
             ua,
             va,
             wa,
@@ -834,7 +839,7 @@ def systems_update(x, ctrl, model, env, dt):
         ctrl[C.U_MAGNETOS],
         fuel_ok,
         p_pa,
-        T_K,
+        T_K + CARB_HEAT_DT_K * max(0.0, min(1.0, ctrl[C.U_CARB_HEAT])),
         dt,
         ep_,
         model.eng_tables,

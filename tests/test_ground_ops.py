@@ -592,3 +592,22 @@ def test_takeoff_ground_roll_matches_jsbsim(tmp_path):
         assert not r["nose_left_early"], "the nose wheel left the ground before rotation"
         assert r["liftoff"][2] > ROTATE_KIAS
     assert ratio == pytest.approx(1.0, abs=0.10)
+
+
+def test_carb_heat_costs_power():
+    """Carburettor heat (warm intake air) lowers the engine's power at full throttle."""
+    from sitl import trim
+    from vehicles import loader
+
+    c172 = loader.load("c172")
+    env = environment.standard_env()
+    h = 4000 * trim.FT_M
+    _T, p_pa, rho, *_ = environment.air(h, env.params)
+    t = trim.trim(c172.model, env, trim.tas_from_cas(100 * trim.KT_MPS, p_pa, rho), h)
+    u = t.u.copy()
+    _, cold = trim._evaluate(t.x, u, c172.model, env)
+    u[C.U_CARB_HEAT] = 1.0
+    _, warm = trim._evaluate(t.x, u, c172.model, env)
+    ratio = warm[D.O_SHAFT_POWER_W] / cold[D.O_SHAFT_POWER_W]
+    print(f"\ncarb heat: shaft power x{ratio:.3f}")
+    assert 0.85 < ratio < 0.98
