@@ -6,7 +6,8 @@ Prints, or with ``--json`` one JSON object with:
 - ``jsbsim_steps_per_s``: JSBSim's c172p stepping the same simulated time at the same dt,
   trimmed, output off; ``single_vs_jsbsim`` their ratio;
 - ``fleet_vehicle_steps_per_s``: vehicle-steps per second for N = 1 .. 10000 C172s in one
-  step call; ``fleet1000_vs_jsbsim``;
+  step call (spread over the cores from ``integrators.PARALLEL_MIN_VEHICLES`` on);
+  ``fleet1000_vs_jsbsim``;
 - ``bytes_per_vehicle``: state, controls and integrator memory per vehicle of a fleet.
 The figures depend on the machine and its load; they are measurements, not test results.
 """
@@ -39,11 +40,13 @@ def _fleet_rate(model, env, t, n, budget_s):
     us = np.tile(t.u, (n, 1))
     dx_prev = np.zeros_like(xs)
     method = integrators.METHODS["ab2"]
-    integrators.advance(xs, us, dx_prev, model, env, DT_S, 1, method, 1)  # compile, warm
+    big = n >= integrators.PARALLEL_MIN_VEHICLES
+    advance = integrators.advance_parallel if big else integrators.advance
+    advance(xs, us, dx_prev, model, env, DT_S, 1, method, 1)  # compile, warm
     steps = 1
     while True:
         t0 = time.perf_counter()
-        integrators.advance(xs, us, dx_prev, model, env, DT_S, steps, method, 1)
+        advance(xs, us, dx_prev, model, env, DT_S, steps, method, 1)
         elapsed = time.perf_counter() - t0
         if elapsed > budget_s or steps > 10**7:
             return n * steps / elapsed, xs

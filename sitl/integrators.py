@@ -20,13 +20,14 @@ A step whose derivatives are not finite is rejected: the vehicle's state is held
 
 import math
 
+import numba
 import numpy as np
 
 from sitl import controls, dynamics, environment, frames, wind
 from sitl import state as S
 from sitl.dynamics import evaluate
 from sitl.environment import E_ATTITUDE, E_GROUND_H_M, E_SEED
-from sitl.jit import kernel
+from sitl.jit import kernel, parallel_kernel
 
 EULER = 0
 AB2 = 1
@@ -169,6 +170,31 @@ def advance(xs, us, dx_prev, model, env, dt, n_steps, method, normalize):
                 xs[i], us[i], dx_prev[i], model, env, dt, method, normalize, work
             )
     return status
+
+
+@parallel_kernel
+def advance_parallel(xs, us, dx_prev, model, env, dt, n_steps, method, normalize):
+    """:func:`advance` with the vehicles spread over the CPU's cores (numba prange).
+
+    Each vehicle's arithmetic is the same as in :func:`advance`, so the results are bit
+    for bit the same; worth it for fleets (tens of vehicles and more), not for one.
+    """
+    n = xs.shape[0]
+    statuses = np.zeros(n, dtype=np.int64)
+    for i in numba.prange(n):
+        work = np.empty((6, S.NX))
+        st = 0
+        for _ in range(n_steps):
+            st |= step_vehicle(xs[i], us[i], dx_prev[i], model, env, dt, method, normalize, work)
+        statuses[i] = st
+    status = 0
+    for i in range(n):
+        status |= statuses[i]
+    return status
+
+
+PARALLEL_MIN_VEHICLES = 32
+"""Fleets at least this large step with :func:`advance_parallel`."""
 
 
 @kernel

@@ -39,3 +39,6 @@ if not os.environ.get("NUMBA_CACHE_DIR"):
 
 kernel = numba.njit(cache=True, nogil=True, error_model="numpy")
 """Decorator for scalar physics functions: compiled, cached, no Python objects inside."""
+
+parallel_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
+"""Decorator for the fleet step that spreads vehicles over cores (numba.prange)."""

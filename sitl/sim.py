@@ -262,7 +262,9 @@ class Simulation:
         """Advance every vehicle by n_steps physics steps; returns the OR of status bits."""
         status = 0
         for fleet in self.fleets:
-            status |= integrators.advance(
+            big = fleet.x.shape[0] >= integrators.PARALLEL_MIN_VEHICLES
+            advance = integrators.advance_parallel if big else integrators.advance
+            status |= advance(
                 fleet.x,
                 fleet.u,
                 fleet.dx_prev,
