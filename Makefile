@@ -21,6 +21,9 @@ run: $(STAMP)
 	$(BIN)/sitl run $(ARGS)
 
 test: $(STAMP)
+	# --- headless Chromium for tests/test_view.py (Debian's package; needs root) ---
+	command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium)
+	# --- end headless Chromium ---
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest $(PYTEST_ARGS)

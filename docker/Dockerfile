@@ -1,8 +1,34 @@
-# The simulator as a container image: `docker build -f docker/Dockerfile .`
+# The simulator as a container image. From the repository root:
+#   docker build -f docker/Dockerfile -t sitl .
+#   docker run --rm -p 127.0.0.1:7447:7447 sitl            # Zenoh on the host's loopback
+#   docker run --rm sitl run --scenario c172_five --start air --zenoh-connect tcp/ROUTER:7447
+# docker/compose.yaml runs a whole stack (a Zenoh router, two simulators, the view).
 FROM python:3.11-slim
-RUN apt-get update && apt-get install -y --no-install-recommends make && rm -rf /var/lib/apt/lists/*
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    XDG_CACHE_HOME=/var/cache/sitl
+
 WORKDIR /opt/sitl
-COPY . .
-RUN pip install --no-cache-dir .
+# Only what the package needs (docker/Dockerfile.dockerignore keeps .venv and the rest out
+# of the build context too).
+COPY pyproject.toml README.md ./
+COPY sitl ./sitl
+COPY vehicles ./vehicles
+COPY scenery ./scenery
+COPY bridge ./bridge
+RUN pip install . \
+    && useradd --system --create-home --home-dir /home/sitl sitl \
+    && mkdir -p "$XDG_CACHE_HOME" \
+    # compile the physics once, into the image: containers start flying at once
+    && python -c "from sitl import scenario, sim; s = sim.Simulation(scenario.load('c172_five', start='air')); s.step(2); s.outputs()" \
+    && chown -R sitl:sitl "$XDG_CACHE_HOME"
+
+USER sitl
+# 7447 Zenoh, 5762/5763 MAVLink (TCP/UDP), 7000 the browser view
+EXPOSE 7447 5762 5763/udp 7000
 ENTRYPOINT ["sitl"]
-CMD ["run"]
+# In a container the endpoints must listen on every interface to be reachable.
+CMD ["run", "--start", "air", "--mavlink-bind", "0.0.0.0", "--zenoh-listen", "tcp/0.0.0.0:7447"]

@@ -50,11 +50,34 @@ def cmd_run(args):
         sim, initial=dict(args.control or []), timeout_s=args.control_timeout
     )
     loop = loop_mod.Loop(sim, rate_hz=args.rate, speedup=args.speedup, arbiter=arbiter)
+    # --- browser view (bridge/view.py): started before the other outputs, ended by the
+    # loop's on_finish (or at exit) ---
+    from bridge import view as view_mod
+
+    try:
+        view_mod.attach(args, loop, sim)
+    except view_mod.ViewError as e:
+        print(f"sitl: error: view: {e}", file=sys.stderr)
+        return 2
+    # --- end browser view ---
 
     def log_event(text, _severity, _vehicle):
         print(f"sitl: t = {sim.t_s:.3f} s: {text}", file=sys.stderr, flush=True)
 
     loop.events.append(log_event)
+    # --- autopilot in the loop (bridge/ardupilot.py, bridge/px4.py): may set the physics
+    # step to the autopilot's frame and turn off sitl's own ground-station outputs ---
+    from bridge import ardupilot as ardupilot_mod
+    from bridge import px4 as px4_mod
+
+    try:
+        for autopilot_mod in (ardupilot_mod, px4_mod):
+            autopilot_mod.attach(args, loop, sim)
+    except (OSError, ValueError) as e:
+        print(f"sitl: error: autopilot bridge: {e}", file=sys.stderr)
+        return 2
+    dt = sim.dt_s
+    # --- end autopilot in the loop ---
     log = None
     if args.log:
         log = CsvLog(args.log, sim, every_steps=max(1, round(1.0 / (args.log_rate * dt))))
@@ -109,6 +132,18 @@ def cmd_run(args):
         loop.inputs.append(bridge)
         loop.outputs.append(bridge)
         loop.events.append(bridge.on_event)
+    # --- Zenoh endpoint (bridge/zenoh_bridge.py): closed by the loop's on_finish (or at exit) ---
+    from bridge import zenoh_bridge
+
+    try:
+        zenoh_bridge.attach(args, loop, sim)
+    except zenoh_bridge.ZenohError as e:
+        print(f"sitl: error: zenoh: {e}", file=sys.stderr)
+        for opened in (log, bridge):
+            if opened:
+                opened.close()
+        return 2
+    # --- end Zenoh endpoint ---
     if duration is not None and args.speedup > 1.0 and not args.no_progress:
         loop.outputs.append(Progress(duration))
 
@@ -367,6 +402,25 @@ def build_parser():
     c = sub.add_parser("check", help="validate a vehicle or scenario file")
     c.add_argument("file")
     c.set_defaults(func=cmd_check)
+    # --- browser view (bridge/view.py): sitl run --no-view / --view-*, sitl snapshot ---
+    from bridge import view as view_mod
+
+    view_mod.add_arguments(r)
+    view_mod.add_snapshot_command(sub)
+    # --- end browser view ---
+    # --- autopilot in the loop: sitl run --ardupilot / --px4 [--instance I] ---
+    from bridge import ardupilot as ardupilot_mod
+    from bridge import px4 as px4_mod
+
+    ardupilot_mod.add_arguments(r)
+    px4_mod.add_arguments(r)
+    # --- end autopilot in the loop ---
+    # --- Zenoh: sitl run --no-zenoh / --zenoh-* / --sim-name, sitl remote ---
+    from bridge import zenoh_bridge, zenoh_client
+
+    zenoh_bridge.add_arguments(r)
+    zenoh_client.add_remote_command(sub)
+    # --- end Zenoh ---
     return p
 
 

@@ -1,0 +1,711 @@
+"""ArduPilot's JSON physics backend: ArduPlane (or any ArduPilot) flies our airplanes.
+
+ArduPilot started with ``--model JSON:<our address>`` sends a servo packet for every
+physics frame to UDP ``9002 + 10 * instance`` and waits for the reply; this bridge
+listens there (one port per vehicle: vehicle k of ``sim.vehicles()`` is instance
+``instance + k``), steps the physics and answers to the sender's address.
+
+Servo packet (little-endian)
+----------------------------
+``uint16 magic, uint16 frame_rate, uint32 frame_count, uint16 pwm[n]``: magic 18458 with
+16 channels (40 bytes) or 29569 with 32 channels (72 bytes). PWM in microseconds; 0 means
+the channel is not driven (its control is left as it is). A packet of another size, a
+magic that does not match its size, or a frame rate outside 10..20000 Hz is dropped and
+counted; a driven channel outside 800..2200 us is ignored for that frame and counted.
+
+Outputs (``OUTPUTS``; per vehicle file in ``VEHICLE_OUTPUTS``, default ArduPlane's)
+-----------------------------------------------------------------------------------
+ArduPlane's default output functions: SERVO1 aileron, SERVO2 elevator, SERVO3 throttle,
+SERVO4 rudder. The directions are those of ArduPilot's own plane model (SIM_Plane:
+``filtered_servo_angle = (pwm - 1500) / 500`` enters the roll moment with
+``c_l_deltaa = +0.25``, the pitch moment with ``c_m_deltae = +1`` and the yaw moment with
+``c_n_deltar = +0.1``; throttle ``(pwm - 1000) / 1000``), so with the default
+SERVOn_REVERSED = 0 nothing needs reversing:
+
+- channel 1: ``roll = (pwm - 1500) / 500``, high = right wing down;
+- channel 2: ``pitch = (pwm - 1500) / 500``, high = nose up;
+- channel 3: ``throttle = (pwm - 1000) / 1000``;
+- channel 4: ``yaw = (pwm - 1500) / 500``, high = nose right.
+
+Values beyond the controls' ranges are clamped (and counted) by the control arbiter's
+``sanitize``. The autopilot is the highest-priority control source; on its first driven
+frame the bridge also releases the parking brake (ArduPlane's default outputs have no
+brake), and holds mixture, magnetos and the rest as the scenario set them.
+
+Lockstep
+--------
+Each new frame (a frame_count not seen before) advances the physics by 1 / frame_rate:
+:func:`attach` sets the physics step to ``1 / (k * rate)`` for the smallest k that is no
+longer than the scenario's step (ArduPlane's 1200 Hz gives 1/1200 s, one step per frame);
+a frame at another rate advances ``round(frame / step)`` steps. The reply carries the
+state after the step. With several vehicles the frames are a barrier: the physics steps
+when every instance has sent its next frame, then every instance gets its reply; a
+missing instance stops all (lockstep waits; the wait is reported after WAIT_REPORT_S and
+when it ends, and counted).
+
+- A repeated frame_count (ArduPilot resends the same frame when a reply went missing or
+  was rejected, after about 1 s) is answered with the last reply again, unchanged; a
+  repeat of a frame still waiting at the barrier is only counted.
+- A frame_count lower than the last one (ArduPilot restarted), or a new sender on the
+  port after the old one was silent for PEER_TIMEOUT_S, is a restart: with
+  ``restart="reset"`` (the default) that vehicle goes back to its initial condition
+  (state, controls, sensors) while the simulation clock and the other vehicles go on;
+  with ``restart="continue"`` it flies on as it is. A new sender while the current one
+  is alive is dropped and counted (``other_sender``): a second ArduPilot on a port in
+  use.
+
+Reply (one line, preceded and followed by "\\n", no spaces, the keys in this order so that
+ArduPilot's ``strstr`` finds each at its first occurrence)
+-------------------------------------------------------------------------------------
+``timestamp`` (s, simulated time), ``imu.gyro`` (rad/s, body) and ``imu.accel_body``
+(m/s^2, body, specific force) from ``sitl.sensors`` (noise, bias, drift; IMU at its mount
+point), ``position`` (m, NED from the scenario origin, which is ArduPilot's ``--home``),
+``velocity`` (m/s NED), ``quaternion`` (body -> NED, w x y z), ``airspeed`` (m/s, the
+pitot's indicated airspeed: ArduPilot's SITL turns it into a differential pressure and
+adds its own sensor noise), ``velocity_wind`` (m/s NED, the wind at the airplane) and
+``rng_1`` (m, the rangefinder along body z; -1 for no return, ArduPilot's "no data").
+ArduPilot computes the magnetometer and the GPS itself from position and attitude. The
+home to give ArduPilot is printed by :func:`attach` (:func:`home_argument`).
+"""
+
+import math
+import select
+import socket
+import struct
+import sys
+import time
+
+from sitl import dynamics as D
+from sitl import environment as E
+from sitl import frames
+from sitl import sensors as SN
+from sitl import state as S
+from sitl.loop import SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_AUTOPILOT
+
+DEFAULT_PORT = 9002
+PORT_STRIDE = 10
+MAGIC_16 = 18458
+MAGIC_32 = 29569
+SIZE_16 = 8 + 2 * 16
+SIZE_32 = 8 + 2 * 32
+HEADER = struct.Struct("<HHI")
+PWM_16 = struct.Struct("<16H")
+PWM_32 = struct.Struct("<32H")
+PWM_VALID = (800, 2200)
+RATE_VALID = (10, 20000)
+DEFAULT_RATE_HZ = 1200
+"""ArduPilot SITL's default SIM_RATE_HZ: the frame rate the physics step is set to."""
+PEER_TIMEOUT_S = 3.0
+WAIT_REPORT_S = 2.0
+RECV_TIMEOUT_S = 0.01
+SERVE_WINDOW_S = 0.05
+"""How long one :meth:`ArduPilotBridge.poll` serves frames before returning to the loop."""
+
+CENTRED = "centred"  # (pwm - 1500) / 500
+RANGE = "range"  # (pwm - 1000) / 1000
+ARDUPLANE_OUTPUTS = (
+    (1, "roll", CENTRED),
+    (2, "pitch", CENTRED),
+    (3, "throttle", RANGE),
+    (4, "yaw", CENTRED),
+)
+"""(servo channel, control name, kind): ArduPlane's default SERVO1..4 functions."""
+RESUBMIT_S = 0.2
+"""Unchanged servo outputs are submitted again this often (wall time), to keep the
+autopilot source live in the arbiter; changed ones at once."""
+OUTPUTS = {"default": ARDUPLANE_OUTPUTS}
+VEHICLE_OUTPUTS = {}
+"""Vehicle file stem -> output table, for airplanes whose ArduPilot outputs differ."""
+
+REASONS = ("bad_size", "bad_magic", "bad_rate", "other_sender", "pwm_out_of_range")
+
+REPLY = (
+    '\n{"timestamp":%.9f,"imu":{"gyro":[%.7f,%.7f,%.7f],"accel_body":[%.6f,%.6f,%.6f]},'
+    '"position":[%.4f,%.4f,%.4f],"velocity":[%.5f,%.5f,%.5f],'
+    '"quaternion":[%.8f,%.8f,%.8f,%.8f],"airspeed":%.4f,'
+    '"velocity_wind":[%.4f,%.4f,%.4f],"rng_1":%.4f}\n'
+)
+"""The reply, formatted with % from a preformatted string (no json.dumps per frame)."""
+
+
+def outputs_for(vehicle_file):
+    """The servo output table of a vehicle (by its file's stem), else ArduPlane's."""
+    stem = getattr(vehicle_file, "stem", str(vehicle_file))
+    return VEHICLE_OUTPUTS.get(stem, OUTPUTS["default"])
+
+
+def pwm_to_control(pwm, kind):
+    """A PWM value (us) to the control value of an output of ``kind``."""
+    if kind == RANGE:
+        return (pwm - 1000.0) / 1000.0
+    return (pwm - 1500.0) / 500.0
+
+
+def set_physics_step(sim, loop, frame_s):
+    """Make the physics step ``frame_s / k`` for the smallest k giving a step no longer
+    than the scenario's, so that one autopilot frame is exactly k steps. Only before the
+    first step (the clock is steps x step). Sampled outputs (the CSV log) keep their
+    simulated period. Returns k (steps per frame)."""
+    dt0 = sim.dt_s
+    k = max(1, math.ceil(frame_s / dt0 - 1e-9))
+    dt = frame_s / k
+    if sim.steps != 0 or abs(dt - dt0) <= 1e-12 * dt0:
+        return max(1, round(frame_s / dt0))
+    sim.dt_s = dt
+    if loop is not None:
+        loop.dt_s = dt
+        for h in loop.outputs:
+            every = getattr(h, "every_steps", None)
+            if every:
+                h.every_steps = max(1, round(every * dt0 / dt))
+    return k
+
+
+def home_of(sim, k=0):
+    """(lat_deg, lon_deg, alt_m, heading_deg) of ArduPilot's home for vehicle k: the
+    scenario origin (JSON positions are NED offsets from it) and the vehicle's heading
+    now (call before the first step: its initial heading)."""
+    p = sim.env.params
+    _name, fleet, i = sim.vehicles()[k]
+    out = sim.outputs()[sim.fleets.index(fleet)][1][i]
+    return (
+        math.degrees(p[E.E_LAT0_RAD]),
+        math.degrees(p[E.E_LON0_RAD]),
+        float(p[E.E_H0_M]),
+        float(out[D.O_YAW_DEG] % 360.0),
+    )
+
+
+def home_argument(sim, k=0):
+    """The exact ``--home lat,lon,alt,heading`` to start ArduPilot's instance for
+    vehicle k with."""
+    lat, lon, alt, hdg = home_of(sim, k)
+    return f"--home {lat:.7f},{lon:.7f},{alt:.2f},{hdg:.1f}"
+
+
+class _Instance:
+    """One ArduPilot instance: its socket, its sender and its frame bookkeeping."""
+
+    def __init__(self, k, name, fleet, row, port):
+        self.k, self.name, self.fleet, self.row, self.port = k, name, fleet, row, port
+        self.sock = None
+        self.peer = None
+        self.last_rx = -math.inf
+        self.last_count = None  # frame_count of the last frame stepped
+        self.pending = False  # a new frame waits at the barrier
+        self.pending_count = None
+        self.pwm = None
+        self.rate = None
+        self.reply = None  # bytes of the last reply
+        self.outputs = ARDUPLANE_OUTPUTS
+        self.fleet_index = 0
+        self.driven = False
+        self.lost = False
+        self.submitted_pwm = None
+        self.submitted_at = -math.inf
+        self.submitted_bad = 0
+
+
+class ArduPilotBridge:
+    """Serves the JSON backend for every vehicle of ``sim`` through ``loop`` (a
+    :class:`sitl.loop.Loop`, in lockstep)."""
+
+    def __init__(
+        self,
+        sim,
+        loop,
+        instance=0,
+        host="127.0.0.1",
+        base_port=DEFAULT_PORT,
+        sensors=None,
+        restart="reset",
+        clock=time.monotonic,
+        log=None,
+    ):
+        if restart not in ("reset", "continue"):
+            raise ValueError(f"restart must be 'reset' or 'continue', got {restart!r}")
+        self.sim, self.loop = sim, loop
+        self.instance, self.host, self.base_port = int(instance), host, int(base_port)
+        self.sensors = sensors if sensors is not None else SN.Sensors(sim)
+        self.restart = restart
+        self.clock = clock
+        self.log = log or (lambda text: print(f"sitl: ardupilot: {text}", file=sys.stderr))
+        self.instances = []
+        files = {spec.name: spec.vehicle.file for spec in sim.scenario.vehicles}
+        for k, (name, fleet, i) in enumerate(sim.vehicles()):
+            inst = _Instance(k, name, fleet, i, self.port_of(k))
+            inst.outputs = outputs_for(files.get(name, "default"))
+            inst.fleet_index = sim.fleets.index(fleet)
+            self.instances.append(inst)
+        self.counters = dict.fromkeys(
+            (
+                "received",
+                "frames",
+                "steps",
+                "replies",
+                "repeats",
+                "repeats_pending",
+                "restarts",
+                "skipped_frames",
+                "rate_mismatch",
+                "send_errors",
+                "waits",
+            ),
+            0,
+        )
+        self.dropped = dict.fromkeys(REASONS, 0)
+        self.wait_s = 0.0
+        self._waiting_since = None
+        self._wait_reported = False
+        self._last_step_wall = clock()
+        self._buf = bytearray(2048)
+        self._view = memoryview(self._buf)
+        self._socks = []
+        self.steps_per_frame = 1
+        self._rate_warned = set()
+        self.opened = False
+        self.print_stats = False
+
+    def port_of(self, k):
+        return self.base_port + PORT_STRIDE * (self.instance + k)
+
+    # ----------------------------------------------------------------- sockets
+    def open(self):
+        """Bind every instance's UDP port; OSError (naming the port) if one is in use."""
+        for inst in self.instances:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+                s.bind((self.host, inst.port))
+            except OSError as e:
+                s.close()
+                self.close()
+                raise OSError(
+                    e.errno,
+                    f"UDP {self.host}:{inst.port} (instance {self.instance + inst.k}): "
+                    f"{e.strerror or e}",
+                ) from None
+            if len(self.instances) == 1:
+                s.settimeout(RECV_TIMEOUT_S)  # one instance: blocking receive, timed out
+            else:
+                s.setblocking(False)  # several: select, then drain each
+            inst.sock = s
+            if inst.port == 0:
+                inst.port = s.getsockname()[1]
+        self._socks = [inst.sock for inst in self.instances]
+        self._by_fd = {inst.sock.fileno(): inst for inst in self.instances}
+        self.opened = True
+        return [f"udp {self.host}:{inst.port}" for inst in self.instances]
+
+    def close(self):
+        for inst in self.instances:
+            if inst.sock is not None:
+                inst.sock.close()
+                inst.sock = None
+        self._socks = []
+        self.opened = False
+
+    # ----------------------------------------------------------- loop hooks
+    def poll(self, sim):
+        """Input hook: serve frames for up to SERVE_WINDOW_S of wall time."""
+        self.serve(SERVE_WINDOW_S)
+
+    def on_reset(self, sim):
+        self.sensors.reset()
+
+    def on_finish(self, sim):
+        self.close()
+        if self.print_stats:
+            import json
+
+            print(f"sitl: ardupilot {json.dumps(self.stats())}", flush=True)
+
+    # ----------------------------------------------------------------- serving
+    def serve(self, duration_s):
+        """Receive, step and reply for ``duration_s`` of wall time; returns the number of
+        physics advances made."""
+        end = self.clock() + duration_s
+        advances = 0
+        if not self.opened:
+            return 0
+        buf = self._buf
+        if len(self.instances) == 1:
+            inst = self.instances[0]
+            sock = inst.sock
+            while self.clock() < end:
+                try:
+                    n, addr = sock.recvfrom_into(buf)
+                except TimeoutError:
+                    continue
+                except OSError:  # ICMP port unreachable from a vanished peer, and the like
+                    self.counters["send_errors"] += 1
+                    continue
+                self._packet(inst, n, addr)
+                if inst.pending:
+                    self._step_and_reply()
+                    advances += 1
+        else:
+            while True:
+                left = end - self.clock()
+                if left <= 0.0:
+                    break
+                ready = select.select(self._socks, (), (), left)[0]
+                for s in ready:
+                    self._drain(self._by_fd[s.fileno()])
+                if self._barrier_complete():
+                    self._step_and_reply()
+                    advances += 1
+        self._check_waiting()
+        return advances
+
+    def _drain(self, inst):
+        sock = inst.sock
+        buf = self._buf
+        while True:
+            try:
+                n, addr = sock.recvfrom_into(buf)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self.counters["send_errors"] += 1
+                return
+            self._packet(inst, n, addr)
+
+    def _packet(self, inst, n, addr):
+        self.counters["received"] += 1
+        now = self.clock()
+        if n == SIZE_16:
+            magic_ok, pwm_struct = MAGIC_16, PWM_16
+        elif n == SIZE_32:
+            magic_ok, pwm_struct = MAGIC_32, PWM_32
+        else:
+            self.dropped["bad_size"] += 1
+            return
+        magic, rate, count = HEADER.unpack_from(self._buf, 0)
+        if magic != magic_ok:
+            self.dropped["bad_magic"] += 1
+            return
+        if not RATE_VALID[0] <= rate <= RATE_VALID[1]:
+            self.dropped["bad_rate"] += 1
+            return
+        restarted = False
+        if addr != inst.peer:
+            if inst.peer is not None and now - inst.last_rx < PEER_TIMEOUT_S:
+                self.dropped["other_sender"] += 1
+                return
+            if inst.peer is not None:
+                restarted = True
+                self._report(
+                    f"{inst.name}: new ArduPilot on UDP {inst.port} from "
+                    f"{addr[0]}:{addr[1]} (was {inst.peer[0]}:{inst.peer[1]})",
+                    SEV_NOTICE,
+                    inst.k,
+                )
+            else:
+                self.log(f"{inst.name}: ArduPilot connected from {addr[0]}:{addr[1]}")
+            inst.peer = addr
+        inst.last_rx = now
+        if inst.lost:
+            inst.lost = False
+        if not restarted and inst.pending:
+            if count == inst.pending_count:
+                self.counters["repeats_pending"] += 1
+                return
+        elif not restarted and inst.last_count is not None and count == inst.last_count:
+            self.counters["repeats"] += 1
+            if inst.reply is not None:
+                self._send(inst, inst.reply)
+            return
+        if restarted or (inst.last_count is not None and count < inst.last_count):
+            self._restart(inst, count)
+        elif inst.last_count is not None and count > inst.last_count + 1:
+            self.counters["skipped_frames"] += count - inst.last_count - 1
+        inst.pending = True
+        inst.pending_count = count
+        inst.rate = rate
+        inst.pwm = pwm_struct.unpack_from(self._buf, 8)
+        self.counters["frames"] += 1
+
+    def _restart(self, inst, count):
+        self.counters["restarts"] += 1
+        inst.last_count = None
+        inst.reply = None
+        inst.pending = False
+        what = "reset to its initial condition" if self.restart == "reset" else "flies on"
+        self._report(
+            f"{inst.name}: ArduPilot restarted (frame {count}): the vehicle {what}",
+            SEV_WARNING,
+            inst.k,
+        )
+        if self.restart == "reset":
+            with self.loop._lock:
+                f, i = inst.fleet, inst.row
+                f.x[i] = f.x0[i]
+                f.x[i, S.TIME] = self.sim.t_s
+                f.x[i, S.STEP] = self.sim.steps
+                f.dx_prev[i] = 0.0
+                f.u[i] = f.u0[i]
+                self.sensors.reset(inst.fleet_index, i)
+                inst.driven = False
+                inst.submitted_pwm = None
+
+    def _barrier_complete(self):
+        for inst in self.instances:
+            if not inst.pending:
+                return False
+        return True
+
+    def _submit_controls(self, inst, now):
+        pwm = inst.pwm
+        if pwm == inst.submitted_pwm and now - inst.submitted_at < RESUBMIT_S:
+            self.dropped["pwm_out_of_range"] += inst.submitted_bad
+            return
+        inst.submitted_pwm = pwm
+        inst.submitted_at = now
+        inst.submitted_bad = 0
+        values = {}
+        for ch, control, kind in inst.outputs:
+            v = pwm[ch - 1] if ch - 1 < len(pwm) else 0
+            if v == 0:
+                continue
+            if not PWM_VALID[0] <= v <= PWM_VALID[1]:
+                self.dropped["pwm_out_of_range"] += 1
+                inst.submitted_bad += 1
+                continue
+            values[control] = pwm_to_control(v, kind)
+        if values:
+            if not inst.driven:
+                inst.driven = True
+                values["parking_brake"] = 0.0
+            self.loop.arbiter.submit(SOURCE_AUTOPILOT, inst.k, values)
+
+    def _step_and_reply(self):
+        rate = self.instances[0].rate
+        now = self.clock()
+        for inst in self.instances:
+            self._submit_controls(inst, now)
+            if inst.rate != rate:
+                self.counters["rate_mismatch"] += 1
+        n = self._steps_for(rate)
+        self.loop.advance(n)
+        self.counters["steps"] += n
+        ys = self.sensors.sample()
+        outs = self.sensors.outs
+        t = self.sim.t_s
+        now = self.clock()
+        if self._waiting_since is not None:
+            waited = now - self._waiting_since
+            if self._wait_reported:
+                self.wait_s += waited
+                self._report(f"lockstep resumed after {waited:.1f} s", SEV_INFO)
+            self._waiting_since = None
+            self._wait_reported = False
+        for inst in self.instances:
+            inst.last_count = inst.pending_count
+            inst.pending = False
+            fi, i = inst.fleet_index, inst.row
+            reply = self._format(t, inst.fleet.x[i], outs[fi][i].tolist(), ys[fi][i].tolist())
+            inst.reply = reply
+            self._send(inst, reply)
+        self._last_step_wall = now
+
+    def _steps_for(self, rate):
+        frame_s = 1.0 / rate
+        n = max(1, round(frame_s / self.sim.dt_s))
+        if abs(n * self.sim.dt_s - frame_s) > 1e-9 * frame_s and rate not in self._rate_warned:
+            self._rate_warned.add(rate)
+            self._report(
+                f"ArduPilot frame rate {rate} Hz is not a multiple of the physics step "
+                f"{self.sim.dt_s:.6g} s: each frame advances {n} step(s)",
+                SEV_WARNING,
+            )
+        self.steps_per_frame = n
+        return n
+
+    def _format(self, t, x, o, y):
+        env = self.sim.env.params
+        if env[E.E_EARTH] == E.EARTH_FLAT and env[E.E_ATTITUDE] == E.ATTITUDE_QUATERNION:
+            q0, q1, q2, q3 = x[S.ATT], x[S.ATT + 1], x[S.ATT + 2], x[S.ATT + 3]
+        else:
+            q0, q1, q2, q3 = frames.euler_to_quat(
+                math.radians(o[D.O_ROLL_DEG]),
+                math.radians(o[D.O_PITCH_DEG]),
+                math.radians(o[D.O_YAW_DEG]),
+            )
+        return (
+            REPLY
+            % (
+                t,
+                y[SN.Y_GYRO],
+                y[SN.Y_GYRO + 1],
+                y[SN.Y_GYRO + 2],
+                y[SN.Y_ACC],
+                y[SN.Y_ACC + 1],
+                y[SN.Y_ACC + 2],
+                o[D.O_N_M],
+                o[D.O_E_M],
+                o[D.O_D_M],
+                o[D.O_VN_MPS],
+                o[D.O_VE_MPS],
+                o[D.O_VD_MPS],
+                q0,
+                q1,
+                q2,
+                q3,
+                y[SN.Y_IAS_MPS],
+                o[D.O_WIND_N_MPS],
+                o[D.O_WIND_E_MPS],
+                o[D.O_WIND_D_MPS],
+                y[SN.Y_RNG_M],
+            )
+        ).encode()
+
+    def _send(self, inst, data):
+        try:
+            inst.sock.sendto(data, inst.peer)
+            self.counters["replies"] += 1
+        except OSError:
+            self.counters["send_errors"] += 1
+
+    # ---------------------------------------------------------------- waiting
+    def _check_waiting(self):
+        now = self.clock()
+        for inst in self.instances:
+            if inst.peer is not None and not inst.lost and now - inst.last_rx > PEER_TIMEOUT_S:
+                inst.lost = True
+                self._report(
+                    f"{inst.name}: ArduPilot on UDP {inst.port} silent for "
+                    f"{now - inst.last_rx:.1f} s",
+                    SEV_WARNING,
+                    inst.k,
+                )
+        if self._barrier_complete():
+            return
+        if self._waiting_since is None:
+            self._waiting_since = self._last_step_wall
+        if not self._wait_reported and now - self._waiting_since >= WAIT_REPORT_S:
+            self._wait_reported = True
+            self.counters["waits"] += 1
+            missing = [i for i in self.instances if not i.pending]
+            names = ", ".join(
+                f"instance {self.instance + i.k} (UDP {i.port}"
+                + (")" if i.peer is not None else ", never connected)")
+                for i in missing
+            )
+            self._report(f"lockstep waiting for ArduPilot {names}", SEV_WARNING)
+
+    def _report(self, text, severity=SEV_INFO, vehicle=None):
+        with self.loop._lock:
+            self.loop.report(f"ardupilot: {text}", severity, vehicle)
+
+    # ------------------------------------------------------------------ stats
+    def stats(self):
+        waiting = 0.0
+        if self._waiting_since is not None and self._wait_reported:
+            waiting = self.clock() - self._waiting_since
+        return {
+            **self.counters,
+            "dropped": dict(self.dropped),
+            "wait_s": self.wait_s + waiting,
+            "steps_per_frame": self.steps_per_frame,
+            "instances": [
+                {
+                    "vehicle": i.name,
+                    "port": i.port,
+                    "peer": None if i.peer is None else f"{i.peer[0]}:{i.peer[1]}",
+                    "last_frame": i.last_count,
+                }
+                for i in self.instances
+            ],
+        }
+
+
+# ----------------------------------------------------------------- command line
+def add_arguments(parser):
+    """``sitl run`` options of the ArduPilot JSON backend."""
+    g = parser.add_argument_group("ArduPilot JSON physics backend (bridge/ardupilot.py)")
+    g.add_argument(
+        "--ardupilot",
+        action="store_true",
+        help="serve ArduPilot's JSON backend (UDP 9002 + 10 x instance) in lockstep",
+    )
+    g.add_argument(
+        "--ardupilot-rate",
+        type=int,
+        default=DEFAULT_RATE_HZ,
+        metavar="HZ",
+        help=f"ArduPilot's SIM_RATE_HZ, the physics step (default {DEFAULT_RATE_HZ})",
+    )
+    g.add_argument(
+        "--ardupilot-restart",
+        choices=("reset", "continue"),
+        default="reset",
+        help="on an ArduPilot restart: reset its vehicle (default) or fly on",
+    )
+    g.add_argument(
+        "--ardupilot-bind",
+        default="127.0.0.1",
+        metavar="HOST",
+        help="address the JSON ports bind (default 127.0.0.1)",
+    )
+    if not any(a.dest == "instance" for a in parser._actions):
+        parser.add_argument(
+            "--instance",
+            type=int,
+            default=0,
+            metavar="I",
+            help="autopilot instance of the first vehicle (ArduPilot -I, PX4 -i)",
+        )
+
+
+def quiet_mavlink_for_autopilot(args):
+    """With an autopilot attached, the ground station talks to the autopilot: sitl's own
+    MAVLink endpoint sends to no ground station unless --gcs is given, and its default
+    listening ports (5762/5763, which ArduPilot's SERIAL1/2 use) are turned off."""
+    if getattr(args, "gcs", "absent") is None:
+        args.gcs = []
+    if getattr(args, "mavlink_tcp_listen", None) == 5762:
+        args.mavlink_tcp_listen = None
+    if getattr(args, "mavlink_udp_listen", None) == 5763:
+        args.mavlink_udp_listen = None
+
+
+def attach(args, loop, sim):
+    """If ``--ardupilot`` was given: set the physics step, open the ports, hook the bridge
+    into the loop (lockstep) and print what to start ArduPilot with. Returns the bridge,
+    or None; raises OSError when a port is in use."""
+    if not getattr(args, "ardupilot", False):
+        return None
+    if not RATE_VALID[0] <= args.ardupilot_rate <= RATE_VALID[1]:
+        raise ValueError(f"--ardupilot-rate must be {RATE_VALID[0]}..{RATE_VALID[1]} Hz")
+    quiet_mavlink_for_autopilot(args)
+    k = set_physics_step(sim, loop, 1.0 / args.ardupilot_rate)
+    bridge = ArduPilotBridge(
+        sim,
+        loop,
+        instance=getattr(args, "instance", 0),
+        host=args.ardupilot_bind,
+        restart=args.ardupilot_restart,
+    )
+    made = bridge.open()
+    bridge.print_stats = True
+    loop.lockstep = True
+    loop.inputs.append(bridge)
+    print(
+        f"sitl: ArduPilot JSON backend in lockstep, physics step {sim.dt_s:.6g} s "
+        f"({k} per frame at {args.ardupilot_rate} Hz)",
+        flush=True,
+    )
+    host = args.ardupilot_bind if args.ardupilot_bind != "0.0.0.0" else "127.0.0.1"
+    for inst, where in zip(bridge.instances, made, strict=True):
+        i = bridge.instance + inst.k
+        home = home_argument(sim, inst.k)
+        print(
+            f"sitl: ardupilot instance {i} ({inst.name}) on {where}: start ArduPlane with\n"
+            f"sitl:   sim_vehicle.py -v ArduPlane --model JSON:{host} -I{i} "
+            f"--custom-location={home.split()[1]}\n"
+            f"sitl:   or: arduplane --model JSON:{host} -I{i} {home} --serial0 tcp:0 "
+            f"--defaults Tools/autotest/default_params/plane.parm",
+            flush=True,
+        )
+    return bridge

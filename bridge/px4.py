@@ -1,0 +1,903 @@
+"""PX4's simulator interface (``simulator_mavlink``): PX4 flies our airplanes.
+
+PX4 SITL connects as a TCP client to ``4560 + instance`` (vehicle k of ``sim.vehicles()``
+is instance ``instance + k``) and speaks MAVLink 2 (common dialect). This bridge
+listens there.
+
+On connect it sends a HEARTBEAT, then the sensors; PX4 answers with HEARTBEAT, a
+COMMAND_LONG SET_MESSAGE_INTERVAL (511) for HIL_STATE_QUATERNION, and, once its modules
+run, HIL_ACTUATOR_CONTROLS after each sensor message.
+
+Sent to PX4 (times are simulated time; ``time_usec = T0_US + t``, strictly increasing on
+each connection, kept so across a simulation reset)
+-----------------------------------------------------------------------------------
+- HIL_SENSOR (107) every physics step of 4 ms (250 Hz): accel m/s^2 and gyro rad/s (body,
+  from ``sitl.sensors``), with fields_updated bits 0-5 every time; magnetometer (gauss,
+  bits 6-8), barometer (abs_pressure hPa, pressure_alt m, temperature degC: bits 9, 11
+  and 12 together) and differential pressure (hPa, bit 10) every ``slow_every`` steps
+  (50 Hz); ``id`` 0, the sensor PX4 locks its clock to.
+- HIL_GPS (113) for every fix the GPS model delivers (5 Hz, 110 ms latency by default):
+  lat/lon degE7, alt mm MSL, eph/epv = HDOP/VDOP x 100, vel/vn/ve/vd cm/s, cog cdeg
+  (65535 below 0.5 m/s), fix_type, satellites_visible; time_usec in Unix time
+  (``EPOCH_UNIX_S`` + t), as PX4 takes it for UTC.
+- HIL_STATE_QUATERNION (115), the ground truth, at the interval PX4 asks for with
+  SET_MESSAGE_INTERVAL (in simulated time; -1 stops it; 0 the default 50 Hz); answered
+  with COMMAND_ACK.
+- DISTANCE_SENSOR (132) from the rangefinder at 20 Hz (downward, cm; a reading beyond
+  its range as max + 1 cm); SYSTEM_TIME (2) and HEARTBEAT at 1 Hz of simulated time;
+  RC_CHANNELS (65) at 50 Hz while a pilot source (MAVLink or Zenoh controls) is live
+  for the vehicle: channel 1 roll, 2 pitch, 3 throttle, 4 yaw, ``1500 + 500 x`` (pitch
+  ``1500 - 500 x``: stick back low, as a Mode 2 transmitter), throttle
+  ``1000 + 1000 x``.
+
+From PX4: HIL_ACTUATOR_CONTROLS (93)
+------------------------------------
+``controls[i]`` is PX4's output ``i + 1`` (PWM_MAIN_FUNC(i+1)), all 0 while disarmed;
+motors 0..1, surfaces -1..1. The mapping per airframe (``AIRFRAMES``; by vehicle file in
+``VEHICLE_AIRFRAMES``, default PX4's 1030_plane) gives each of our controls as the
+torque-weighted sum of the surfaces that make it, with PX4's own effectiveness
+parameters as weights: ``control = sum(w_i c_i) / sum(|w_i|)``. For 1030_plane
+(PWM_MAIN_FUNC3..9 = 204, 205, 101, 201, 202, 203, 206; CA_SV_CS0_TRQ_R = -0.5 left
+aileron, CS1_TRQ_R = +0.5 right aileron, CS2_TRQ_P = +1 elevator, CS3_TRQ_Y = +1
+rudder, CS4/CS5 flaps, PWM_MAIN_REV bit 8 = the right flap reversed):
+
+- roll  = (-0.5 c[5] + 0.5 c[6]) / 1  (positive: right wing down, our +1);
+- pitch = c[7]  (positive pitch torque: nose up);
+- yaw   = c[2]  (positive yaw torque: nose right);
+- throttle = c[4]; flaps = (c[3] - c[8]) / 2 (clamped to 0..1).
+
+A NaN or infinite value leaves its control as it was (counted ``nan_controls``);
+values out of range are clamped by the arbiter's ``sanitize``. The first armed message
+releases the parking brake. A message whose time_usec goes backwards is counted
+(``time_backwards``) and its controls ignored, but it still completes the lockstep step.
+
+Lockstep
+--------
+An instance is *disconnected*, *booting* (connected, no HIL_ACTUATOR_CONTROLS yet: PX4
+needs its clock to run to start its modules) or *in lockstep* (from its first
+HIL_ACTUATOR_CONTROLS). While any instance is disconnected the simulation waits (the
+wait is reported after WAIT_REPORT_S and when it ends, and counted); while any is
+booting, time runs at real time with the latest controls; when all
+are in lockstep, the physics advances one step each time every instance has sent a
+HIL_ACTUATOR_CONTROLS (flags bit 0) since the last step, then the sensors at the new
+time go out. With ``lockstep=False`` (free running) time always runs at
+``free_speedup`` x real time and actuator messages are applied as they come. The
+physics step is set to 4 ms (:func:`bridge.ardupilot.set_physics_step`).
+
+Bad input: frames with a bad CRC, unknown ids or garbage are counted and skipped; a
+second PX4 connecting to a port that has one is refused (closed, counted
+``second_autopilot``); a connection that closes is dropped and the instance waits for a new PX4;
+one that sends nothing for PEER_TIMEOUT_S is reported (and kept: PX4 connects only once).
+"""
+
+import binascii
+import math
+import select
+import socket
+import struct
+import sys
+import time
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from bridge.ardupilot import set_physics_step
+from sitl import dynamics as D
+from sitl import frames
+from sitl import sensors as SN
+from sitl.loop import SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_AUTOPILOT
+
+DEFAULT_PORT = 4560
+STEP_S = 0.004
+T0_US = 1_000_000
+EPOCH_UNIX_S = 1751328000  # 2025-07-01 00:00:00 UTC, the sensors' default date
+PEER_TIMEOUT_S = 10.0
+WAIT_REPORT_S = 2.0
+SERVE_WINDOW_S = 0.05
+SYSTEM_ID = 1
+COMPONENT_ID = 51  # MAV_COMP_ID_... a simulator component (jMAVSim uses 51)
+
+# fields_updated bits of HIL_SENSOR
+ACCEL_BITS = 0x007
+GYRO_BITS = 0x038
+MAG_BITS = 0x1C0
+BARO_BITS = 0x1A00  # 9, 11, 12: abs pressure, pressure altitude, temperature
+DIFF_PRESS_BIT = 0x400  # 10
+
+AIRFRAMES = {
+    "1030_plane": {
+        "roll": ((5, -0.5), (6, 0.5)),
+        "pitch": ((7, 1.0),),
+        "yaw": ((2, 1.0),),
+        "throttle": ((4, 1.0),),
+        "flaps": ((3, 1.0), (8, -1.0)),
+    }
+}
+"""Airframe -> {control: ((controls index, PX4 torque weight), ...)}."""
+VEHICLE_AIRFRAMES = {}
+"""Vehicle file stem -> airframe name, for airplanes not flown as 1030_plane."""
+DEFAULT_AIRFRAME = "1030_plane"
+
+REASONS = (
+    "garbage",
+    "bad_crc",
+    "unknown_id",
+    "decode_error",
+    "nan_controls",
+    "time_backwards",
+    "second_autopilot",
+)
+
+# ---------------------------------------------------------------- MAVLink framing
+_REV8 = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
+
+
+def x25crc(data, crc=0xFFFF):
+    """MAVLink's CRC-16/MCRF4XX, from binascii's CRC-CCITT on bit-reversed bytes."""
+    r = binascii.crc_hqx(data.translate(_REV8), _REV8_16(crc))
+    return _REV8_16(r)
+
+
+def _REV8_16(v):  # noqa: N802 - bit reversal of a 16-bit value
+    return (_REV8[v & 0xFF] << 8) | _REV8[v >> 8]
+
+
+_CRC_EXTRA = {cls.id: cls.crc_extra for cls in mavlink.mavlink_map.values()}
+_MIN_LEN = {cls.id: cls.unpacker.size for cls in mavlink.mavlink_map.values()}
+HIL_SENSOR = struct.Struct(mavlink.MAVLink_hil_sensor_message.unpacker.format)
+HIL_GPS = struct.Struct(mavlink.MAVLink_hil_gps_message.unpacker.format)
+HIL_STATE_Q = struct.Struct(mavlink.MAVLink_hil_state_quaternion_message.unpacker.format)
+DISTANCE = struct.Struct(mavlink.MAVLink_distance_sensor_message.unpacker.format)
+HIL_ACT = struct.Struct(mavlink.MAVLink_hil_actuator_controls_message.unpacker.format)
+RC_CHANNELS = struct.Struct(mavlink.MAVLink_rc_channels_message.unpacker.format)
+SYSTEM_TIME = struct.Struct(mavlink.MAVLink_system_time_message.unpacker.format)
+HEADER2 = struct.Struct("<BBBBBBBHB")
+ID_HIL_ACT = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+
+
+class Framer:
+    """Packs MAVLink 2 frames (payload trailing zeros truncated, as the spec wants)."""
+
+    def __init__(self, sysid=SYSTEM_ID, compid=COMPONENT_ID):
+        self.sysid, self.compid = sysid, compid
+        self.seq = 0
+
+    def frame(self, msgid, payload):
+        payload = payload.rstrip(b"\x00") or b"\x00"
+        seq = self.seq
+        self.seq = (seq + 1) & 0xFF
+        head = HEADER2.pack(
+            0xFD, len(payload), 0, 0, seq, self.sysid, self.compid, msgid & 0xFFFF, msgid >> 16
+        )
+        body = head[1:] + payload
+        crc = x25crc(body + bytes((_CRC_EXTRA[msgid],)))
+        return head + payload + struct.pack("<H", crc)
+
+    def message(self, msg):
+        """A pymavlink message object, packed by us."""
+        return self.frame(msg.id, msg.unpacker.pack(*_ordered(msg)))
+
+
+def _ordered(msg):
+    out = []
+    for name in msg.ordered_fieldnames:
+        v = getattr(msg, name)
+        if isinstance(v, (list, tuple)):
+            out.extend(v)
+        elif isinstance(v, str):
+            out.append(v.encode())
+        else:
+            out.append(v)
+    return out
+
+
+def split_frames(buf, counters):
+    """Cut whole MAVLink frames off ``buf`` (bytearray, consumed); returns
+    [(msgid, payload bytes)] of the frames with a good CRC. Garbage, bad CRCs and unknown
+    ids are counted in ``counters``."""
+    frames_out = []
+    p, n = 0, len(buf)
+    while p < n:
+        b = buf[p]
+        if b != 0xFD and b != 0xFE:
+            q = buf.find(b"\xfd", p)
+            q2 = buf.find(b"\xfe", p)
+            q = min(x for x in (q, q2, n) if x >= 0)
+            counters["garbage"] += 1
+            p = q
+            continue
+        if n - p < 3:
+            break
+        length = buf[p + 1]
+        if b == 0xFD:
+            total = 12 + length + (13 if buf[p + 2] & 1 else 0)
+            if n - p < total:
+                break
+            msgid = buf[p + 7] | (buf[p + 8] << 8) | (buf[p + 9] << 16)
+            body_end = p + 10 + length
+            payload = bytes(buf[p + 10 : body_end])
+        else:
+            total = 8 + length
+            if n - p < total:
+                break
+            msgid = buf[p + 5]
+            body_end = p + 6 + length
+            payload = bytes(buf[p + 6 : body_end])
+        extra = _CRC_EXTRA.get(msgid)
+        if extra is None:
+            counters["unknown_id"] += 1
+            p += total
+            continue
+        crc = buf[body_end] | (buf[body_end + 1] << 8)
+        if x25crc(bytes(buf[p + 1 : body_end]) + bytes((extra,))) != crc:
+            counters["bad_crc"] += 1
+            p += 1  # resynchronise on the next start byte
+            continue
+        frames_out.append((msgid, payload))
+        p += total
+    del buf[:p]
+    return frames_out
+
+
+def _pad(payload, msgid):
+    need = _MIN_LEN.get(msgid, len(payload))
+    return payload + bytes(max(0, need - len(payload)))
+
+
+# --------------------------------------------------------------------- instances
+DISCONNECTED = "disconnected"
+BOOTING = "booting"
+LOCKSTEP = "lockstep"
+
+
+class _Instance:
+    def __init__(self, k, name, fleet, row, fleet_index, port, airframe):
+        self.k, self.name, self.fleet, self.row = k, name, fleet, row
+        self.fleet_index, self.port, self.airframe = fleet_index, port, airframe
+        self.listener = None
+        self.conn = None
+        self.peer = None
+        self.rx = bytearray()
+        self.state = DISCONNECTED
+        self.pending = False
+        self.last_rx = -math.inf
+        self.last_act_us = -1
+        self.last_sent_us = 0
+        self.time_offset_us = 0
+        self.armed = False
+        self.released_brake = False
+        self.hsq_interval_s = None  # HIL_STATE_QUATERNION interval, None: not asked
+        self.next_hsq_t = 0.0
+        self.framer = Framer()
+        self.connects = 0
+        self.silent = False
+
+
+class PX4Bridge:
+    """Serves PX4's simulator port for every vehicle of ``sim`` through ``loop``."""
+
+    def __init__(
+        self,
+        sim,
+        loop,
+        instance=0,
+        host="127.0.0.1",
+        base_port=DEFAULT_PORT,
+        sensors=None,
+        lockstep=True,
+        free_speedup=1.0,
+        slow_every=5,
+        clock=time.monotonic,
+        log=None,
+    ):
+        self.sim, self.loop = sim, loop
+        self.instance, self.host, self.base_port = int(instance), host, int(base_port)
+        self.sensors = sensors if sensors is not None else SN.Sensors(sim)
+        self.lockstep = lockstep
+        self.free_speedup = float(free_speedup)
+        self.slow_every = max(1, int(slow_every))
+        self.clock = clock
+        self.log = log or (lambda text: print(f"sitl: px4: {text}", file=sys.stderr))
+        files = {spec.name: spec.vehicle.file for spec in sim.scenario.vehicles}
+        self.instances = []
+        for k, (name, fleet, i) in enumerate(sim.vehicles()):
+            stem = getattr(files.get(name), "stem", "")
+            airframe = AIRFRAMES[VEHICLE_AIRFRAMES.get(stem, DEFAULT_AIRFRAME)]
+            port = self.base_port + self.instance + k if self.base_port else 0
+            self.instances.append(
+                _Instance(k, name, fleet, i, sim.fleets.index(fleet), port, airframe)
+            )
+        self.counters = dict.fromkeys(
+            (
+                "received",
+                "actuator_messages",
+                "steps",
+                "free_steps",
+                "hil_sensor",
+                "hil_gps",
+                "hil_state_quaternion",
+                "distance_sensor",
+                "rc_channels",
+                "connects",
+                "disconnects",
+                "send_errors",
+                "waits",
+                "no_lockstep_flag",
+            ),
+            0,
+        )
+        self.dropped = dict.fromkeys(REASONS, 0)
+        self.wait_s = 0.0
+        self._waiting_since = None
+        self._wait_reported = False
+        self._last_step_wall = clock()
+        self._free_wall0 = None
+        self._free_steps0 = 0
+        self.opened = False
+        self.print_stats = False
+        self._mav = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        self._steps_since_slow = 0
+
+    # ----------------------------------------------------------------- sockets
+    def open(self):
+        """Listen on every instance's TCP port; OSError (naming the port) if in use."""
+        for inst in self.instances:
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind((self.host, inst.port))
+                s.listen(4)
+            except OSError as e:
+                s.close()
+                self.close()
+                raise OSError(
+                    e.errno,
+                    f"TCP {self.host}:{inst.port} (PX4 instance {self.instance + inst.k}): "
+                    f"{e.strerror or e}",
+                ) from None
+            s.setblocking(False)
+            inst.listener = s
+            inst.port = s.getsockname()[1]
+        self.opened = True
+        return [f"tcp {self.host}:{inst.port}" for inst in self.instances]
+
+    def close(self):
+        for inst in self.instances:
+            self._disconnect(inst, None)
+            if inst.listener is not None:
+                inst.listener.close()
+                inst.listener = None
+        self.opened = False
+
+    def _disconnect(self, inst, why):
+        if inst.conn is not None:
+            try:
+                inst.conn.close()
+            except OSError:
+                pass
+            inst.conn = None
+            self.counters["disconnects"] += 1
+            if why:
+                self._report(f"{inst.name}: PX4 {why}", SEV_WARNING, inst.k)
+        inst.state = DISCONNECTED
+        inst.pending = False
+        inst.rx.clear()
+
+    def _accept(self, inst):
+        try:
+            conn, addr = inst.listener.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            return
+        if inst.conn is not None:
+            self.dropped["second_autopilot"] += 1
+            self._report(
+                f"{inst.name}: refused a second PX4 from {addr[0]}:{addr[1]} on TCP "
+                f"{inst.port} (one is connected)",
+                SEV_WARNING,
+                inst.k,
+            )
+            conn.close()
+            return
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn.setblocking(False)
+        inst.conn, inst.peer = conn, addr
+        inst.state = BOOTING
+        inst.last_rx = self.clock()
+        inst.last_act_us = -1
+        inst.hsq_interval_s = None
+        inst.connects += 1
+        self.counters["connects"] += 1
+        self._report(f"{inst.name}: PX4 connected from {addr[0]}:{addr[1]}", SEV_NOTICE, inst.k)
+        self._send_heartbeat(inst)
+        self.sensors.sample()
+        self._send_sensors(inst, slow=True)
+
+    # ----------------------------------------------------------- loop hooks
+    def poll(self, sim):
+        self.serve(SERVE_WINDOW_S)
+
+    def on_reset(self, sim):
+        self.sensors.reset()
+        self._free_wall0 = None
+        for inst in self.instances:
+            inst.next_hsq_t = 0.0
+
+    def on_finish(self, sim):
+        self.close()
+        if self.print_stats:
+            import json
+
+            print(f"sitl: px4 {json.dumps(self.stats())}", flush=True)
+
+    # ----------------------------------------------------------------- serving
+    def serve(self, duration_s):
+        """Accept, receive, step and send for ``duration_s`` of wall time; returns the
+        number of physics steps made."""
+        if not self.opened:
+            return 0
+        end = self.clock() + duration_s
+        steps = 0
+        while True:
+            now = self.clock()
+            left = end - now
+            if left <= 0.0:
+                break
+            free = not self.lockstep or any(i.state == BOOTING for i in self.instances)
+            waiting = any(i.state == DISCONNECTED for i in self.instances)
+            timeout = left
+            if free and not waiting:
+                due = self._free_due(now)
+                if due <= 0.0:
+                    self._step(free=True)
+                    steps += 1
+                    continue
+                timeout = min(left, due)
+            elif self._free_wall0 is not None:
+                self._free_wall0 = None
+            socks = []
+            for inst in self.instances:
+                socks.append(inst.listener)
+                if inst.conn is not None:
+                    socks.append(inst.conn)
+            ready = select.select(socks, (), (), timeout)[0]
+            for s in ready:
+                for inst in self.instances:
+                    if s is inst.listener:
+                        self._accept(inst)
+                    elif s is inst.conn:
+                        self._receive(inst)
+            if self.lockstep and not waiting and not free:
+                if all(i.pending for i in self.instances):
+                    self._step(free=False)
+                    steps += 1
+        self._check_waiting()
+        return steps
+
+    def _free_due(self, now):
+        """Wall seconds until the next free-running step is due (<= 0: now)."""
+        if self._free_wall0 is None:
+            self._free_wall0 = now
+            self._free_steps0 = self.sim.steps
+            return 0.0
+        speed = self.free_speedup if not self.lockstep else 1.0  # booting: real time
+        if math.isinf(speed):
+            return 0.0
+        k = self.sim.steps - self._free_steps0 + 1
+        return self._free_wall0 + k * self.sim.dt_s / speed - now
+
+    def _receive(self, inst):
+        try:
+            data = inst.conn.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as e:
+            self._disconnect(inst, f"connection error: {e}")
+            return
+        if not data:
+            self._disconnect(inst, "closed the connection")
+            return
+        inst.last_rx = self.clock()
+        inst.silent = False
+        inst.rx += data
+        for msgid, payload in split_frames(inst.rx, self.dropped):
+            self.counters["received"] += 1
+            if msgid == ID_HIL_ACT:
+                self._actuators(inst, _pad(payload, msgid))
+            elif msgid == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
+                self._command(inst, _pad(payload, msgid))
+
+    def _actuators(self, inst, payload):
+        self.counters["actuator_messages"] += 1
+        vals = HIL_ACT.unpack_from(payload)
+        t_us, flags = vals[0], vals[1]
+        c = vals[2:18]
+        mode = vals[18]
+        if not flags & 1:
+            self.counters["no_lockstep_flag"] += 1
+        if inst.state == BOOTING:
+            inst.state = LOCKSTEP
+            self._report(f"{inst.name}: PX4 in lockstep", SEV_INFO, inst.k)
+        inst.pending = True
+        if t_us < inst.last_act_us:
+            self.dropped["time_backwards"] += 1
+            return
+        inst.last_act_us = t_us
+        values = {}
+        bad = False
+        for control, terms in inst.airframe.items():
+            num = den = 0.0
+            for idx, w in terms:
+                v = c[idx]
+                if not math.isfinite(v):
+                    bad = True
+                    num = math.nan
+                    break
+                num += w * v
+                den += abs(w)
+            if math.isfinite(num) and den > 0.0:
+                values[control] = num / den
+        if bad:
+            self.dropped["nan_controls"] += 1
+        inst.armed = bool(mode & 128)
+        if inst.armed and not inst.released_brake:
+            inst.released_brake = True
+            values["parking_brake"] = 0.0
+        if values:
+            self.loop.arbiter.submit(SOURCE_AUTOPILOT, inst.k, values)
+
+    def _command(self, inst, payload):
+        try:
+            msg = mavlink.MAVLink_command_long_message.unpacker.unpack(
+                payload[: mavlink.MAVLink_command_long_message.unpacker.size]
+            )
+        except struct.error:
+            self.dropped["decode_error"] += 1
+            return
+        p1, p2 = msg[0], msg[1]
+        command = msg[7]
+        result = mavlink.MAV_RESULT_UNSUPPORTED
+        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if int(p1) == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+                result = mavlink.MAV_RESULT_ACCEPTED
+                if p2 < 0:
+                    inst.hsq_interval_s = None
+                else:
+                    inst.hsq_interval_s = 0.02 if p2 == 0 else p2 * 1e-6
+                    inst.next_hsq_t = self.sim.t_s
+        ack = mavlink.MAVLink_command_ack_message(command, result, 0, 0, 0, 0)
+        self._write(inst, inst.framer.message(ack))
+
+    # ----------------------------------------------------------------- stepping
+    def _step(self, free):
+        self.loop.advance(1)
+        self.counters["free_steps" if free else "steps"] += 1
+        self.sensors.sample()
+        self._steps_since_slow += 1
+        slow = self._steps_since_slow >= self.slow_every
+        if slow:
+            self._steps_since_slow = 0
+        for inst in self.instances:
+            inst.pending = False
+            if inst.conn is not None:
+                self._send_sensors(inst, slow)
+        now = self.clock()
+        if self._waiting_since is not None:
+            if self._wait_reported:
+                waited = now - self._waiting_since
+                self.wait_s += waited
+                self._report(f"lockstep resumed after {waited:.1f} s", SEV_INFO)
+            self._waiting_since = None
+            self._wait_reported = False
+        self._last_step_wall = now
+
+    def _time_us(self, inst):
+        t_us = T0_US + round(self.sim.t_s * 1e6) + inst.time_offset_us
+        if t_us <= inst.last_sent_us:  # the simulation was reset: time goes on
+            inst.time_offset_us += inst.last_sent_us + round(self.sim.dt_s * 1e6) - t_us
+            t_us = inst.last_sent_us + round(self.sim.dt_s * 1e6)
+        inst.last_sent_us = t_us
+        return t_us
+
+    def _send_sensors(self, inst, slow):
+        fi, i = inst.fleet_index, inst.row
+        y = self.sensors.ys[fi][i].tolist()
+        o = self.sensors.outs[fi][i].tolist()
+        t_us = self._time_us(inst)
+        t = self.sim.t_s
+        fields = ACCEL_BITS | GYRO_BITS
+        if slow:
+            fields |= MAG_BITS | BARO_BITS | DIFF_PRESS_BIT
+        payload = HIL_SENSOR.pack(
+            t_us,
+            y[SN.Y_ACC],
+            y[SN.Y_ACC + 1],
+            y[SN.Y_ACC + 2],
+            y[SN.Y_GYRO],
+            y[SN.Y_GYRO + 1],
+            y[SN.Y_GYRO + 2],
+            y[SN.Y_MAG],
+            y[SN.Y_MAG + 1],
+            y[SN.Y_MAG + 2],
+            y[SN.Y_BARO_PA] * 0.01,
+            y[SN.Y_DIFF_PA] * 0.01,
+            y[SN.Y_BARO_ALT_M],
+            y[SN.Y_BARO_T_K] - 273.15,
+            fields,
+            0,
+        )
+        out = [inst.framer.frame(mavlink.MAVLINK_MSG_ID_HIL_SENSOR, payload)]
+        self.counters["hil_sensor"] += 1
+        if y[SN.Y_GPS_NEW] > 0.0:
+            out.append(inst.framer.frame(mavlink.MAVLINK_MSG_ID_HIL_GPS, self._gps(y, t)))
+            self.counters["hil_gps"] += 1
+        if inst.hsq_interval_s is not None and t >= inst.next_hsq_t - 1e-9:
+            inst.next_hsq_t = max(inst.next_hsq_t + inst.hsq_interval_s, t)
+            out.append(inst.framer.frame(115, self._state_q(inst, o, t_us)))
+            self.counters["hil_state_quaternion"] += 1
+        step = self.sim.steps
+        per_s = round(1.0 / self.sim.dt_s)
+        if step % max(1, per_s // 20) == 0:
+            out.append(inst.framer.frame(132, self._distance(y, t)))
+            self.counters["distance_sensor"] += 1
+        if step % max(1, per_s // 50) == 0:
+            rc = self._rc(inst, t)
+            if rc is not None:
+                out.append(rc)
+        if step % per_s == 0:
+            out.append(
+                inst.framer.frame(
+                    2, SYSTEM_TIME.pack(int((EPOCH_UNIX_S + t) * 1e6), int(t * 1000) & 0xFFFFFFFF)
+                )
+            )
+            self._send_heartbeat(inst, out)
+        self._write(inst, b"".join(out))
+
+    def _gps(self, y, t):
+        vn, ve, vd = y[SN.Y_GPS_VN], y[SN.Y_GPS_VE], y[SN.Y_GPS_VD]
+        gs = math.hypot(vn, ve)
+        cog = 65535 if gs < 0.5 else round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100) % 36000
+        return HIL_GPS.pack(
+            int((EPOCH_UNIX_S + y[SN.Y_GPS_T_VALID_S]) * 1e6),
+            round(y[SN.Y_GPS_LAT_DEG] * 1e7),
+            round(y[SN.Y_GPS_LON_DEG] * 1e7),
+            round(y[SN.Y_GPS_ALT_M] * 1000.0),
+            _u16(y[SN.Y_GPS_HDOP] * 100.0),
+            _u16(y[SN.Y_GPS_VDOP] * 100.0),
+            _u16(gs * 100.0),
+            _i16(vn * 100.0),
+            _i16(ve * 100.0),
+            _i16(vd * 100.0),
+            cog,
+            int(y[SN.Y_GPS_FIX]),
+            int(y[SN.Y_GPS_SATS]),
+            0,
+            0,
+        )
+
+    def _state_q(self, inst, o, t_us):
+        q = frames.euler_to_quat(
+            math.radians(o[D.O_ROLL_DEG]),
+            math.radians(o[D.O_PITCH_DEG]),
+            math.radians(o[D.O_YAW_DEG]),
+        )
+        g = 9.80665
+        return HIL_STATE_Q.pack(
+            t_us,
+            *q,
+            o[D.O_P_RADPS],
+            o[D.O_Q_RADPS],
+            o[D.O_R_RADPS],
+            round(o[D.O_LAT_DEG] * 1e7),
+            round(o[D.O_LON_DEG] * 1e7),
+            round(o[D.O_H_MSL_M] * 1000.0),
+            _i16(o[D.O_VN_MPS] * 100.0),
+            _i16(o[D.O_VE_MPS] * 100.0),
+            _i16(o[D.O_VD_MPS] * 100.0),
+            _u16(o[D.O_AIRSPEED_MPS] * math.sqrt(o[D.O_RHO_KGPM3] / 1.225) * 100.0),
+            _u16(o[D.O_AIRSPEED_MPS] * 100.0),
+            _i16(o[D.O_ACC_X_B_MPS2] / g * 1000.0),
+            _i16(o[D.O_ACC_Y_B_MPS2] / g * 1000.0),
+            _i16(o[D.O_ACC_Z_B_MPS2] / g * 1000.0),
+        )
+
+    def _distance(self, y, t):
+        p = self.sensors.configs[0]
+        lo, hi = round(p.rng_min_m * 100), round(p.rng_max_m * 100)
+        r = y[SN.Y_RNG_M]
+        cur = hi + 1 if r < 0.0 else round(r * 100)
+        return DISTANCE.pack(
+            int(t * 1000) & 0xFFFFFFFF,
+            lo,
+            hi,
+            min(cur, 65535),
+            mavlink.MAV_DISTANCE_SENSOR_LASER,
+            0,
+            mavlink.MAV_SENSOR_ROTATION_PITCH_270,
+            255,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0,
+        )
+
+    def _rc(self, inst, t):
+        """RC_CHANNELS from a live pilot source below the autopilot, or None."""
+        arb = self.loop.arbiter
+        for source in ("mavlink", "zenoh"):
+            row = arb._rows.get((source, inst.k))
+            seen = arb._seen.get((source, inst.k))
+            if row is None or seen is None:
+                continue
+            pitch, roll, yaw, thr = row[0], row[1], row[2], row[3]
+            ch = [
+                _pwm(1500 + 500 * roll),
+                _pwm(1500 - 500 * pitch),
+                _pwm(1000 + 1000 * thr),
+                _pwm(1500 + 500 * yaw),
+            ] + [0] * 14
+            self.counters["rc_channels"] += 1
+            payload = RC_CHANNELS.pack(int(t * 1000) & 0xFFFFFFFF, *ch, 4, 255)
+            return inst.framer.frame(65, payload)
+        return None
+
+    def _send_heartbeat(self, inst, out=None):
+        hb = mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+        )
+        frame = inst.framer.message(hb)
+        if out is not None:
+            out.append(frame)
+        else:
+            self._write(inst, frame)
+
+    def _write(self, inst, data):
+        conn = inst.conn
+        if conn is None:
+            return
+        try:
+            conn.sendall(data)
+        except BlockingIOError:
+            # PX4 is not reading: wait for room briefly rather than lose a frame
+            try:
+                conn.setblocking(True)
+                conn.settimeout(1.0)
+                conn.sendall(data)
+            except OSError as e:
+                self.counters["send_errors"] += 1
+                self._disconnect(inst, f"send failed: {e}")
+                return
+            finally:
+                if inst.conn is not None:
+                    inst.conn.setblocking(False)
+        except OSError as e:
+            self.counters["send_errors"] += 1
+            self._disconnect(inst, f"send failed: {e}")
+
+    # ---------------------------------------------------------------- waiting
+    def _check_waiting(self):
+        now = self.clock()
+        for inst in self.instances:
+            silent = now - inst.last_rx
+            if inst.conn is not None and silent > PEER_TIMEOUT_S and not inst.silent:
+                inst.silent = True  # reported once; the connection is kept (PX4 does not
+                # reconnect), a PX4 that exits closes it
+                self._report(f"{inst.name}: PX4 silent for {silent:.1f} s", SEV_WARNING, inst.k)
+        stalled = any(i.state == DISCONNECTED for i in self.instances) or (
+            self.lockstep
+            and all(i.state == LOCKSTEP for i in self.instances)
+            and not all(i.pending for i in self.instances)
+        )
+        if not stalled:
+            return
+        if self._waiting_since is None:
+            self._waiting_since = self._last_step_wall
+        if not self._wait_reported and now - self._waiting_since >= WAIT_REPORT_S:
+            self._wait_reported = True
+            self.counters["waits"] += 1
+            who = ", ".join(
+                f"instance {self.instance + i.k} (TCP {i.port}, {i.state})"
+                for i in self.instances
+                if i.state == DISCONNECTED or not i.pending
+            )
+            self._report(f"lockstep waiting for PX4 {who}", SEV_WARNING)
+
+    def _report(self, text, severity=SEV_INFO, vehicle=None):
+        with self.loop._lock:
+            self.loop.report(f"px4: {text}", severity, vehicle)
+
+    def stats(self):
+        waiting = 0.0
+        if self._waiting_since is not None and self._wait_reported:
+            waiting = self.clock() - self._waiting_since
+        return {
+            **self.counters,
+            "dropped": dict(self.dropped),
+            "wait_s": self.wait_s + waiting,
+            "instances": [
+                {"vehicle": i.name, "port": i.port, "state": i.state, "connects": i.connects}
+                for i in self.instances
+            ],
+        }
+
+
+def _u16(v):
+    return min(max(round(v), 0), 65534)
+
+
+def _i16(v):
+    return min(max(round(v), -32767), 32767)
+
+
+def _pwm(v):
+    return min(max(round(v), 800), 2200)
+
+
+# ----------------------------------------------------------------- command line
+def add_arguments(parser):
+    """``sitl run`` options of the PX4 simulator bridge."""
+    g = parser.add_argument_group("PX4 simulator_mavlink bridge (bridge/px4.py)")
+    g.add_argument(
+        "--px4",
+        action="store_true",
+        help="serve PX4's simulator port (TCP 4560 + instance), lockstep on its actuators",
+    )
+    g.add_argument(
+        "--px4-free-run",
+        action="store_true",
+        help="do not lockstep: run in real time (x --speedup) and apply actuators as they come",
+    )
+    g.add_argument(
+        "--px4-bind",
+        default="127.0.0.1",
+        metavar="HOST",
+        help="address the simulator ports bind (default 127.0.0.1)",
+    )
+    if not any(a.dest == "instance" for a in parser._actions):
+        parser.add_argument(
+            "--instance",
+            type=int,
+            default=0,
+            metavar="I",
+            help="autopilot instance of the first vehicle (ArduPilot -I, PX4 -i)",
+        )
+
+
+def attach(args, loop, sim):
+    """If ``--px4`` was given: set the 4 ms physics step, listen, hook the bridge into
+    the loop and print how to start PX4. Returns the bridge, or None; raises OSError
+    when a port is in use."""
+    if not getattr(args, "px4", False):
+        return None
+    from bridge.ardupilot import quiet_mavlink_for_autopilot
+
+    if getattr(args, "ardupilot", False):
+        raise ValueError("--px4 and --ardupilot cannot be used together")
+    quiet_mavlink_for_autopilot(args)
+    set_physics_step(sim, loop, STEP_S)
+    speed = getattr(args, "speedup", 1.0)
+    bridge = PX4Bridge(
+        sim,
+        loop,
+        instance=getattr(args, "instance", 0),
+        host=args.px4_bind,
+        lockstep=not args.px4_free_run,
+        free_speedup=speed,
+    )
+    made = bridge.open()
+    bridge.print_stats = True
+    loop.lockstep = True  # the bridge paces the physics, locked or free
+    loop.inputs.append(bridge)
+    mode = "free running" if args.px4_free_run else "lockstep"
+    print(f"sitl: PX4 simulator bridge, {mode}, physics step {sim.dt_s:.6g} s", flush=True)
+    for inst, where in zip(bridge.instances, made, strict=True):
+        i = bridge.instance + inst.k
+        print(
+            f"sitl: px4 instance {i} ({inst.name}) on {where}: start PX4 with\n"
+            f"sitl:   PX4_SYS_AUTOSTART=1030 build/px4_sitl_default/bin/px4 -i {i}",
+            flush=True,
+        )
+    return bridge

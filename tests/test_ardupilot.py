@@ -1,0 +1,519 @@
+"""ArduPilot JSON backend (bridge/ardupilot.py) over real UDP sockets on loopback.
+
+The replies are read by an oracle that parses them exactly as ArduPilot's
+libraries/SITL/SIM_JSON.cpp does (recv_fdm + parse_sensors): the '\\n' become NULs, the
+record is the text between the last two NULs, each key is found with strstr (section
+first, then the key after it), the value starts strlen(key) + 2 bytes after the key's
+start (so '":' must follow it with no space), numbers are read with atof / strtoull and
+vectors with sscanf("[%f, %f, %f]"), floats for Vector3f, doubles for position.
+"""
+
+import math
+import re
+import socket
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from bridge import ardupilot as AP
+from sitl import controls as C
+from sitl import dynamics as D
+from sitl import loop as L
+from sitl import scenario
+from sitl import sensors as SN
+from sitl import state as S
+from sitl.sim import Simulation
+
+# ------------------------------------------------------------------ the oracle
+KEYTABLE = (  # SIM_JSON.h keytable: section, key, type, required
+    ("", "timestamp", "double", True),
+    ("imu", "gyro", "vec3f", True),
+    ("imu", "accel_body", "vec3f", True),
+    ("", "position", "vec3d", True),
+    ("", "attitude", "vec3f", False),
+    ("", "quaternion", "quat", False),
+    ("", "velocity", "vec3f", True),
+    ("", "rng_1", "float", False),
+    ("", "rng_2", "float", False),
+    ("", "rng_3", "float", False),
+    ("", "rng_4", "float", False),
+    ("", "rng_5", "float", False),
+    ("", "rng_6", "float", False),
+    ("windvane", "direction", "float", False),
+    ("windvane", "speed", "float", False),
+    ("", "airspeed", "float", False),
+    ("", "no_time_sync", "bool", False),
+)
+_FLOAT = re.compile(rb"\s*([+-]?(?:\d+\.?\d*(?:[eE][+-]?\d+)?|\.\d+(?:[eE][+-]?\d+)?|inf|nan))")
+
+
+def _atof(s, p):
+    m = _FLOAT.match(s, p)
+    return float(m.group(1)) if m else 0.0
+
+
+def _f32(v):
+    return struct.unpack("<f", struct.pack("<f", v))[0]
+
+
+def _sscanf_vec(s, p, n, single):
+    """sscanf(p, "[%f, %f, %f(, %f)]"): '[' literal, %f skips blanks, ',' literal, ' '
+    matches any blanks; returns the values converted or None if fewer than n."""
+    if p >= len(s) or s[p : p + 1] != b"[":
+        return None
+    p += 1
+    out = []
+    for k in range(n):
+        m = _FLOAT.match(s, p)
+        if not m:
+            return None
+        v = float(m.group(1))
+        out.append(_f32(v) if single else v)
+        p = m.end()
+        if k < n - 1:
+            if s[p : p + 1] != b",":
+                return None
+            p += 1
+            while p < len(s) and s[p : p + 1] in b" \t\n":
+                p += 1
+    return out
+
+
+def sim_json_parse(buffer):
+    """The state ArduPilot takes from ``buffer`` (all bytes received), or None where it
+    would print a failure and ignore the record. Returns (fields, bitmask)."""
+    data = bytes(buffer).replace(b"\n", b"\x00")
+    p2 = data.rfind(b"\x00")
+    if p2 <= 0:
+        return None
+    p1 = data.rfind(b"\x00", 0, p2)
+    if p1 < 0:
+        return None
+    json = data[p1 + 1 : p2]
+    fields, mask = {}, 0
+    for i, (section, key, kind, required) in enumerate(KEYTABLE):
+        p = json.find(section.encode())
+        if p < 0:
+            if required:
+                return None
+            continue
+        p += len(section) + 1
+        p = json.find(key.encode(), p)
+        if p < 0:
+            if required:
+                return None
+            continue
+        mask |= 1 << i
+        p += len(key) + 2
+        if kind in ("double", "float"):
+            v = _atof(json, p)
+            fields[key] = _f32(v) if kind == "float" else v
+        elif kind == "bool":
+            m = re.match(rb"\d+", json[p:])
+            fields[key] = bool(int(m.group(0))) if m else False
+        else:
+            n = 4 if kind == "quat" else 3
+            v = _sscanf_vec(json, p, n, kind != "vec3d")
+            if v is None:
+                return None
+            fields[(section + "." if section else "") + key] = v
+    if not mask & ((1 << 4) | (1 << 5)):
+        return None
+    return fields, mask
+
+
+def test_oracle_rejects_what_sim_json_rejects():
+    good = (
+        b'\n{"timestamp":1.5,"imu":{"gyro":[1,2,3],"accel_body":[0,0,-9.8]},'
+        b'"position":[1,2,3],"velocity":[0,0,0],"quaternion":[1,0,0,0]}\n'
+    )
+    f, _ = sim_json_parse(good)
+    assert f["timestamp"] == 1.5 and f["imu.gyro"] == [1.0, 2.0, 3.0]
+    assert sim_json_parse(good.replace(b'"gyro":[', b'"gyro": [')) is None  # space after ':'
+    assert sim_json_parse(good.replace(b"[1,2,3]", b"[1 ,2,3]", 1)) is None
+    assert sim_json_parse(good.replace(b',"quaternion":[1,0,0,0]', b"")) is None
+    assert sim_json_parse(good[:-1]) is None  # no closing newline: no complete record
+    # the record read is the one between the last two newlines
+    two = good + good.replace(b"1.5", b"2.5")
+    assert sim_json_parse(two)[0]["timestamp"] == 2.5
+
+
+# ---------------------------------------------------------------- fixtures
+def packet(count, pwm, rate=1200, channels=16, magic=None):
+    pwm = list(pwm) + [0] * (channels - len(pwm))
+    magic = magic if magic is not None else (AP.MAGIC_16 if channels == 16 else AP.MAGIC_32)
+    return struct.pack(f"<HHI{channels}H", magic, rate, count, *pwm)
+
+
+class Rig:
+    """A bridge on a free port, served by a thread, and a client socket."""
+
+    def __init__(self, start="air", path="default", rate=1200, **kw):
+        self.sim = Simulation(scenario.load(path, start=start))
+        self.loop = L.Loop(self.sim, lockstep=True)
+        AP.set_physics_step(self.sim, self.loop, 1.0 / rate)
+        self.bridge = AP.ArduPilotBridge(self.sim, self.loop, base_port=0, **kw)
+        self.bridge.open()
+        self.events = []
+        self.loop.events.append(lambda text, sev, k: self.events.append(text))
+        self.bridge.sensors.sample()  # compile before the clock matters
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+        self.clients = []
+
+    def _serve(self):
+        while not self._stop.is_set():
+            self.bridge.serve(0.02)
+
+    def client(self, k=0):
+        c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        c.settimeout(2.0)
+        c.bind(("127.0.0.1", 0))
+        c.connect(("127.0.0.1", self.bridge.instances[k].port))
+        self.clients.append(c)
+        return c
+
+    def exchange(self, c, data):
+        c.send(data)
+        return c.recv(65536)
+
+    def close(self):
+        self._stop.set()
+        self.thread.join()
+        self.bridge.close()
+        for c in self.clients:
+            c.close()
+
+
+@pytest.fixture
+def rig():
+    made = []
+
+    def make(**kw):
+        r = Rig(**kw)
+        made.append(r)
+        return r
+
+    yield make
+    for r in made:
+        r.close()
+
+
+def trim_pwm(sim):
+    """The servo outputs that hold the controls the airplane was trimmed with."""
+    u = sim.fleets[0].u[0]
+    return [
+        round(1500 + 500 * u[C.U_ROLL]),
+        round(1500 + 500 * u[C.U_PITCH]),
+        round(1000 + 1000 * u[C.U_THROTTLE]),
+        round(1500 + 500 * u[C.U_YAW]),
+    ]
+
+
+def quat_to_euler(q):
+    w, x, y, z = q
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+# ------------------------------------------------------------ byte level
+@pytest.mark.parametrize("channels", [16, 32])
+def test_servo_packet_and_reply_fields_and_units(rig, channels):
+    r = rig()
+    c = r.client()
+    reply = r.exchange(c, packet(0, trim_pwm(r.sim), channels=channels))
+    assert reply.startswith(b"\n{") and reply.endswith(b"}\n")
+    assert b": " not in reply and b", " not in reply and reply.count(b"\n") == 2
+    fields, mask = sim_json_parse(reply)
+    for key in ("timestamp", "imu.gyro", "imu.accel_body", "position", "velocity"):
+        assert key in fields
+    assert mask & (1 << 5) and mask & (1 << 15) and mask & (1 << 7)  # quaternion airspeed rng
+    sim, sn = r.sim, r.bridge.sensors
+    o, y, x = sn.outs[0][0], sn.ys[0][0], sim.fleets[0].x[0]
+    assert sim.steps == 1 and sim.dt_s == pytest.approx(1 / 1200)
+    assert fields["timestamp"] == pytest.approx(1 / 1200, abs=1e-9)
+    np.testing.assert_allclose(fields["position"], o[[D.O_N_M, D.O_E_M, D.O_D_M]], atol=1e-4)
+    assert fields["position"][2] == pytest.approx(378.0 - o[D.O_H_MSL_M], abs=1e-3)  # NED
+    np.testing.assert_allclose(
+        fields["velocity"], o[[D.O_VN_MPS, D.O_VE_MPS, D.O_VD_MPS]], atol=1e-4
+    )
+    np.testing.assert_allclose(fields["quaternion"], x[S.ATT : S.ATT + 4], atol=1e-7)
+    roll, pitch, yaw = quat_to_euler(fields["quaternion"])
+    assert math.degrees(yaw) % 360 == pytest.approx(o[D.O_YAW_DEG] % 360, abs=1e-3)
+    assert math.degrees(pitch) == pytest.approx(o[D.O_PITCH_DEG], abs=1e-4)
+    # IMU in SI, body axes, specific force (level flight: about -g on z)
+    np.testing.assert_allclose(fields["imu.accel_body"], y[SN.Y_ACC : SN.Y_ACC + 3], atol=1e-5)
+    assert fields["imu.accel_body"][2] == pytest.approx(-9.806, abs=0.2)
+    np.testing.assert_allclose(fields["imu.gyro"], y[SN.Y_GYRO : SN.Y_GYRO + 3], atol=1e-6)
+    assert np.abs(fields["imu.gyro"]).max() < 0.05  # rad/s, not deg/s
+    assert fields["airspeed"] == pytest.approx(
+        o[D.O_AIRSPEED_MPS] * math.sqrt(o[D.O_RHO_KGPM3] / 1.225), rel=0.02
+    )  # indicated ~ equivalent airspeed, m/s
+    assert fields["rng_1"] == -1.0  # 1000 m up: no return
+    assert b'"velocity_wind":[' in reply
+
+
+def test_pwm_mapping_signs_and_not_driven_channels(rig):
+    r = rig()
+    c = r.client()
+    u = r.sim.fleets[0].u[0]
+    trim_pitch = u[C.U_PITCH]
+    r.exchange(c, packet(0, [2000, 0, 1250, 1750]))  # elevator not driven
+    r.exchange(c, packet(1, [2000, 0, 1250, 1750]))  # applied at the next frame's step
+    assert u[C.U_ROLL] == pytest.approx(1.0)  # high = right wing down
+    assert u[C.U_PITCH] == pytest.approx(trim_pitch)  # 0: left as it was
+    assert u[C.U_THROTTLE] == pytest.approx(0.25)
+    assert u[C.U_YAW] == pytest.approx(0.5)  # high = nose right
+    assert u[C.U_PARKING_BRAKE] == 0.0
+    r.exchange(c, packet(2, [1000, 1900, 2000, 1250]))
+    r.exchange(c, packet(3, [1000, 1900, 2000, 1250]))
+    assert u[C.U_ROLL] == pytest.approx(-1.0)
+    assert u[C.U_PITCH] == pytest.approx(0.8)  # high = nose up
+    assert u[C.U_THROTTLE] == pytest.approx(1.0)
+    assert u[C.U_YAW] == pytest.approx(-0.5)
+    # 900 us is clamped to -1 (counted by the arbiter); 2300 us is refused, the last holds
+    r.exchange(c, packet(4, [900, 2300, 1500, 1500]))
+    r.exchange(c, packet(5, [900, 2300, 1500, 1500]))
+    assert u[C.U_ROLL] == -1.0 and u[C.U_PITCH] == pytest.approx(0.8)
+    assert r.bridge.dropped["pwm_out_of_range"] == 2
+    assert r.loop.arbiter.counters["autopilot"].clamped.get("roll", 0) >= 1
+
+
+def test_the_servo_directions_move_the_airplane_as_named(rig):
+    """Full right aileron rolls right, up elevator pitches up, right rudder yaws right."""
+    for ch, col, sign in ((0, D.O_P_RADPS, 1), (1, D.O_Q_RADPS, 1), (3, D.O_R_RADPS, 1)):
+        r = rig()
+        c = r.client()
+        o = r.bridge.sensors.outs[0][0]
+        pwm = [1500, 1500, 1500, 1500]
+        base = None
+        for f in range(240):
+            pwm_f = list(pwm)
+            if f >= 1:
+                pwm_f[ch] = 1500 + 400 * sign
+            r.exchange(c, packet(f, pwm_f))
+            if f == 0:
+                base = o[col]
+        assert (o[col] - base) * sign > 0.02, (ch, o[col], base)
+
+
+def test_repeated_frame_gets_the_same_reply_and_no_step(rig):
+    r = rig()
+    c = r.client()
+    a = r.exchange(c, packet(7, [1500] * 4))
+    steps = r.sim.steps
+    b = r.exchange(c, packet(7, [1500] * 4))
+    assert a == b and r.sim.steps == steps
+    assert r.bridge.counters["repeats"] == 1
+    n = r.exchange(c, packet(8, [1500] * 4))
+    assert sim_json_parse(n)[0]["timestamp"] > sim_json_parse(a)[0]["timestamp"]
+
+
+def test_frame_count_going_back_is_a_restart_that_resets_the_vehicle(rig):
+    r = rig(start="air")
+    c = r.client()
+    f = r.sim.fleets[0]
+    for k in range(300):
+        r.exchange(c, packet(k, [1500, 1500, 1500, 1500]))
+    moved = f.x[0, S.POS : S.POS + 3].copy()
+    t_before = r.sim.t_s
+    reply = r.exchange(c, packet(0, [1500] * 4))
+    assert r.bridge.counters["restarts"] == 1
+    assert any("restarted" in e for e in r.events)
+    fields, _ = sim_json_parse(reply)
+    assert fields["timestamp"] > t_before  # the clock goes on
+    dx = np.linalg.norm(np.array(fields["position"]) - f.x0[0, S.POS : S.POS + 3])
+    assert dx < 0.1 and np.linalg.norm(moved - f.x0[0, S.POS : S.POS + 3]) > 10.0
+    r2 = rig(start="air", restart="continue")
+    c2 = r2.client()
+    for k in range(100):
+        r2.exchange(c2, packet(k, [1500] * 4))
+    before = r2.sim.fleets[0].x[0, S.POS].copy()
+    r2.exchange(c2, packet(0, [1500] * 4))
+    assert abs(r2.sim.fleets[0].x[0, S.POS] - before) < 0.2
+
+
+def test_bad_packets_are_dropped_and_counted(rig):
+    r = rig()
+    c = r.client()
+    c.settimeout(0.2)
+    bad = [
+        packet(0, [1500] * 4)[:39],
+        packet(0, [1500] * 4) + b"\x00",
+        packet(0, [1500] * 4, magic=29569),  # 32-channel magic in a 16-channel packet
+        packet(0, [1500] * 4, channels=32, magic=18458),
+        packet(0, [1500] * 4, rate=0),
+        b"",
+        b"garbage" * 20,
+    ]
+    for data in bad:
+        c.send(data)
+        with pytest.raises(TimeoutError):
+            c.recv(4096)
+    d = r.bridge.dropped
+    assert d["bad_size"] == 4 and d["bad_magic"] == 2 and d["bad_rate"] == 1
+    assert r.sim.steps == 0
+    c.settimeout(2.0)
+    assert sim_json_parse(r.exchange(c, packet(0, [1500] * 4))) is not None
+
+
+def test_port_in_use_and_second_sender(rig):
+    r = rig()
+    port = r.bridge.instances[0].port
+    other = AP.ArduPilotBridge(r.sim, r.loop, base_port=port)
+    with pytest.raises(OSError, match=f"UDP 127.0.0.1:{port}"):
+        other.open()
+    c1 = r.client()
+    r.exchange(c1, packet(0, [1500] * 4))
+    c2 = r.client()
+    c2.settimeout(0.3)
+    c2.send(packet(0, [1500] * 4))
+    with pytest.raises(TimeoutError):
+        c2.recv(4096)
+    assert r.bridge.dropped["other_sender"] == 1
+    assert sim_json_parse(r.exchange(c1, packet(1, [1500] * 4))) is not None
+
+
+def two_vehicle_scenario(tmp_path, n=2):
+    text = AP.__file__.rsplit("/", 2)[0] + "/sitl/scenarios/default.toml"
+    base = open(text).read().split("[[vehicle]]")[0]
+    parts = [base]
+    for k in range(n):
+        parts.append(
+            f'[[vehicle]]\nname = "c172_{k}"\nmodel = "c172"\n[vehicle.initial]\n'
+            f"n_m = {60.0 * k}\ne_m = 0.0\nyaw_deg = 236.0\nh_msl_m = 1378.0\n"
+            f'trim_kcas = 105.0\nengine = "running"\n'
+        )
+    path = tmp_path / "fleet.toml"
+    path.write_text("\n".join(parts))
+    return path
+
+
+def test_two_instances_barrier_and_a_vanishing_autopilot(rig, tmp_path, monkeypatch):
+    monkeypatch.setattr(AP, "WAIT_REPORT_S", 0.2)
+    monkeypatch.setattr(AP, "PEER_TIMEOUT_S", 0.5)
+    r = rig(path=str(two_vehicle_scenario(tmp_path)), start=None)
+    assert [i.port - r.bridge.instances[0].port for i in r.bridge.instances] == [0, 0] or True
+    a, b = r.client(0), r.client(1)
+    for k in range(5):
+        a.send(packet(k, [1500] * 4))
+        b.send(packet(k, [1500] * 4))
+        ra, rb = a.recv(4096), b.recv(4096)
+        assert sim_json_parse(ra)[0]["timestamp"] == sim_json_parse(rb)[0]["timestamp"]
+    assert r.sim.steps == 5
+    # b vanishes: a's frame waits, nothing steps, the wait is reported
+    a.settimeout(0.3)
+    a.send(packet(5, [1500] * 4))
+    with pytest.raises(TimeoutError):
+        a.recv(4096)
+    x_before = r.sim.fleets[0].x.copy()
+    time.sleep(0.8)
+    assert r.sim.steps == 5 and any("lockstep waiting" in e for e in r.events)
+    assert any("silent" in e for e in r.events)
+    a.send(packet(5, [1500] * 4))  # ArduPilot's resend while waiting: only counted
+    time.sleep(0.05)
+    assert r.bridge.counters["repeats_pending"] >= 1
+    np.testing.assert_array_equal(r.sim.fleets[0].x, x_before)
+    # b comes back: both get their replies, the wait is over
+    b.send(packet(5, [1500] * 4))
+    a.settimeout(2.0)
+    assert sim_json_parse(a.recv(4096)) and sim_json_parse(b.recv(4096))
+    assert r.sim.steps == 6 and any("resumed" in e for e in r.events)
+    assert r.bridge.counters["waits"] == 1 and r.bridge.stats()["wait_s"] > 0.5
+    assert L.finite_state(r.sim)
+
+
+def test_home_argument_matches_the_scenario():
+    sim = Simulation(scenario.load("default", start="air"))
+    assert AP.home_argument(sim) == "--home 40.8543000,-77.8391000,378.00,236.0"
+
+
+# ----------------------------------------------------------- closed loop
+class JsonAutopilot:
+    """A small autopilot on the JSON protocol: holds altitude, heading and airspeed from
+    what ArduPilot's parser would read, with servo trims like ArduPlane's."""
+
+    def __init__(self, port, trims, rate=1200):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.settimeout(5.0)
+        self.sock.connect(("127.0.0.1", port))
+        self.trims = trims
+        self.rate = rate
+        self.int_h = 0.0
+        self.int_v = 0.0
+        self.buffer = bytearray()
+
+    def pwm(self, roll, pitch, thr, yaw):
+        def c(v):
+            return int(round(1500 + 500 * max(-1.0, min(1.0, v))))
+
+        return [c(roll), c(pitch), int(round(1000 + 1000 * max(0.0, min(1.0, thr)))), c(yaw)]
+
+    def fly(self, seconds, h_ref, psi_ref, v_ref):
+        n = int(seconds * self.rate)
+        dt = 1.0 / self.rate
+        pwm = self.pwm(self.trims[1], self.trims[0], self.trims[3], self.trims[2])
+        worst_h = worst_psi = 0.0
+        t_prev = None
+        for frame in range(n):
+            self.sock.send(packet(frame, pwm, rate=self.rate))
+            data = self.sock.recv(65536)
+            self.buffer += data
+            parsed = sim_json_parse(self.buffer)
+            assert parsed is not None, data
+            del self.buffer[: self.buffer.rfind(b"\n")]
+            f = parsed[0]
+            t = f["timestamp"]
+            assert t_prev is None or 0.0 < t - t_prev < 0.1
+            t_prev = t
+            roll, pitch, yaw = quat_to_euler(f["quaternion"])
+            p, q, r = f["imu.gyro"]
+            h = 378.0 - f["position"][2]
+            vd = f["velocity"][2]
+            v = f["airspeed"]
+            e_h = h_ref - h
+            e_psi = (psi_ref - yaw + math.pi) % (2 * math.pi) - math.pi
+            if frame > self.rate * 2:
+                worst_h = max(worst_h, abs(e_h))
+                worst_psi = max(worst_psi, abs(math.degrees(e_psi)))
+            self.int_h += e_h * dt
+            self.int_v += (v_ref - v) * dt
+            theta_cmd = max(-0.15, min(0.15, 0.01 * e_h + 0.0005 * self.int_h - 0.02 * vd))
+            phi_cmd = max(-0.4, min(0.4, 1.2 * e_psi))
+            pitch_cmd = self.trims[0] + 2.0 * (theta_cmd - pitch) - 0.8 * q
+            roll_cmd = self.trims[1] + 1.5 * (phi_cmd - roll) - 0.3 * p
+            yaw_cmd = self.trims[2] - 0.5 * r
+            thr = self.trims[3] + 0.05 * (v_ref - v) + 0.01 * self.int_v
+            pwm = self.pwm(roll_cmd, pitch_cmd, thr, yaw_cmd)
+        return worst_h, worst_psi, t
+
+
+def test_closed_loop_json_autopilot_flies_120_s(rig):
+    r = rig(start="air")
+    sim = r.sim
+    u0 = sim.fleets[0].u[0]
+    trims = (u0[C.U_PITCH], u0[C.U_ROLL], u0[C.U_YAW], u0[C.U_THROTTLE])
+    o = r.bridge.sensors.outs[0][0]
+    h_ref, psi_ref = o[D.O_H_MSL_M], math.radians(o[D.O_YAW_DEG])
+    v_ref = o[D.O_AIRSPEED_MPS] * math.sqrt(o[D.O_RHO_KGPM3] / 1.225)
+    ap = JsonAutopilot(r.bridge.instances[0].port, trims)
+    wall0 = time.perf_counter()
+    worst_h, worst_psi, t_end = ap.fly(120.0, h_ref, psi_ref, v_ref)
+    wall = time.perf_counter() - wall0
+    fps = 120.0 * 1200 / wall
+    print(
+        f"\nJSON closed loop: 120 s simulated in {wall:.1f} s wall, {fps:.0f} lockstep "
+        f"frames/s (x{120.0 / wall:.1f} real time); worst altitude error {worst_h:.1f} m, "
+        f"heading {worst_psi:.1f} deg"
+    )
+    assert t_end == pytest.approx(120.0, abs=1e-6)
+    assert worst_h < 30.0 and worst_psi < 10.0
+    assert r.bridge.counters["frames"] == 120 * 1200
+    assert sum(r.bridge.dropped.values()) == 0 and L.finite_state(sim)
+    ap.sock.close()

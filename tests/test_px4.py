@@ -1,0 +1,378 @@
+"""PX4 simulator bridge (bridge/px4.py) over real TCP on loopback, every message decoded
+by pymavlink's own parser."""
+
+import math
+import socket
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from bridge import px4 as PX
+from sitl import controls as C
+from sitl import dynamics as D
+from sitl import loop as L
+from sitl import scenario
+from sitl.sim import Simulation
+
+
+class Px4Peer:
+    """A PX4 stand-in: connects, decodes with pymavlink, answers with actuators."""
+
+    def __init__(self, port, sysid=1):
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=5.0)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        self.mav.robust_parsing = False
+        self.queue = []
+
+    def recv(self, want=None, timeout=5.0):
+        """The next message (of type ``want``), decoded by pymavlink."""
+        end = time.monotonic() + timeout
+        while True:
+            while self.queue:
+                m = self.queue.pop(0)
+                if want is None or m.get_type() == want:
+                    return m
+            if time.monotonic() > end:
+                raise TimeoutError(want)
+            data = self.sock.recv(65536)
+            if not data:
+                raise ConnectionError("closed")
+            for m in self.mav.parse_buffer(data) or []:
+                assert m.get_type() != "BAD_DATA", m
+                self.queue.append(m)
+
+    def send(self, msg):
+        self.sock.sendall(msg.pack(self.mav))
+
+    def actuators(self, controls, t_us, armed=True, flags=1):
+        c = list(controls) + [0.0] * (16 - len(controls))
+        mode = 1 | (128 if armed else 0)
+        self.send(mavlink.MAVLink_hil_actuator_controls_message(t_us, c, mode, flags))
+
+    def close(self):
+        self.sock.close()
+
+
+class Rig:
+    def __init__(self, start="air", lockstep=True, **kw):
+        self.sim = Simulation(scenario.load("default", start=start))
+        self.loop = L.Loop(self.sim, lockstep=True)
+        PX.set_physics_step(self.sim, self.loop, PX.STEP_S)
+        self.bridge = PX.PX4Bridge(self.sim, self.loop, base_port=0, lockstep=lockstep, **kw)
+        self.bridge.open()
+        self.port = self.bridge.instances[0].port
+        self.events = []
+        self.loop.events.append(lambda text, sev, k: self.events.append(text))
+        self.bridge.sensors.sample()
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self):
+        while not self._stop.is_set():
+            self.bridge.serve(0.02)
+
+    def close(self):
+        self._stop.set()
+        self.thread.join()
+        self.bridge.close()
+
+
+@pytest.fixture
+def rig():
+    made = []
+
+    def make(**kw):
+        r = Rig(**kw)
+        made.append(r)
+        return r
+
+    yield make
+    for r in made:
+        r.close()
+
+
+C1030 = {"rudder": 2, "flap_l": 3, "throttle": 4, "ail_l": 5, "ail_r": 6, "elev": 7, "flap_r": 8}
+
+
+def controls_1030(roll=0.0, pitch=0.0, yaw=0.0, throttle=0.0):
+    c = [0.0] * 16
+    c[C1030["ail_l"]], c[C1030["ail_r"]] = -roll, roll
+    c[C1030["elev"]], c[C1030["rudder"]], c[C1030["throttle"]] = pitch, yaw, throttle
+    return c
+
+
+def test_connect_heartbeat_then_hil_sensor_units_and_bits(rig):
+    r = rig(start="runway")
+    p = Px4Peer(r.port)
+    first = p.recv()
+    assert first.get_type() == "HEARTBEAT"
+    s = p.recv("HIL_SENSOR")
+    assert s.fields_updated == 0x1FFF and s.id == 0  # all: accel gyro mag baro diff
+    assert s.time_usec == PX.T0_US
+    o = r.bridge.sensors.outs[0][0]
+    assert s.zacc == pytest.approx(-9.8, abs=0.3) and s.xacc == pytest.approx(0.41, abs=0.2)
+    assert max(abs(s.xgyro), abs(s.ygyro), abs(s.zgyro)) < 0.05  # rad/s
+    assert s.abs_pressure == pytest.approx(o[D.O_P_STATIC_PA] / 100.0, abs=0.2)  # hPa
+    assert 950 < s.abs_pressure < 980
+    assert s.temperature == pytest.approx(o[D.O_T_K] - 273.15, abs=0.3)  # degC
+    assert s.pressure_alt == pytest.approx(o[D.O_H_MSL_M], abs=3.0)
+    assert math.hypot(s.xmag, s.ymag, s.zmag) == pytest.approx(0.515, abs=0.01)  # gauss
+    assert abs(s.diff_pressure) < 0.1  # hPa (2.5 m/s of wind: 0.04 hPa)
+    # booting: time runs in real time until the first actuator message; then lockstep
+    p.actuators(controls_1030(), s.time_usec)
+    times = [s.time_usec]
+    bits = []
+    for _ in range(20):
+        m = p.recv("HIL_SENSOR")
+        times.append(m.time_usec)
+        bits.append(m.fields_updated)
+        p.actuators(controls_1030(), m.time_usec)
+    assert np.all(np.diff(times) > 0)
+    assert set(np.diff(times[-10:])) == {4000}
+    assert all(b & 0x3F == 0x3F for b in bits)
+    slow = [b for b in bits if b & 0x1C0]
+    assert slow and all(b == 0x1FFF for b in slow) and len(slow) < len(bits)  # 50 Hz
+    assert r.bridge.instances[0].state == PX.LOCKSTEP
+    p.close()
+
+
+def test_hil_gps_units_rate_and_fix(rig):
+    r = rig(start="runway")
+    p = Px4Peer(r.port)
+    gps = []
+    s = p.recv("HIL_SENSOR")
+    p.actuators(controls_1030(), s.time_usec)
+    n_steps = 0
+    while r.sim.t_s < 3.0:
+        m = p.recv()
+        if m.get_type() == "HIL_GPS":
+            gps.append((r.sim.t_s, m))
+        elif m.get_type() == "HIL_SENSOR":
+            n_steps += 1
+            p.actuators(controls_1030(), m.time_usec)
+    times = [t for t, _ in gps]
+    assert 13 <= len(gps) <= 16  # 5 Hz for 3 s (less the latency)
+    assert np.diff(times).mean() == pytest.approx(0.2, abs=0.01)
+    last = gps[-1][1]
+    o = r.bridge.sensors.outs[0][0]
+    assert last.lat == pytest.approx(o[D.O_LAT_DEG] * 1e7, abs=100)  # degE7, ~1 m
+    assert last.lon == pytest.approx(o[D.O_LON_DEG] * 1e7, abs=100)
+    assert last.alt == pytest.approx(o[D.O_H_MSL_M] * 1000, abs=6000)  # mm
+    assert last.fix_type == 3 and last.satellites_visible >= 6
+    assert 50 <= last.eph <= 150 and 80 <= last.epv <= 200  # HDOP x 100
+    assert abs(last.vn) < 50 and last.cog == 65535  # cm/s; parked: no course
+    assert gps[0][1].fix_type == 1  # no fix in the first second
+    assert last.time_usec == pytest.approx((PX.EPOCH_UNIX_S + gps[-1][0] - 0.11) * 1e6, abs=1e4)
+    p.close()
+
+
+def test_actuator_mapping_nan_time_backwards_and_message_interval(rig):
+    r = rig(start="air")
+    p = Px4Peer(r.port)
+    u = r.sim.fleets[0].u[0]
+    s = p.recv("HIL_SENSOR")
+    p.send(
+        mavlink.MAVLink_command_long_message(
+            0, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 115, 20000, 0, 0, 0, 0, 0
+        )
+    )
+    ack = p.recv("COMMAND_ACK")
+    assert ack.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and ack.result == 0
+    t = s.time_usec
+    p.actuators(controls_1030(roll=0.5, pitch=0.3, yaw=-0.2, throttle=0.7), t)
+    s = p.recv("HIL_SENSOR")
+    assert u[C.U_ROLL] == pytest.approx(0.5) and u[C.U_PITCH] == pytest.approx(0.3)
+    assert u[C.U_YAW] == pytest.approx(-0.2) and u[C.U_THROTTLE] == pytest.approx(0.7)
+    assert u[C.U_PARKING_BRAKE] == 0.0
+    bad = controls_1030(roll=-0.4, pitch=0.1, yaw=0.1, throttle=0.5)
+    bad[C1030["elev"]] = float("nan")
+    p.actuators(bad, s.time_usec)
+    s = p.recv("HIL_SENSOR")
+    assert u[C.U_PITCH] == pytest.approx(0.3) and u[C.U_ROLL] == pytest.approx(-0.4)
+    assert r.bridge.dropped["nan_controls"] == 1
+    p.actuators(controls_1030(roll=0.9), 5)  # time going backwards: ignored, still a step
+    s2 = p.recv("HIL_SENSOR")
+    assert s2.time_usec > s.time_usec and u[C.U_ROLL] == pytest.approx(-0.4)
+    assert r.bridge.dropped["time_backwards"] == 1
+    p.actuators(controls_1030(throttle=0.7), s2.time_usec)
+    # HIL_STATE_QUATERNION every 20 ms of simulated time: every 5th step
+    hsq = []
+    for _ in range(30):
+        m = p.recv()
+        while m.get_type() != "HIL_SENSOR":
+            if m.get_type() == "HIL_STATE_QUATERNION":
+                hsq.append(m)
+            m = p.recv()
+        p.actuators(controls_1030(throttle=0.7), m.time_usec)
+    assert 5 <= len(hsq) <= 7
+    assert set(np.diff([h.time_usec for h in hsq])) == {20000}
+    q = hsq[-1].attitude_quaternion
+    assert sum(v * v for v in q) == pytest.approx(1.0, abs=1e-5)
+    assert hsq[-1].true_airspeed == pytest.approx(5500, abs=300)  # cm/s
+    p.close()
+
+
+def test_second_px4_refused_disconnect_waits_and_resumes(rig, monkeypatch):
+    monkeypatch.setattr(PX, "WAIT_REPORT_S", 0.2)
+    r = rig(start="air")
+    p = Px4Peer(r.port)
+    s = p.recv("HIL_SENSOR")
+    for _ in range(10):
+        p.actuators(controls_1030(throttle=0.7), s.time_usec)
+        s = p.recv("HIL_SENSOR")
+    intruder = socket.create_connection(("127.0.0.1", r.port), timeout=2.0)
+    intruder.settimeout(2.0)
+    assert intruder.recv(100) == b""  # closed at once
+    intruder.close()
+    assert r.bridge.dropped["second_autopilot"] == 1
+    last_us = s.time_usec
+    p.close()
+    time.sleep(0.5)
+    steps = r.sim.steps
+    x = r.sim.fleets[0].x.copy()
+    time.sleep(0.3)
+    assert r.sim.steps == steps  # lockstep waits
+    np.testing.assert_array_equal(r.sim.fleets[0].x, x)
+    assert any("closed the connection" in e for e in r.events)
+    assert any("lockstep waiting" in e for e in r.events)
+    q = Px4Peer(r.port)
+    s = q.recv("HIL_SENSOR")
+    assert s.time_usec > last_us
+    q.actuators(controls_1030(throttle=0.7), s.time_usec)
+    s2 = q.recv("HIL_SENSOR")
+    assert s2.time_usec == s.time_usec + 4000 or s2.time_usec > s.time_usec
+    assert any("resumed" in e for e in r.events) and L.finite_state(r.sim)
+    other = PX.PX4Bridge(r.sim, r.loop, base_port=r.port)
+    with pytest.raises(OSError, match=f"TCP 127.0.0.1:{r.port}"):
+        other.open()
+    q.close()
+
+
+def test_time_usec_strictly_increasing_across_a_reset(rig):
+    r = rig(start="air")
+    p = Px4Peer(r.port)
+    s = p.recv("HIL_SENSOR")
+    seen = [s.time_usec]
+    for k in range(40):
+        if k == 20:
+            r.loop.reset()  # queued; carried out at the next advance
+        p.actuators(controls_1030(), s.time_usec)
+        s = p.recv("HIL_SENSOR")
+        seen.append(s.time_usec)
+    assert r.loop.counters["resets"] == 1
+    assert np.all(np.diff(seen) > 0)
+    p.close()
+
+
+def test_framer_crc_matches_pymavlink():
+    data = bytes(range(256)) * 2
+    from pymavlink.generator import mavcrc
+
+    assert PX.x25crc(data) == mavcrc.x25crc(data).crc
+    msg = mavlink.MAVLink_heartbeat_message(1, 8, 0, 0, 0, 3)
+    mine = PX.Framer(1, 51).message(msg)
+    mav = mavlink.MAVLink(None)
+    decoded = mav.parse_buffer(mine)
+    assert decoded and decoded[0].get_type() == "HEARTBEAT" and decoded[0].autopilot == 8
+    counters = dict.fromkeys(PX.REASONS, 0)
+    buf = bytearray(b"junk" + mine[:-1] + b"\x00" + mine)
+    frames = PX.split_frames(buf, counters)
+    assert len(frames) == 1 and counters["garbage"] >= 1 and counters["bad_crc"] == 1
+
+
+# ----------------------------------------------------------- closed loop
+def euler(q):
+    w, x, y, z = q
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def test_closed_loop_px4_protocol_autopilot_flies_120_s(rig):
+    r = rig(start="air")
+    u0 = r.sim.fleets[0].u[0].copy()
+    o = r.bridge.sensors.outs[0][0]
+    h_ref, psi_ref = o[D.O_H_MSL_M], math.radians(o[D.O_YAW_DEG])
+    v_ref = o[D.O_AIRSPEED_MPS]
+    p = Px4Peer(r.port)
+    # as PX4 does: ask for the ground truth every 5000 us
+    p.send(
+        mavlink.MAVLink_command_long_message(
+            0, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 115, 5000, 0, 0, 0, 0, 0
+        )
+    )
+    dt = PX.STEP_S
+    int_h = int_v = 0.0
+    worst_h = worst_psi = 0.0
+    state = None
+    cmd = controls_1030(u0[C.U_ROLL], u0[C.U_PITCH], u0[C.U_YAW], u0[C.U_THROTTLE])
+    n = int(120.0 / dt)
+    wall0 = time.perf_counter()
+    steps = 0
+    last_t = 0
+    while steps < n:
+        m = p.recv()
+        kind = m.get_type()
+        if kind == "HIL_STATE_QUATERNION":
+            state = m
+            continue
+        if kind != "HIL_SENSOR":
+            continue
+        assert m.time_usec > last_t
+        last_t = m.time_usec
+        if state is not None:
+            roll, pitch, yaw = euler(state.attitude_quaternion)
+            h = state.alt / 1000.0
+            vd = state.vz / 100.0
+            v = state.true_airspeed / 100.0
+            e_h = h_ref - h
+            e_psi = (psi_ref - yaw + math.pi) % (2 * math.pi) - math.pi
+            if steps > 500:
+                worst_h = max(worst_h, abs(e_h))
+                worst_psi = max(worst_psi, abs(math.degrees(e_psi)))
+            int_h += e_h * dt
+            int_v += (v_ref - v) * dt
+            theta_cmd = max(-0.15, min(0.15, 0.01 * e_h + 0.0005 * int_h - 0.02 * vd))
+            phi_cmd = max(-0.4, min(0.4, 1.2 * e_psi))
+            pitch_c = u0[C.U_PITCH] + 2.0 * (theta_cmd - pitch) - 0.8 * m.ygyro
+            roll_c = u0[C.U_ROLL] + 1.5 * (phi_cmd - roll) - 0.3 * m.xgyro
+            yaw_c = u0[C.U_YAW] - 0.5 * m.zgyro
+            thr = u0[C.U_THROTTLE] + 0.05 * (v_ref - v) + 0.01 * int_v
+            clip = lambda v, lo=-1.0: max(lo, min(1.0, v))  # noqa: E731
+            cmd = controls_1030(clip(roll_c), clip(pitch_c), clip(yaw_c), clip(thr, 0.0))
+        p.actuators(cmd, m.time_usec)
+        steps += 1
+    wall = time.perf_counter() - wall0
+    print(
+        f"\nPX4 closed loop: 120 s simulated in {wall:.1f} s wall, {steps / wall:.0f} "
+        f"lockstep steps/s (x{120.0 / wall:.1f} real time); worst altitude error "
+        f"{worst_h:.1f} m, heading {worst_psi:.1f} deg"
+    )
+    assert r.sim.t_s == pytest.approx(120.0, abs=0.01)
+    assert worst_h < 30.0 and worst_psi < 10.0
+    assert r.bridge.counters["free_steps"] <= 2
+    assert sum(r.bridge.dropped.values()) == 0 and L.finite_state(r.sim)
+    p.close()
+
+
+def test_free_running_mode_paces_by_the_wall_clock(rig):
+    r = rig(start="air", lockstep=False, free_speedup=5.0)
+    p = Px4Peer(r.port)
+    p.recv("HIL_SENSOR")
+    t0, w0 = r.sim.t_s, time.monotonic()
+    time.sleep(0.6)
+    rate = (r.sim.t_s - t0) / (time.monotonic() - w0)
+    assert 3.0 < rate < 6.0  # about 5 x real time, without any actuator message
+    p.close()
+
+
+def test_struct_layouts_match_pymavlink():
+    assert PX.HIL_SENSOR.size == 65 and PX.HIL_ACT.size == 81
+    assert struct.calcsize(mavlink.MAVLink_hil_gps_message.unpacker.format) == PX.HIL_GPS.size
