@@ -577,10 +577,6 @@ class PX4Bridge:
         slow = self._steps_since_slow >= self.slow_every
         if slow:
             self._steps_since_slow = 0
-        for inst in self.instances:
-            inst.pending = False
-            if inst.conn is not None:
-                self._send_sensors(inst, slow)
         now = self.clock()
         if self._waiting_since is not None:
             if self._wait_reported:
@@ -589,6 +585,10 @@ class PX4Bridge:
                 self._report(f"lockstep resumed after {waited:.1f} s", SEV_INFO)
             self._waiting_since = None
             self._wait_reported = False
+        for inst in self.instances:
+            inst.pending = False
+            if inst.conn is not None:
+                self._send_sensors(inst, slow)
         self._last_step_wall = now
 
     def _time_us(self, inst):
