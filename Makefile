@@ -24,6 +24,9 @@ test: $(STAMP)
 	# --- headless Chromium for tests/test_view.py (Debian's package; needs root) ---
 	command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium)
 	# --- end headless Chromium ---
+	# --- docker-compose for tests/test_zenoh.py (validates docker/compose.yaml; Debian's package) ---
+	command -v docker-compose >/dev/null || (apt-get update -qq && apt-get install -y -qq docker-compose)
+	# --- end docker-compose ---
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest $(PYTEST_ARGS)

@@ -52,7 +52,7 @@ unit in the name (NaN is sent as ``null``).
   ``applied_step``, ``applied_wall_s`` (the last ``cmd/controls`` taken for this
   vehicle: its sequence number, the physics step that first used it and the Unix time
   just before that step; -1 / null before any), ``controls`` ({name: value} of every
-  ``sitl.controls.NAMES``), ``failures``.
+  ``sitl.controls.NAMES``), ``failures`` (JSON only).
 - ``cmd/controls``: ``{"schema": 1, "seq": N, "time": UNIX_S, "controls": {name:
   value}, "client": "id"}`` (``time`` and ``client`` optional). Names are those of
   ``sitl.controls.NAMES``, values in ``sitl.controls.RANGES`` (sign convention there:
@@ -1247,11 +1247,8 @@ class ZenohBridge:
         if spec is not None:
             model = getattr(spec.vehicle, "name", model)
         table = self._param_table()
-        sensor_kind = (
-            "unknown yet"
-            if self._sensors is None
-            else ("sitl.sensors" if isinstance(self._sensors, _ModelSensors) else "truth")
-        )
+        src = self._sensor_source()
+        sensor_kind = "sitl.sensors" if isinstance(src, _ModelSensors) else "truth"
         return {
             "sim": self.name,
             "vehicle": self.names[k],

@@ -30,6 +30,7 @@ and ``--zenoh-mode`` choose the network as for ``sitl run``. A vehicle is named
 
 import argparse
 import math
+import os
 import sys
 import threading
 import time
@@ -394,17 +395,17 @@ def _keyboard(c, sim, vehicle, args):
         tty.setcbreak(fd)
         period = 1.0 / args.rate
         while True:
-            ready, _, _ = select.select([sys.stdin], [], [], period)
-            if ready:
-                ch = sys.stdin.read(1)
-                if ch in ("x", "\x1b", "\x03"):
-                    break
+            ready, _, _ = select.select([fd], [], [], period)
+            keys = os.read(fd, 64).decode(errors="ignore") if ready else ""
+            if any(ch in keys for ch in ("x", "\x1b", "\x03")):
+                break
+            for ch in keys:
                 if ch == " ":
                     u.update(pitch=0.0, roll=0.0, yaw=0.0)
                 elif ch in steps:
                     name, d = steps[ch]
                     lo, hi = zb.C.RANGES[zb.C.NAMES[name]]
-                    u[name] = min(max(u[name] + d, lo), hi)
+                    u[name] = round(min(max(u[name] + d, lo), hi), 6)
             c.send_controls(sim, vehicle, u)
             line = "  ".join(f"{k} {v:+.2f}" for k, v in u.items())
             print(f"\r{sim}/{vehicle}: {line}   ", end="", flush=True)
