@@ -29,9 +29,7 @@ FLEET_SIZES = (1, 10, 100, 1000, 10000)
 def _trimmed_c172():
     vehicle = loader.load("c172")
     env = environment.standard_env()
-    h = 4000 * trim.FT_M
-    _T, p_pa, rho, *_ = environment.air(h, env.params)
-    t = trim.trim(vehicle.model, env, trim.tas_from_cas(100 * trim.KT_MPS, p_pa, rho), h)
+    t = trim.trim_kcas(vehicle.model, env, 100.0, 4000 * trim.FT_M)
     return vehicle.model, env, t
 
 

@@ -206,12 +206,10 @@ def cmd_trim(args):
     vehicle = loader.load(args.vehicle)
     env = environment.standard_env()
     h_m = args.alt_ft * trim.FT_M
-    T_K, p_pa, rho, *_ = environment.air(h_m, env.params)
-    v_tas = trim.tas_from_cas(args.kcas * trim.KT_MPS, p_pa, rho)
-    t = trim.trim(
+    t = trim.trim_kcas(
         vehicle.model,
         env,
-        v_tas,
+        args.kcas,
         h_m,
         gamma_rad=math.radians(args.gamma_deg),
         turn_rate_radps=math.radians(args.turn_rate_dps),
@@ -223,7 +221,7 @@ def cmd_trim(args):
     result = {
         "vehicle": vehicle.name,
         "kcas": args.kcas,
-        "ktas": v_tas / trim.KT_MPS,
+        "ktas": t.v_tas_mps / trim.KT_MPS,
         "alt_ft": args.alt_ft,
         "alpha_deg": math.degrees(t.alpha_rad),
         "beta_deg": math.degrees(t.beta_rad),

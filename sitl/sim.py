@@ -110,10 +110,8 @@ def trimmed_start(x, u, model, env, initial):
     if env.params[environment.E_EARTH] != environment.EARTH_FLAT:
         raise ValueError("trim_kcas needs a flat Earth")
     h = initial.position[3]
-    T_K, p_pa, rho, *_ = environment.air(h, env.params)
-    v_tas = trim.tas_from_cas(initial.trim_kcas * trim.KT_MPS, p_pa, rho)
     still = environment.make_env(env.params, np.zeros_like(env.wind), env.thermals[:0])
-    t = trim.trim(model, still, v_tas, h, u0=u)
+    t = trim.trim_kcas(model, still, initial.trim_kcas, h, u0=u)
     out = t.x.copy()
     out[S.POS : S.POS + 3] = x[S.POS : S.POS + 3]
     psi = initial.attitude[3] if initial.attitude[0] == "euler" else 0.0

@@ -75,6 +75,13 @@ def tas_from_cas(v_cas_mps, p_pa, rho_kgpm3):
     )
 
 
+def trim_kcas(model, env, kcas, h_msl_m, **options):
+    """:func:`trim` at a calibrated airspeed (kt) instead of a true one; ``options`` as
+    for :func:`trim`."""
+    _T_K, p_pa, rho, *_ = environment.air(h_msl_m, env.params)
+    return trim(model, env, tas_from_cas(kcas * KT_MPS, p_pa, rho), h_msl_m, **options)
+
+
 def _euler_attitude(env):
     return env.params[environment.E_ATTITUDE] == environment.ATTITUDE_EULER
 
