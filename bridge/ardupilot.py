@@ -13,14 +13,14 @@ the channel is not driven (its control is left as it is). A packet of another si
 magic that does not match its size, or a frame rate outside 10..20000 Hz is dropped and
 counted; a driven channel outside 800..2200 us is ignored for that frame and counted.
 
-Outputs (``OUTPUTS``; per vehicle file in ``VEHICLE_OUTPUTS``, default ArduPlane's)
+Outputs (the vehicle file's ``[autopilot.ardupilot] outputs``, default ArduPlane's)
 -----------------------------------------------------------------------------------
-ArduPlane's default output functions: SERVO1 aileron, SERVO2 elevator, SERVO3 throttle,
-SERVO4 rudder. The directions are those of ArduPilot's own plane model (SIM_Plane:
-``filtered_servo_angle = (pwm - 1500) / 500`` enters the roll moment with
-``c_l_deltaa = +0.25``, the pitch moment with ``c_m_deltae = +1`` and the yaw moment with
-``c_n_deltar = +0.1``; throttle ``(pwm - 1000) / 1000``), so with the default
-SERVOn_REVERSED = 0 nothing needs reversing:
+The default ``ARDUPLANE_OUTPUTS`` are ArduPlane's default output functions: SERVO1
+aileron, SERVO2 elevator, SERVO3 throttle, SERVO4 rudder. The directions are those of
+ArduPilot's own plane model (SIM_Plane: ``filtered_servo_angle = (pwm - 1500) / 500``
+enters the roll moment with ``c_l_deltaa = +0.25``, the pitch moment with
+``c_m_deltae = +1`` and the yaw moment with ``c_n_deltar = +0.1``; throttle
+``(pwm - 1000) / 1000``), so with the default SERVOn_REVERSED = 0 nothing needs reversing:
 
 - channel 1: ``roll = (pwm - 1500) / 500``, high = right wing down;
 - channel 2: ``pitch = (pwm - 1500) / 500``, high = nose up;
@@ -65,7 +65,9 @@ pitot's indicated airspeed: ArduPilot's SITL turns it into a differential pressu
 adds its own sensor noise), ``velocity_wind`` (m/s NED, the wind at the airplane) and
 ``rng_1`` (m, the rangefinder along body z; -1 for no return, ArduPilot's "no data").
 ArduPilot computes the magnetometer and the GPS itself from position and attitude. The
-home to give ArduPilot is printed by :func:`attach` (:func:`home_argument`).
+home to give ArduPilot is printed by :func:`attach` (:func:`home_argument`). The reply is
+written by a compiled kernel (:func:`write_reply`, fixed decimals per number as in
+``REPLY_KEYS``) into a preallocated buffer: no formatting or allocation per number.
 """
 
 import math
@@ -75,11 +77,14 @@ import struct
 import sys
 import time
 
+import numpy as np
+
 from sitl import dynamics as D
 from sitl import environment as E
-from sitl import frames
+from sitl import frames, jit
 from sitl import sensors as SN
 from sitl import state as S
+from sitl.jit import kernel
 from sitl.loop import SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_AUTOPILOT
 
 DEFAULT_PORT = 9002
@@ -113,25 +118,121 @@ ARDUPLANE_OUTPUTS = (
 RESUBMIT_S = 0.2
 """Unchanged servo outputs are submitted again this often (wall time), to keep the
 autopilot source live in the arbiter; changed ones at once."""
-OUTPUTS = {"default": ARDUPLANE_OUTPUTS}
-VEHICLE_OUTPUTS = {}
-"""Vehicle file stem -> output table, for airplanes whose ArduPilot outputs differ."""
 
 REASONS = ("bad_size", "bad_magic", "bad_rate", "other_sender", "pwm_out_of_range")
 
-REPLY = (
-    '\n{"timestamp":%.9f,"imu":{"gyro":[%.7f,%.7f,%.7f],"accel_body":[%.6f,%.6f,%.6f]},'
-    '"position":[%.4f,%.4f,%.4f],"velocity":[%.5f,%.5f,%.5f],'
-    '"quaternion":[%.8f,%.8f,%.8f,%.8f],"airspeed":%.4f,'
-    '"velocity_wind":[%.4f,%.4f,%.4f],"rng_1":%.4f}\n'
+REPLY_KEYS = (
+    ('\n{"timestamp":', 9),
+    (',"imu":{"gyro":[', 7),
+    (",", 7),
+    (",", 7),
+    ('],"accel_body":[', 6),
+    (",", 6),
+    (",", 6),
+    (']},"position":[', 4),
+    (",", 4),
+    (",", 4),
+    ('],"velocity":[', 5),
+    (",", 5),
+    (",", 5),
+    ('],"quaternion":[', 8),
+    (",", 8),
+    (",", 8),
+    (",", 8),
+    ('],"airspeed":', 4),
+    (',"velocity_wind":[', 4),
+    (",", 4),
+    (",", 4),
+    ('],"rng_1":', 4),
 )
-"""The reply, formatted with % from a preformatted string (no json.dumps per frame)."""
+"""The reply as (text before a number, the number's decimals), in order; then "}\n"."""
+REPLY_TAIL = "}\n"
+_TEXT = np.frombuffer("".join(t for t, _ in REPLY_KEYS).encode() + REPLY_TAIL.encode(), np.uint8)
+_TEXT_END = np.cumsum([len(t) for t, _ in REPLY_KEYS] + [len(REPLY_TAIL)]).astype(np.int64)
+_DECIMALS = np.array([d for _, d in REPLY_KEYS], dtype=np.int64)
+_POW10 = 10.0 ** np.arange(19)
+REPLY_BYTES = 1024
+"""Room for a reply: 22 numbers of at most 40 characters and the keys."""
 
 
-def outputs_for(vehicle_file):
-    """The servo output table of a vehicle (by its file's stem), else ArduPlane's."""
-    stem = getattr(vehicle_file, "stem", str(vehicle_file))
-    return VEHICLE_OUTPUTS.get(stem, OUTPUTS["default"])
+@kernel
+def _put_fixed(buf, pos, v, decimals):
+    """Write v with ``decimals`` digits after the point at buf[pos:] (ASCII, as
+    ``"%.*f" % (decimals, v)`` up to the rounding of exact halves); returns the end. A
+    value that is not finite is written as 0, beyond +-9e18 / 10**decimals clamped."""
+    if not math.isfinite(v):
+        v = 0.0
+    scale = _POW10[decimals]
+    m = min(abs(v) * scale + 0.5, 9.0e18)
+    n = np.int64(m)
+    if v < 0.0 and n != 0:
+        buf[pos] = 45  # '-'
+        pos += 1
+    whole = n // np.int64(scale)
+    frac = n - whole * np.int64(scale)
+    digits = 1
+    w = whole
+    while w >= 10:
+        w //= 10
+        digits += 1
+    for j in range(digits - 1, -1, -1):
+        buf[pos + j] = 48 + whole % 10
+        whole //= 10
+    pos += digits
+    if decimals > 0:
+        buf[pos] = 46  # '.'
+        for j in range(decimals, 0, -1):
+            buf[pos + j] = 48 + frac % 10
+            frac //= 10
+        pos += decimals + 1
+    return pos
+
+
+@kernel
+def write_reply(buf, t_s, y, o, q):
+    """The JSON reply for one vehicle into buf (uint8); returns its length in bytes.
+
+    t_s simulated time (s); y the vehicle's ``sitl.sensors`` readings (N_Y); o its
+    ``sitl.dynamics`` outputs (N_OUT); q its attitude quaternion body -> NED (w x y z).
+    """
+    values = (
+        t_s,
+        y[SN.Y_GYRO],
+        y[SN.Y_GYRO + 1],
+        y[SN.Y_GYRO + 2],
+        y[SN.Y_ACC],
+        y[SN.Y_ACC + 1],
+        y[SN.Y_ACC + 2],
+        o[D.O_N_M],
+        o[D.O_E_M],
+        o[D.O_D_M],
+        o[D.O_VN_MPS],
+        o[D.O_VE_MPS],
+        o[D.O_VD_MPS],
+        q[0],
+        q[1],
+        q[2],
+        q[3],
+        y[SN.Y_IAS_MPS],
+        o[D.O_WIND_N_MPS],
+        o[D.O_WIND_E_MPS],
+        o[D.O_WIND_D_MPS],
+        y[SN.Y_RNG_M],
+    )
+    pos = 0
+    begin = 0
+    k = 0
+    for v in values:
+        for j in range(begin, _TEXT_END[k]):
+            buf[pos] = _TEXT[j]
+            pos += 1
+        begin = _TEXT_END[k]
+        pos = _put_fixed(buf, pos, v, _DECIMALS[k])
+        k += 1
+    for j in range(begin, _TEXT_END[k]):
+        buf[pos] = _TEXT[j]
+        pos += 1
+    return pos
 
 
 def pwm_to_control(pwm, kind):
@@ -231,10 +332,10 @@ class ArduPilotBridge:
         self.clock = clock
         self.log = log or (lambda text: print(f"sitl: ardupilot: {text}", file=sys.stderr))
         self.instances = []
-        files = {spec.name: spec.vehicle.file for spec in sim.scenario.vehicles}
+        vehicles = {spec.name: spec.vehicle for spec in sim.scenario.vehicles}
         for k, (name, fleet, i) in enumerate(sim.vehicles()):
             inst = _Instance(k, name, fleet, i, self.port_of(k))
-            inst.outputs = outputs_for(files.get(name, "default"))
+            inst.outputs = vehicles[name].ardupilot_outputs or ARDUPLANE_OUTPUTS
             inst.fleet_index = sim.fleets.index(fleet)
             self.instances.append(inst)
         self.counters = dict.fromkeys(
@@ -259,6 +360,11 @@ class ArduPilotBridge:
         self._wait_reported = False
         self._last_step_wall = clock()
         self._buf = bytearray(2048)
+        self._out = np.zeros(REPLY_BYTES, dtype=np.uint8)
+        # compiled (or loaded) now, not while the first autopilot frame waits
+        self._write_reply = jit.bind(
+            write_reply, self._out, 0.0, np.zeros(SN.N_Y), np.zeros(D.N_OUT), np.zeros(4)
+        )
         self._view = memoryview(self._buf)
         self._socks = []
         self.steps_per_frame = 1
@@ -504,7 +610,7 @@ class ArduPilotBridge:
             inst.last_count = inst.pending_count
             inst.pending = False
             fi, i = inst.fleet_index, inst.row
-            reply = self._format(t, inst.fleet.x[i], outs[fi][i].tolist(), ys[fi][i].tolist())
+            reply = self._format(t, inst.fleet.x[i], outs[fi][i], ys[fi][i])
             inst.reply = reply
             self._send(inst, reply)
         self._last_step_wall = now
@@ -523,42 +629,20 @@ class ArduPilotBridge:
         return n
 
     def _format(self, t, x, o, y):
+        """The reply (bytes) for a vehicle of state x, outputs o and readings y."""
         env = self.sim.env.params
         if env[E.E_EARTH] == E.EARTH_FLAT and env[E.E_ATTITUDE] == E.ATTITUDE_QUATERNION:
-            q0, q1, q2, q3 = x[S.ATT], x[S.ATT + 1], x[S.ATT + 2], x[S.ATT + 3]
+            q = x[S.ATT : S.ATT + 4]
         else:
-            q0, q1, q2, q3 = frames.euler_to_quat(
-                math.radians(o[D.O_ROLL_DEG]),
-                math.radians(o[D.O_PITCH_DEG]),
-                math.radians(o[D.O_YAW_DEG]),
+            q = np.array(
+                frames.euler_to_quat(
+                    math.radians(o[D.O_ROLL_DEG]),
+                    math.radians(o[D.O_PITCH_DEG]),
+                    math.radians(o[D.O_YAW_DEG]),
+                )
             )
-        return (
-            REPLY
-            % (
-                t,
-                y[SN.Y_GYRO],
-                y[SN.Y_GYRO + 1],
-                y[SN.Y_GYRO + 2],
-                y[SN.Y_ACC],
-                y[SN.Y_ACC + 1],
-                y[SN.Y_ACC + 2],
-                o[D.O_N_M],
-                o[D.O_E_M],
-                o[D.O_D_M],
-                o[D.O_VN_MPS],
-                o[D.O_VE_MPS],
-                o[D.O_VD_MPS],
-                q0,
-                q1,
-                q2,
-                q3,
-                y[SN.Y_IAS_MPS],
-                o[D.O_WIND_N_MPS],
-                o[D.O_WIND_E_MPS],
-                o[D.O_WIND_D_MPS],
-                y[SN.Y_RNG_M],
-            )
-        ).encode()
+        n = self._write_reply(self._out, float(t), y, o, q)
+        return self._out[:n].tobytes()
 
     def _send(self, inst, data):
         try:

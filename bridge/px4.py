@@ -33,8 +33,8 @@ each connection, kept so across a simulation reset)
 From PX4: HIL_ACTUATOR_CONTROLS (93)
 ------------------------------------
 ``controls[i]`` is PX4's output ``i + 1`` (PWM_MAIN_FUNC(i+1)), all 0 while disarmed;
-motors 0..1, surfaces -1..1. The mapping per airframe (``AIRFRAMES``; by vehicle file in
-``VEHICLE_AIRFRAMES``, default PX4's 1030_plane) gives each of our controls as the
+motors 0..1, surfaces -1..1. The mix (the vehicle file's ``[autopilot.px4] mix``,
+default PX4's 1030_plane, ``PLANE_1030_MIX``) gives each of our controls as the
 torque-weighted sum of the surfaces that make it, with PX4's own effectiveness
 parameters as weights: ``control = sum(w_i c_i) / sum(|w_i|)``. For 1030_plane
 (PWM_MAIN_FUNC3..9 = 204, 205, 101, 201, 202, 203, 206; CA_SV_CS0_TRQ_R = -0.5 left
@@ -103,18 +103,15 @@ MAG_BITS = 0x1C0
 BARO_BITS = 0x1A00  # 9, 11, 12: abs pressure, pressure altitude, temperature
 DIFF_PRESS_BIT = 0x400  # 10
 
-AIRFRAMES = {
-    "1030_plane": {
-        "roll": ((5, -0.5), (6, 0.5)),
-        "pitch": ((7, 1.0),),
-        "yaw": ((2, 1.0),),
-        "throttle": ((4, 1.0),),
-        "flaps": ((3, 1.0), (8, -1.0)),
-    }
+PLANE_1030_MIX = {
+    "roll": ((5, -0.5), (6, 0.5)),
+    "pitch": ((7, 1.0),),
+    "yaw": ((2, 1.0),),
+    "throttle": ((4, 1.0),),
+    "flaps": ((3, 1.0), (8, -1.0)),
 }
-"""Airframe -> {control: ((controls index, PX4 torque weight), ...)}."""
-VEHICLE_AIRFRAMES = {}
-"""Vehicle file stem -> airframe name, for airplanes not flown as 1030_plane."""
+"""PX4's 1030_plane: {control: ((controls index, PX4 torque weight), ...)}, the mix of a
+vehicle file without ``[autopilot.px4]``."""
 DEFAULT_AIRFRAME = "1030_plane"
 
 REASONS = (
@@ -250,9 +247,9 @@ LOCKSTEP = "lockstep"
 
 
 class _Instance:
-    def __init__(self, k, name, fleet, row, fleet_index, port, airframe):
+    def __init__(self, k, name, fleet, row, fleet_index, port, mix):
         self.k, self.name, self.fleet, self.row = k, name, fleet, row
-        self.fleet_index, self.port, self.airframe = fleet_index, port, airframe
+        self.fleet_index, self.port, self.mix = fleet_index, port, mix
         self.listener = None
         self.conn = None
         self.peer = None
@@ -297,15 +294,12 @@ class PX4Bridge:
         self.slow_every = max(1, int(slow_every))
         self.clock = clock
         self.log = log or (lambda text: print(f"sitl: px4: {text}", file=sys.stderr))
-        files = {spec.name: spec.vehicle.file for spec in sim.scenario.vehicles}
+        vehicles = {spec.name: spec.vehicle for spec in sim.scenario.vehicles}
         self.instances = []
         for k, (name, fleet, i) in enumerate(sim.vehicles()):
-            stem = getattr(files.get(name), "stem", "")
-            airframe = AIRFRAMES[VEHICLE_AIRFRAMES.get(stem, DEFAULT_AIRFRAME)]
+            mix = vehicles[name].px4_mix or PLANE_1030_MIX
             port = self.base_port + self.instance + k if self.base_port else 0
-            self.instances.append(
-                _Instance(k, name, fleet, i, sim.fleets.index(fleet), port, airframe)
-            )
+            self.instances.append(_Instance(k, name, fleet, i, sim.fleets.index(fleet), port, mix))
         self.counters = dict.fromkeys(
             (
                 "received",
@@ -525,7 +519,7 @@ class PX4Bridge:
         inst.last_act_us = t_us
         values = {}
         bad = False
-        for control, terms in inst.airframe.items():
+        for control, terms in inst.mix.items():
             num = den = 0.0
             for idx, w in terms:
                 v = c[idx]
@@ -893,11 +887,15 @@ def attach(args, loop, sim):
     loop.inputs.append(bridge)
     mode = "free running" if args.px4_free_run else "lockstep"
     print(f"sitl: PX4 simulator bridge, {mode}, physics step {sim.dt_s:.6g} s", flush=True)
+    vehicles = {spec.name: spec.vehicle for spec in sim.scenario.vehicles}
     for inst, where in zip(bridge.instances, made, strict=True):
         i = bridge.instance + inst.k
+        airframe = vehicles[inst.name].px4_airframe or DEFAULT_AIRFRAME
+        autostart = airframe.split("_")[0]
         print(
-            f"sitl: px4 instance {i} ({inst.name}) on {where}: start PX4 with\n"
-            f"sitl:   PX4_SYS_AUTOSTART=1030 build/px4_sitl_default/bin/px4 -i {i}",
+            f"sitl: px4 instance {i} ({inst.name}, airframe {airframe}) on {where}: "
+            f"start PX4 with\n"
+            f"sitl:   PX4_SYS_AUTOSTART={autostart} build/px4_sitl_default/bin/px4 -i {i}",
             flush=True,
         )
     return bridge

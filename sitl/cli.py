@@ -37,7 +37,9 @@ def cmd_run(args):
     from sitl import loop as loop_mod
     from sitl.log import Progress
 
-    sc = scenario_mod.load(args.scenario, vehicle=args.vehicle, start=args.start)
+    sc = scenario_mod.load(
+        args.scenario, vehicle=args.vehicle, start=args.start, vehicles=args.vehicles
+    )
     sim = Simulation(sc)
     duration = args.duration if args.duration is not None else sc.duration_s
     dt = sc.dt_s
@@ -267,6 +269,14 @@ def build_parser():
     r = sub.add_parser("run", help="run a scenario")
     r.add_argument("--scenario", default=DEFAULT_SCENARIO, help="scenario file or name")
     r.add_argument("--vehicle", help="fly this vehicle (name or file) in the scenario")
+    r.add_argument(
+        "--vehicles",
+        type=int,
+        metavar="N",
+        help="N copies of the scenario's first vehicle, 30 m apart in a line behind it "
+        "(names NAME_0 .. NAME_N-1; with --ardupilot / --px4, autopilot instances "
+        "I .. I+N-1)",
+    )
     r.add_argument(
         "--start",
         choices=("runway", "air"),

@@ -42,3 +42,19 @@ kernel = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 parallel_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
 """Decorator for the fleet step that spreads vehicles over cores (numba.prange)."""
+
+
+def bind(dispatcher, *args):
+    """The compiled specialisation of ``dispatcher`` for the types of ``args``.
+
+    Returns a callable taking arguments of exactly those types (same dtypes, shapes'
+    dimensions and layouts; plain ints and floats) that skips numba's typing of the
+    arguments on every call (for a Model of 16 arrays that costs ~6 us, as much as a
+    physics step). Compiles (or loads from the cache) once. Interpreted
+    (``NUMBA_DISABLE_JIT=1``), the function itself.
+    """
+    if not isinstance(dispatcher, numba.core.dispatcher.Dispatcher):
+        return dispatcher
+    signature = tuple(dispatcher.typeof_pyval(a) for a in args)
+    dispatcher.compile(signature)
+    return dispatcher.overloads[signature].entry_point

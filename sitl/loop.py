@@ -99,6 +99,7 @@ SOURCE_MAVLINK = "mavlink"
 SOURCE_ZENOH = "zenoh"
 SOURCE_SCRIPT = "script"
 PRIORITIES = {SOURCE_AUTOPILOT: 40, SOURCE_MAVLINK: 30, SOURCE_ZENOH: 20, SOURCE_SCRIPT: 10}
+_BY_PRIORITY = tuple(sorted(PRIORITIES, key=PRIORITIES.get, reverse=True))
 """Control sources and their priorities: the highest live source wins."""
 DEFAULT_TIMEOUT_S = 1.0
 """A source that has not submitted for this long (wall time) is lost."""
@@ -190,7 +191,7 @@ class ControlArbiter:
                     del self._rows[(source, k)]
             for k, (name, fleet, i) in enumerate(self.vehicles):
                 best = None
-                for source in sorted(PRIORITIES, key=PRIORITIES.get, reverse=True):
+                for source in _BY_PRIORITY:
                     if (source, k) in self._seen:
                         best = source
                         break
@@ -387,6 +388,8 @@ class Loop:
 
     def process_commands(self):
         """Carry out the queued commands (the loop does this at the start of each frame)."""
+        if not self._commands.queue:  # nothing queued (a put racing this is seen next frame)
+            return
         with self._lock:
             while True:
                 try:

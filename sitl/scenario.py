@@ -59,6 +59,7 @@ conditions. See ``sitl/scenarios/*.toml`` for examples; the format::
 A quaternion that is not unit length within 1e-6 is rejected (not silently normalised).
 """
 
+import copy
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -255,6 +256,45 @@ def _override(data, path, vehicle, start):
     return data
 
 
+COPY_SPACING_M = 30.0
+"""``vehicles=N``: each copy stands this far behind the one before, along its heading."""
+EARTH_RADIUS_M = 6371008.8
+"""Mean Earth radius: only for spacing copies given by latitude and longitude."""
+
+
+def _copies(data, path, n):
+    """The scenario's first vehicle N times: names ``<name>_<k>``, ids from the first's,
+    each COPY_SPACING_M behind the one before along its initial heading (``yaw_deg``)."""
+    if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= 10000:
+        raise ConfigError("(command line)", "vehicles", n, "expected a count 1..10000")
+    first = (data.get("vehicle") or [None])[0]
+    if not isinstance(first, dict):
+        raise ConfigError(path, "vehicle", None, "--vehicles needs a [[vehicle]] to copy")
+    ini = first.get("initial", {})
+    yaw = math.radians(float(ini.get("yaw_deg", 0.0)))
+    copies = []
+    for k in range(n):
+        v = copy.deepcopy(first)
+        v["name"] = f"{first.get('name', 'vehicle')}_{k}"
+        if "id" in first:
+            v["id"] = int(first["id"]) + k
+        back_n_m = -k * COPY_SPACING_M * math.cos(yaw)
+        back_e_m = -k * COPY_SPACING_M * math.sin(yaw)
+        at = v.setdefault("initial", {})
+        if "lat_deg" in at:
+            lat = math.radians(float(at["lat_deg"]))
+            at["lat_deg"] = float(at["lat_deg"]) + math.degrees(back_n_m / EARTH_RADIUS_M)
+            at["lon_deg"] = float(at.get("lon_deg", 0.0)) + math.degrees(
+                back_e_m / (EARTH_RADIUS_M * max(math.cos(lat), 1e-6))
+            )
+        else:
+            at["n_m"] = float(at.get("n_m", 0.0)) + back_n_m
+            at["e_m"] = float(at.get("e_m", 0.0)) + back_e_m
+        copies.append(v)
+    data["vehicle"] = copies
+    return data
+
+
 def _initial_controls(sec):
     """[vehicle.controls]: initial pilot inputs by name (sitl.controls.NAMES)."""
     values = {}
@@ -269,15 +309,18 @@ def _initial_controls(sec):
     return values
 
 
-def load(name_or_path, vehicle=None, start=None):
+def load(name_or_path, vehicle=None, start=None, vehicles=None):
     """Load and validate a scenario file; raises ConfigError naming file, key and value.
 
+    ``vehicles`` (N) replaces the vehicles by N copies of the first (:func:`_copies`);
     ``vehicle`` replaces every vehicle's model (a vehicle name or file); ``start``
     replaces every initial condition: "runway" (at rest on the gear where the scenario
     puts it) or "air" (trimmed level flight at the vehicle file's [initial] KCAS, at
     its altitude or 1000 m above the scenario's ground, whichever is higher)."""
     path = resolve(name_or_path)
     data = load_toml(path)
+    if vehicles is not None:
+        data = _copies(data, path, vehicles)
     if vehicle is not None or start is not None:
         data = _override(data, path, vehicle, start)
     top = Section(data, path)

@@ -64,7 +64,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from sitl import dynamics, frames, geodesy, integrators, rng
+from sitl import dynamics, frames, geodesy, integrators, jit, rng
 from sitl import state as S
 from sitl.environment import E_A_M, E_EARTH, E_F, E_H0_M, E_SEED, EARTH_ROUND
 from sitl.jit import kernel
@@ -612,7 +612,7 @@ class Sensors:
         self._field_at = [np.full((f.x.shape[0], 3), np.nan) for f in sim.fleets]
         self._field_t = -math.inf
         self.field_updates = 0
-        self._measure = measure
+        self._measure = [None] * len(sim.fleets)  # compiled per fleet (sitl.jit.bind)
 
     def reset(self, fleet_index=None, row=None):
         """Forget the sensor memories (all, one fleet, or one vehicle)."""
@@ -639,9 +639,8 @@ class Sensors:
             self._field_t = t
             self.truth()
             self.update_field()
-        fn = self._measure
         for k, f in enumerate(sim.fleets):
-            fn(
+            args = (
                 f.x,
                 f.u,
                 f.model,
@@ -652,10 +651,9 @@ class Sensors:
                 self.states[k],
                 self.ys[k],
             )
-        if fn is measure and len(getattr(measure, "signatures", ())) == 1:
-            # the one compiled specialisation, called without resolving the argument
-            # types again (numba's typing of the Model namedtuple costs ~6 us a call)
-            self._measure = next(iter(measure.overloads.values())).entry_point
+            if self._measure[k] is None:
+                self._measure[k] = jit.bind(measure, *args)
+            self._measure[k](*args)
         return self.ys
 
     def update_field(self, force=False):

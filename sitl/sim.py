@@ -10,7 +10,17 @@ import math
 
 import numpy as np
 
-from sitl import controls, dynamics, environment, frames, geodesy, integrators, mass, propulsion
+from sitl import (
+    controls,
+    dynamics,
+    environment,
+    frames,
+    geodesy,
+    integrators,
+    jit,
+    mass,
+    propulsion,
+)
 from sitl import state as S
 from sitl.environment import (
     E_A_M,
@@ -214,6 +224,8 @@ class Fleet:
         self.u0 = np.array(u0, dtype=np.float64).reshape(len(self.names), controls.NU)
         self.u = self.u0.copy()
         self.dx_prev = np.zeros_like(self.x)
+        self.advance = None  # the compiled step for these arrays (sitl.jit.bind), on first use
+        self.outputs = None
 
     def reset(self):
         self.x[:] = self.x0
@@ -259,20 +271,21 @@ class Simulation:
     def step(self, n_steps=1):
         """Advance every vehicle by n_steps physics steps; returns the OR of status bits."""
         status = 0
+        args = (
+            self.env,
+            float(self.dt_s),
+            int(n_steps),
+            int(self.method),
+            int(self.normalize_every),
+        )
         for fleet in self.fleets:
-            big = fleet.x.shape[0] >= integrators.PARALLEL_MIN_VEHICLES
-            advance = integrators.advance_parallel if big else integrators.advance
-            status |= advance(
-                fleet.x,
-                fleet.u,
-                fleet.dx_prev,
-                fleet.model,
-                self.env,
-                self.dt_s,
-                n_steps,
-                self.method,
-                self.normalize_every,
-            )
+            if fleet.advance is None:
+                big = fleet.x.shape[0] >= integrators.PARALLEL_MIN_VEHICLES
+                kernel = integrators.advance_parallel if big else integrators.advance
+                fleet.advance = jit.bind(
+                    kernel, fleet.x, fleet.u, fleet.dx_prev, fleet.model, *args
+                )
+            status |= fleet.advance(fleet.x, fleet.u, fleet.dx_prev, fleet.model, *args)
         self.steps += n_steps
         return status
 
@@ -286,7 +299,10 @@ class Simulation:
         result = []
         for fleet in self.fleets:
             out = np.empty((fleet.x.shape[0], dynamics.N_OUT))
-            integrators.outputs(fleet.x, fleet.u, fleet.model, self.env, out)
+            if fleet.outputs is None:
+                args = (fleet.x, fleet.u, fleet.model, self.env, out)
+                fleet.outputs = jit.bind(integrators.outputs, *args)
+            fleet.outputs(fleet.x, fleet.u, fleet.model, self.env, out)
             result.append((fleet, out))
         return result
 

@@ -8,12 +8,14 @@ start (so '":' must follow it with no space), numbers are read with atof / strto
 vectors with sscanf("[%f, %f, %f]"), floats for Vector3f, doubles for position.
 """
 
+import json
 import math
 import re
 import socket
 import struct
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,6 +28,8 @@ from sitl import scenario
 from sitl import sensors as SN
 from sitl import state as S
 from sitl.sim import Simulation
+
+ROOT = Path(__file__).resolve().parent.parent
 
 # ------------------------------------------------------------------ the oracle
 KEYTABLE = (  # SIM_JSON.h keytable: section, key, type, required
@@ -517,3 +521,68 @@ def test_closed_loop_json_autopilot_flies_120_s(rig):
     assert r.bridge.counters["frames"] == 120 * 1200
     assert sum(r.bridge.dropped.values()) == 0 and L.finite_state(sim)
     ap.sock.close()
+
+
+def test_compiled_reply_numbers_are_the_fixed_decimal_text_of_the_values():
+    """write_reply's own number writer: each number is the value rounded to its key's
+    decimals, as Python's fixed format writes it (negative zero and non-finite values
+    excepted: "0.000" and 0)."""
+    rng = np.random.default_rng(7)
+    buf = np.zeros(AP.REPLY_BYTES, dtype=np.uint8)
+    cases = [
+        rng.normal(0.0, 10.0 ** rng.integers(-6, 7, size=SN.N_Y + D.N_OUT + 5)) for _ in range(200)
+    ]
+    cases.append(np.full(SN.N_Y + D.N_OUT + 5, -0.0))
+    checked = 0
+    for v in cases:
+        y, o, q, t = v[: SN.N_Y], v[SN.N_Y : SN.N_Y + D.N_OUT], v[-5:-1], abs(v[-1])
+        n = AP.write_reply(buf, t, y, o, q)
+        text = buf[:n].tobytes()
+        assert text.startswith(b"\n{") and text.endswith(b"}\n") and b" " not in text
+        values = [t, *y[[SN.Y_GYRO, SN.Y_GYRO + 1, SN.Y_GYRO + 2]]]
+        values += [*y[[SN.Y_ACC, SN.Y_ACC + 1, SN.Y_ACC + 2]]]
+        values += [*o[[D.O_N_M, D.O_E_M, D.O_D_M, D.O_VN_MPS, D.O_VE_MPS, D.O_VD_MPS]]]
+        values += [*q, y[SN.Y_IAS_MPS]]
+        values += [*o[[D.O_WIND_N_MPS, D.O_WIND_E_MPS, D.O_WIND_D_MPS]], y[SN.Y_RNG_M]]
+        numbers = re.findall(rb"(?<=[:\[,])-?\d+\.\d+", text)
+        assert len(numbers) == len(values) == len(AP.REPLY_KEYS)
+        for m, value, (_, decimals) in zip(numbers, values, AP.REPLY_KEYS, strict=True):
+            expected = f"{value:.{decimals}f}".encode()
+            if expected.startswith(b"-") and float(expected) == 0.0:
+                expected = expected[1:]  # "-0.000" is written "0.000"
+            assert m == expected or abs(float(m) - value) <= 0.5000001 * 10.0**-decimals
+            checked += 1
+    assert checked == len(cases) * len(AP.REPLY_KEYS)
+    bad = np.full(SN.N_Y + D.N_OUT + 5, np.nan)
+    n = AP.write_reply(buf, 1.0, bad[: SN.N_Y], bad[SN.N_Y : SN.N_Y + D.N_OUT], bad[-5:-1])
+    assert b"nan" not in buf[:n].tobytes()
+    assert json.loads(buf[:n].tobytes())["imu"]["gyro"] == [0.0, 0.0, 0.0]
+
+
+def test_the_vehicle_files_outputs_drive_the_controls(tmp_path):
+    """A vehicle file that puts the elevator on SERVO5 (reversed by swapping nothing: the
+    file says which control each channel drives): channel 5 moves the pitch, channel 2
+    does nothing."""
+    text = (ROOT / "vehicles/c172.toml").read_text()
+    old = '[1, "roll", "centred"], [2, "pitch", "centred"]'
+    assert old in text
+    path = tmp_path / "c172_servo5.toml"
+    path.write_text(text.replace(old, '[1, "roll", "centred"], [5, "pitch", "centred"]'))
+    sim = Simulation(scenario.load("default", vehicle=path, start="air"))
+    loop = L.Loop(sim, lockstep=True)
+    bridge = AP.ArduPilotBridge(sim, loop, base_port=0, log=lambda text: None)
+    bridge.open()
+    try:
+        c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        c.settimeout(5.0)
+        c.connect(("127.0.0.1", bridge.instances[0].port))
+        u = sim.fleets[0].u[0]
+        for count, pwm in enumerate(([1500, 1000, 1500, 1500, 1900],) * 2):
+            c.send(packet(count, pwm))
+            while not bridge.serve(0.05):
+                pass
+            c.recv(65536)
+        assert u[C.U_PITCH] == pytest.approx(0.8)  # from channel 5, not channel 2's -1
+        c.close()
+    finally:
+        bridge.close()

@@ -403,3 +403,30 @@ def test_bad_initial_fails(tmp_path, body, key):
     path = tmp_path / "v.toml"
     path.write_text(SPHERE.replace("[mass]", f"[initial]\n{body}\n\n[mass]"))
     _expect_error(path, key)
+
+
+@pytest.mark.parametrize(
+    "body, key, words",
+    [
+        ('[autopilot.ardupilot]\noutputs = [[0, "roll", "centred"]]', "outputs", "channel"),
+        (
+            '[autopilot.ardupilot]\noutputs = [[1, "roll", "centred"], [1, "yaw", "centred"]]',
+            "outputs",
+            "each once",
+        ),
+        ('[autopilot.ardupilot]\noutputs = [[1, "elevator", "centred"]]', "outputs", "control"),
+        ('[autopilot.ardupilot]\noutputs = [[1, "roll", "linear"]]', "outputs", "kind"),
+        ("[autopilot.ardupilot]\noutputs = []", "outputs", "list"),
+        ('[autopilot.px4]\nairframe = "x"\nmix = { roll = [[16, 1.0]] }', "mix.roll", "index"),
+        ('[autopilot.px4]\nairframe = "x"\nmix = { roll = [[1, nan]] }', "mix.roll", "weight"),
+        ('[autopilot.px4]\nairframe = "x"\nmix = { spin = [[1, 1.0]] }', "mix.spin", "control"),
+        ("[autopilot.px4]\nmix = { roll = [[1, 1.0]] }", "px4.airframe", "missing"),
+        ("[autopilot.qgc]\nx = 1", "autopilot.qgc", "unknown"),
+    ],
+)
+def test_bad_autopilot_outputs_fail(tmp_path, body, key, words):
+    path = tmp_path / "v.toml"
+    path.write_text(SPHERE.replace("[mass]", f"{body}\n\n[mass]"))
+    with pytest.raises(ConfigError) as info:
+        loader.load(path)
+    assert key in str(info.value) and words in str(info.value), str(info.value)

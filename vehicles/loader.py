@@ -61,6 +61,14 @@ the body reference point, seed 1.2.1)::
     [initial]                         # optional: the flight condition to trim to by
     kcas = 90.0                       # default (level flight), calibrated airspeed, kt,
     alt_ft = 4000.0                   # and altitude MSL, ft
+    [autopilot.ardupilot]             # optional: ArduPilot servo outputs (bridge/ardupilot.py)
+    outputs = [[1, "roll", "centred"], ...]  # [channel 1..32, control, "centred" for
+                                      # (pwm - 1500) / 500 | "range" for (pwm - 1000) / 1000]
+    [autopilot.px4]                   # optional: PX4 actuator mix (bridge/px4.py)
+    airframe = "1030_plane"           # the PX4 airframe the mix is for (printed)
+    mix = { roll = [[5, -0.5], [6, 0.5]], ... }  # control = sum(w c[i]) / sum(|w|) over
+                                      # [HIL_ACTUATOR_CONTROLS index 0..15, weight w]
+Without ``[autopilot]`` the bridges use ArduPlane's default outputs and PX4's 1030_plane.
 """
 
 import math
@@ -119,6 +127,11 @@ class Vehicle:
     initial: InitialTrim | None = None
     geometry: list = field(default_factory=list)
     """Outlines for the view (:class:`Part`), empty when the file has none."""
+    ardupilot_outputs: tuple | None = None
+    """((servo channel, control name, "centred" | "range"), ...); None: the bridge's default."""
+    px4_airframe: str | None = None
+    px4_mix: dict | None = None
+    """{control name: ((HIL_ACTUATOR_CONTROLS index, weight), ...)}; None: the default."""
 
 
 def resolve(name_or_path, relative_to=None):
@@ -382,6 +395,59 @@ def _check_signs(sec, factors, coef, out):
             )
 
 
+OUTPUT_KINDS = ("centred", "range")
+AUTOPILOT_CONTROLS = ("roll", "pitch", "yaw", "throttle", "flaps")
+"""The controls an autopilot's outputs may drive (``sitl.controls`` names)."""
+
+
+def _autopilot(sec):
+    """[autopilot] -> (ardupilot outputs, px4 airframe, px4 mix), None for each missing."""
+    outputs = airframe = mix = None
+    if sec.has("ardupilot"):
+        ap = sec.section("ardupilot")
+        raw = ap.raw("outputs")
+        if not isinstance(raw, list) or not raw:
+            raise ap.error("outputs", raw, "expected a list of [channel, control, kind]")
+        outputs, seen = [], set()
+        for item in raw:
+            ok = isinstance(item, list) and len(item) == 3
+            ch, control, kind = item if ok else (None, None, None)
+            if not (ok and isinstance(ch, int) and 1 <= ch <= 32) or ch in seen:
+                raise ap.error("outputs", item, "expected [channel 1..32 (each once), ...]")
+            if control not in AUTOPILOT_CONTROLS:
+                raise ap.error("outputs", item, f"control must be one of {AUTOPILOT_CONTROLS}")
+            if kind not in OUTPUT_KINDS:
+                raise ap.error("outputs", item, f"kind must be one of {OUTPUT_KINDS}")
+            seen.add(ch)
+            outputs.append((ch, control, kind))
+        outputs = tuple(outputs)
+        ap.close()
+    if sec.has("px4"):
+        px = sec.section("px4")
+        airframe = px.string("airframe")
+        table = px.section("mix")
+        mix = {}
+        for control in list(table.data):
+            terms = table.raw(control)
+            if control not in AUTOPILOT_CONTROLS:
+                raise table.error(control, terms, f"control must be one of {AUTOPILOT_CONTROLS}")
+            good = isinstance(terms, list) and terms
+            for t in terms if good else ():
+                good = good and isinstance(t, list) and len(t) == 2
+                good = good and isinstance(t[0], int) and 0 <= t[0] <= 15
+                good = good and isinstance(t[1], (int, float)) and math.isfinite(t[1])
+                good = good and t[1] != 0
+            if not good:
+                raise table.error(control, terms, "expected [[index 0..15, weight != 0], ...]")
+            mix[control] = tuple((int(i), float(w)) for i, w in terms)
+        if not mix:
+            raise px.error("mix", table.data, "expected at least one control")
+        table.close()
+        px.close()
+    sec.close()
+    return outputs, airframe, mix
+
+
 def _geometry(sec):
     """[[geometry.parts]] -> list of Part; errors name the part and the key."""
     parts = []
@@ -575,6 +641,7 @@ def load(name_or_path, relative_to=None):
         )
         ini.close()
     geometry = _geometry(top.section("geometry", {}))
+    ap_outputs, px4_airframe, px4_mix = _autopilot(top.section("autopilot", {}))
     top.close()
     model = dynamics.Model(
         params,
@@ -589,4 +656,4 @@ def load(name_or_path, relative_to=None):
         eng_tables,
         contacts,
     )
-    return Vehicle(name, path, model, initial, geometry)
+    return Vehicle(name, path, model, initial, geometry, ap_outputs, px4_airframe, px4_mix)

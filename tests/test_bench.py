@@ -1,0 +1,30 @@
+"""`sitl bench --json`: one command prints every speed figure of issue 9 as one JSON
+object. Behaviour only (the keys, their meaning, positive finite values); the figures
+themselves depend on the machine and are not asserted."""
+
+import json
+import math
+
+from sitl import bench
+
+
+def test_bench_json_prints_every_figure(sitl):
+    proc = sitl("bench", "--json", "--budget-s", "0.05", timeout=300)
+    r = json.loads(proc.stdout)
+    assert r["integrator"] == "ab2" and r["dt_s"] == bench.DT_S
+    keys = (
+        "single_steps_per_s",
+        "jsbsim_steps_per_s",
+        "json_lockstep_frames_per_s",
+        "px4_lockstep_frames_per_s",
+        "bytes_per_vehicle",
+    )
+    for key in keys:
+        assert math.isfinite(r[key]) and r[key] > 0, key
+    assert set(r["fleet_vehicle_steps_per_s"]) == {str(n) for n in bench.FLEET_SIZES}
+    assert all(v > 0 for v in r["fleet_vehicle_steps_per_s"].values())
+    assert math.isclose(r["single_vs_jsbsim"], r["single_steps_per_s"] / r["jsbsim_steps_per_s"])
+    fleet1000 = r["fleet_vehicle_steps_per_s"]["1000"]
+    assert math.isclose(r["fleet1000_vs_jsbsim"], fleet1000 / r["jsbsim_steps_per_s"])
+    # a vehicle's state, controls and AB2 memory (NX + NU + NX doubles), nothing per step
+    assert 1000 < r["bytes_per_vehicle"] < 4096
