@@ -54,7 +54,43 @@ surfaces, simulated time, speedup and the running / PAUSED / LOCKSTEP state. Bes
 3-D view, the seed's renderer (``scenery.render``) draws the selected vehicle's pilot's
 eye view at ``panel_hz`` (4) as a PNG, in the view process.
 
-Vehicles from other processes (Zenoh) are not shown yet.
+Vehicles from other processes (Zenoh)
+-------------------------------------
+When the simulator's Zenoh endpoint is on (``bridge/zenoh_bridge.py``; not with
+``--no-zenoh``), the view process joins the same network as a Zenoh client (``sitl
+run --view-no-remote`` turns this off). The simulator tells it, once its loop runs, the
+endpoints to connect to: those its own session listens on (a wildcard host becomes
+loopback; a port 0 cannot be reached and is left out) and its ``--zenoh-connect`` ones,
+with the rest of its Zenoh configuration (TLS, user/password; not its id, plugins or
+listeners). The view subscribes to ``sitl/*/*/state`` and to the ``sitl/*/*/alive``
+liveliness tokens and draws every vehicle whose ``<sim>`` is not its own simulator's
+(those come from the snapshot): at the published ECEF position (or, without it, the
+geodetic latitude, longitude and height) in this scene's NED metres about the
+scenario's origin, ``n = C_e2n(origin) (r_ecef - r_ecef(origin))`` (the frame both
+Earth models of ``sitl.dynamics`` use for ``n_m, e_m, d_m``), and with its attitude
+(Euler angles, deg) and velocity (m/s) turned from the NED at its own latitude and
+longitude into this scene's NED (a flat-Earth simulator's angles are about its origin's
+NED: 0.009 deg per km between the two, not corrected). Its outline is the
+vehicle file its ``info`` queryable names (``vehicle_file``, else ``model``; loaded by
+``vehicles.loader``), else a generic airplane, tinted with a colour of
+``REMOTE_COLORS`` that also marks it (a dot of fixed size on screen), its trail and its
+name in the side panel. Paths: ``/sitl/remote/<sim>/<vehicle>`` (pose and parts, as
+``/sitl/vehicles/<k>``) and ``/sitl/remote_trails/<sim>/<vehicle>``. A vehicle goes
+when its liveliness token goes (a simulator that ends or dies: within Zenoh's lease,
+10 s by default; later states are ignored until the token is back) or after
+``REMOTE_TIMEOUT_S`` wall seconds without a state (it comes back with the next one).
+Zenoh's threads only keep the latest sample per vehicle; decoding and drawing happen in
+the view's tick. The commands that add or remove a vehicle go to every browser at once
+(never dropped, a new browser gets them with the scene); poses go with the frames,
+which the own snapshot paces as before: when it is still (lockstep waiting for an
+autopilot) remote states alone send at most 10 frames a second. ``/state.json`` lists
+them after the own vehicles (``"remote": true``, with ``sim``, ``vehicle``, ``model``,
+``outline`` (the vehicle file or ``generic``), their own simulated time ``remote_t_s``
+(s), ``lat_deg``, ``lon_deg``, ``age_s`` (wall s since their last state),
+``trail_points``, ``color``; ``n_m, e_m, d_m`` and the angles in this scene's NED) and
+its ``remote`` object gives the link's state (``status``: waiting, connecting,
+connected, off or error; ``endpoints``, ``error``); the ``v`` key and ``?vehicle=K``
+(an index into that list, clamped) select them too, for the cameras and the panel.
 """
 
 import argparse
@@ -63,6 +99,8 @@ import base64
 import json
 import math
 import os
+import queue
+import re
 import socket
 import subprocess
 import sys
@@ -88,6 +126,16 @@ STALLED_S = 15.0
 """A browser whose frames have not drained for this long is disconnected."""
 """Kernel send buffer per browser, bytes: about a second of frames."""
 SCENERY_RADIUS_M = 30000.0
+REMOTE_TIMEOUT_S = 5.0
+"""A vehicle from another process without a state for this long (wall s) is removed."""
+REMOTE_INFO_TIMEOUT_S = 3.0
+"""How long the view waits for a vehicle's ``info`` reply (s); then the generic outline."""
+REMOTE_RETRY_S = 2.0
+"""Wall seconds between two attempts to open the view's Zenoh session."""
+REMOTE_COLORS = ("#ff9900", "#00c8ff", "#ff40ff", "#ffe000", "#60ff40", "#9060ff")
+"""Colours of the vehicles from other processes, in the order they appear."""
+REMOTE_TINT = 0.6
+"""Share of the remote colour in a remote vehicle's parts (the rest: the file's)."""
 
 FIELDS = (
     "n_m",
@@ -224,7 +272,10 @@ class View:
     """The loop output that feeds the view process; see the module's docstring.
 
     ``View(sim, loop)`` starts the process (``start=False`` to start it later with
-    :meth:`start`); ``url`` is the page. Add it to ``loop.outputs``.
+    :meth:`start`); ``url`` is the page. Add it to ``loop.outputs``. ``remote``: on the
+    loop's first frame, look for the simulator's Zenoh endpoint (a
+    ``bridge.zenoh_bridge.ZenohBridge`` among the loop's outputs) and, when there is
+    one, have the view process draw the other processes' vehicles (module docstring).
     """
 
     def __init__(
@@ -238,6 +289,7 @@ class View:
         port_fallback=False,
         rate_hz=VIEW_RATE_HZ,
         panel_hz=PANEL_HZ,
+        remote=True,
         start=True,
     ):
         from sitl import dynamics as D
@@ -251,6 +303,8 @@ class View:
         self.proc = None
         self.resets = 0
         self._closed = False
+        self._remote_scan = bool(remote)
+        self.remote_join = None
         self._cols = [getattr(D, f"O_{f.upper()}") for f in FIELDS]
         self._order = {}
         for k, (_name, fleet, i) in enumerate(sim.vehicles()):
@@ -275,6 +329,7 @@ class View:
             "port_fallback": bool(port_fallback),
             "rate_hz": self.rate_hz,
             "panel_hz": self.panel_hz,
+            "remote": bool(remote),
         }
         shm = "/dev/shm" if os.path.isdir("/dev/shm") else None
         self._dir = tempfile.mkdtemp(prefix="sitl-view-", dir=shm)
@@ -339,6 +394,9 @@ class View:
         """Loop output: copy the current state into the snapshot (never blocks)."""
         if self.snapshot is None:
             return
+        if self._remote_scan and self.proc is not None:
+            self._remote_scan = False
+            self._tell_remote()
         rows = self._rows
         for fleet, out in sim.outputs():
             for i in range(out.shape[0]):
@@ -355,6 +413,27 @@ class View:
         h[6] = time.time()
         h[7] = self.resets
         self.snapshot.write(h[: len(HEADER)], rows)
+
+    def _tell_remote(self):
+        """Once, from the loop's first frame: give the view process what it needs to
+        join this simulator's Zenoh network (one ``zenoh {json}`` line on its stdin)."""
+        zb = sys.modules.get("bridge.zenoh_bridge")
+        bridge = None
+        if zb is not None and self.loop is not None:
+            for h in [*self.loop.outputs, *self.loop.inputs]:
+                if isinstance(h, zb.ZenohBridge) and h.session is not None:
+                    bridge = h
+                    break
+        if bridge is None:
+            join = {"off": "this simulator has no Zenoh endpoint (--no-zenoh)"}
+        else:
+            join = zenoh_join(bridge)
+        self.remote_join = {k: v for k, v in join.items() if k != "config"}
+        try:
+            self.proc.stdin.write("zenoh " + json.dumps(join) + "\n")
+            self.proc.stdin.flush()
+        except (OSError, ValueError):
+            pass
 
     def on_reset(self, sim):
         self.resets += 1
@@ -408,6 +487,62 @@ class View:
             pass
 
 
+def reachable_endpoint(endpoint):
+    """The endpoint to connect to for a listening ``endpoint`` (``proto/host:port``
+    with optional ``?config`` / ``#metadata``): a wildcard host (``0.0.0.0``, ``[::]``)
+    becomes loopback; None for port 0 (any free port: its number is not known here)."""
+    proto, sep, rest = str(endpoint).partition("/")
+    if not sep:
+        return None
+    cut = min([i for i in (rest.find("?"), rest.find("#")) if i >= 0] or [len(rest)])
+    addr, tail = rest[:cut], rest[cut:]
+    host, colon, port = addr.rpartition(":")
+    if not colon:
+        return str(endpoint)  # no port: a unix socket path and the like
+    if port == "0":
+        return None
+    if host in ("0.0.0.0", ""):
+        host = "127.0.0.1"
+    elif host in ("[::]", "::"):
+        host = "[::1]"
+    return f"{proto}/{host}:{port}{tail}"
+
+
+def zenoh_join(bridge):
+    """What the view process needs to join the network of ``bridge`` (an open
+    ``bridge.zenoh_bridge.ZenohBridge``): ``sim`` and ``vehicles`` (its key chunks: the
+    vehicles not to draw twice), ``endpoints`` (its listening endpoints made reachable,
+    then its connect endpoints) and ``config`` (its Zenoh configuration as JSON)."""
+    conf = bridge.config
+    if conf is None:
+        from bridge import zenoh_bridge as zb
+
+        conf = zb.make_config()
+    try:
+        conf = json.loads(str(conf))
+    except ValueError:
+        conf = {}
+    mode = conf.get("mode") or "peer"
+
+    def endpoints(section):
+        eps = (conf.get(section) or {}).get("endpoints") or []
+        if isinstance(eps, dict):  # per mode: {"router": [...], "peer": [...]}
+            eps = eps.get(mode) or []
+        return [str(e) for e in eps]
+
+    out = []
+    for e in [reachable_endpoint(e) for e in endpoints("listen")] + endpoints("connect"):
+        if e and e not in out:
+            out.append(e)
+    join = {"sim": bridge.name, "vehicles": list(bridge.names), "endpoints": out, "config": conf}
+    if not out:
+        join["off"] = (
+            f"the simulator's Zenoh session (mode {mode}) listens on no known port and "
+            "connects nowhere (give --zenoh-listen with a port or --zenoh-connect)"
+        )
+    return join
+
+
 # ========================================================================= CLI
 def add_arguments(parser):
     """The view's options of ``sitl run``."""
@@ -437,6 +572,12 @@ def add_arguments(parser):
         help="scenery to show (repeatable; default: the shipped scenes within "
         f"{SCENERY_RADIUS_M / 1000:g} km of the origin; 'none' for none)",
     )
+    g.add_argument(
+        "--view-no-remote",
+        action="store_true",
+        help="do not draw the vehicles of other processes (by default the view joins the "
+        "simulator's Zenoh network and draws them; --no-zenoh turns that off too)",
+    )
 
 
 def _scenery_arg(values):
@@ -461,6 +602,8 @@ def attach(args, loop, sim):
             port=DEFAULT_PORT if args.view_port is None else args.view_port,
             port_fallback=args.view_port is None,
             rate_hz=args.view_rate,
+            remote=not getattr(args, "view_no_remote", False)
+            and not getattr(args, "no_zenoh", False),
         )
     except ConfigError as e:
         raise ViewError(str(e)) from None
@@ -649,6 +792,162 @@ def _vehicle_world_polygons(row, vehicle, name):
             pts = pts @ T[:3, :3].T + T[:3, 3]
         rgb = tuple(int(p["color"][i : i + 2], 16) for i in (1, 3, 5))
         out.append(Polygon(f"{name}.{p['name']}", p["name"], pts @ c.T + ref, rgb))
+    return out
+
+
+# ============================================================ remote vehicles
+def _py(f):
+    """The plain Python function of a ``sitl.jit.kernel`` (no compilation here)."""
+    return getattr(f, "py_func", f)
+
+
+def scene_frame(origin, a_m, f):
+    """This scene's frame for :func:`remote_row`: (ECEF of the origin (m), C_e2n at the
+    origin (3 x 3), a_m, f); ``origin`` is (lat deg, lon deg, h m above the ellipsoid)."""
+    from sitl import geodesy
+
+    lat0, lon0 = math.radians(origin[0]), math.radians(origin[1])
+    r0 = np.array(_py(geodesy.geodetic_to_ecef)(lat0, lon0, float(origin[2]), a_m, f))
+    c0 = np.array(_py(geodesy.dcm_ecef_to_ned)(lat0, lon0)).reshape(3, 3)
+    return r0, c0, float(a_m), float(f)
+
+
+def _num(msg, name):
+    v = msg.get(name)
+    try:
+        return float(v) if v is not None else math.nan
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {v!r}: not a number") from None
+
+
+def remote_row(msg, frame):
+    """A published ``state`` message (dict; ``bridge.zenoh_bridge.STATE_FIELDS``) as a
+    snapshot row (``FIELDS``) in this scene's frame (:func:`scene_frame`).
+
+    Position: ``n, e, d = C_e2n(origin) (r_ecef - r_ecef(origin))`` in m, from
+    ``x_ecef_m, y_ecef_m, z_ecef_m`` or, when those are not finite, from ``lat_deg,
+    lon_deg, h_msl_m`` on the ellipsoid (a_m, f). Attitude and velocity: the published
+    Euler angles (deg) and NED velocity (m/s) are about the NED at the vehicle's own
+    latitude and longitude, turned into the origin's NED by ``C_e2n(origin)
+    C_e2n(vehicle)^T``. Surfaces, throttle, RPM, air data: as published (NaN / null
+    surfaces as 0). Raises ValueError naming the field that is missing or not finite."""
+    from scenery.render import dcm_ned_to_body
+    from sitl import frames, geodesy
+
+    r0, c0, a_m, f = frame
+    lat, lon, h = _num(msg, "lat_deg"), _num(msg, "lon_deg"), _num(msg, "h_msl_m")
+    r = np.array([_num(msg, "x_ecef_m"), _num(msg, "y_ecef_m"), _num(msg, "z_ecef_m")])
+    if not np.all(np.isfinite(r)):
+        for name, v in (("lat_deg", lat), ("lon_deg", lon), ("h_msl_m", h)):
+            if not math.isfinite(v):
+                raise ValueError(f"{name} = {msg.get(name)!r}: no finite position")
+        r = np.array(_py(geodesy.geodetic_to_ecef)(math.radians(lat), math.radians(lon), h, a_m, f))
+    if not (math.isfinite(lat) and math.isfinite(lon)):
+        lat_r, lon_r, _h = _py(geodesy.ecef_to_geodetic)(r[0], r[1], r[2], a_m, f)
+        lat, lon = math.degrees(lat_r), math.degrees(lon_r)
+    ned = c0 @ (r - r0)
+    c_v = np.array(_py(geodesy.dcm_ecef_to_ned)(math.radians(lat), math.radians(lon)))
+    c_loc = c0 @ c_v.reshape(3, 3).T  # vehicle's NED -> this scene's NED
+    att = []
+    for name in ("roll_deg", "pitch_deg", "yaw_deg"):
+        v = _num(msg, name)
+        if not math.isfinite(v):
+            raise ValueError(f"{name} = {msg.get(name)!r}: not finite")
+        att.append(math.radians(v))
+    c_b2n = c_loc @ dcm_ned_to_body(*att).T
+    roll, pitch, yaw = _py(frames.dcm_to_euler)(tuple(c_b2n.ravel()))
+    vel = np.array([_num(msg, "vn_mps"), _num(msg, "ve_mps"), _num(msg, "vd_mps")])
+    vel = c_loc @ np.where(np.isfinite(vel), vel, 0.0)
+    row = np.zeros(len(FIELDS))
+    for k, name in enumerate(FIELDS):
+        row[k] = _num(msg, name)
+    for name in ("elevator_deg", "aileron_deg", "rudder_deg", "flap_deg", "throttle", "wow"):
+        k = FIELDS.index(name)
+        if not math.isfinite(row[k]):
+            row[k] = 0.0
+    values = {
+        "n_m": ned[0],
+        "e_m": ned[1],
+        "d_m": ned[2],
+        "roll_deg": math.degrees(roll),
+        "pitch_deg": math.degrees(pitch),
+        "yaw_deg": math.degrees(yaw),
+        "vn_mps": vel[0],
+        "ve_mps": vel[1],
+        "vd_mps": vel[2],
+    }
+    for name, v in values.items():
+        row[FIELDS.index(name)] = v
+    return row, {"lat_deg": lat, "lon_deg": lon, "remote_t_s": _num(msg, "t_s")}
+
+
+GENERIC_AIRPLANE = {
+    "name": "generic",
+    "cg_b_m": [0.0, 0.0, 0.0],
+    "parts": [
+        {"name": name, "color": "#d8d8d8", "points_m": pts, "moves": None, "hinge_m": None}
+        for name, pts in (
+            (
+                "fuselage",
+                [[4.0, 0, 0], [3.0, 0, -0.7], [-4.6, 0, -0.3], [-5.0, 0, 0], [-4.6, 0, 0.2],
+                 [3.0, 0, 0.5]],
+            ),
+            ("wing", [[0.8, -5.5, -0.6], [0.8, 5.5, -0.6], [-0.7, 5.5, -0.6], [-0.7, -5.5, -0.6]]),
+            ("stabilizer", [[-3.9, -1.8, 0], [-3.9, 1.8, 0], [-4.9, 1.8, 0], [-4.9, -1.8, 0]]),
+            ("fin", [[-3.8, 0, -0.2], [-4.5, 0, -1.9], [-5.0, 0, -1.9], [-5.0, 0, -0.1]]),
+        )
+    ],
+}  # fmt: skip
+"""The outline of a vehicle from another process whose vehicle file is not known here:
+fuselage, wing, tail, body FRD metres about the CG (a 9 m, 11 m span airplane)."""
+
+_VEHICLE_NAMES = {}
+
+
+def _shipped_vehicle_names():
+    """{display name (the file's ``name``): file stem} of the files in ``vehicles/``."""
+    if not _VEHICLE_NAMES:
+        import tomllib
+
+        from vehicles import loader as vl
+
+        for stem in vl.available():
+            try:
+                with open(vl.VEHICLE_DIR / f"{stem}.toml", "rb") as fh:
+                    _VEHICLE_NAMES.setdefault(str(tomllib.load(fh).get("name", "")), stem)
+            except (OSError, ValueError):
+                continue
+    return _VEHICLE_NAMES
+
+
+def remote_vehicle_file(info):
+    """The shipped vehicle file (stem) a vehicle's ``info`` reply names: its
+    ``vehicle_file``, else its ``model`` as a file stem or a file's ``name``; None when
+    it names none known here."""
+    from vehicles import loader as vl
+
+    if not isinstance(info, dict):
+        return None
+    known = vl.available()
+    for key in ("vehicle_file", "model"):
+        v = info.get(key)
+        if isinstance(v, str) and v in known:
+            return v
+    model = info.get("model")
+    return _shipped_vehicle_names().get(model) if isinstance(model, str) else None
+
+
+def tinted(spec, rgb_hex, share=REMOTE_TINT):
+    """A copy of a vehicle description with every part's colour moved ``share`` of the
+    way to ``rgb_hex`` (#rrggbb)."""
+    tint = np.array([int(rgb_hex[i : i + 2], 16) for i in (1, 3, 5)], dtype=float)
+    out = dict(spec)
+    parts = []
+    for p in spec["parts"]:
+        rgb = np.array([int(p["color"][i : i + 2], 16) for i in (1, 3, 5)], dtype=float)
+        mix = np.clip(np.round((1.0 - share) * rgb + share * tint), 0, 255).astype(int)
+        parts.append(dict(p, color="#{:02x}{:02x}{:02x}".format(*mix)))
+    out["parts"] = parts
     return out
 
 
@@ -917,10 +1216,13 @@ def scenery_commands(scenes, ground_d_m, far_m=30000.0):
     return cmds
 
 
-def vehicle_commands(k, vehicle):
-    """Meshcat commands drawing one vehicle's outline parts under /sitl/vehicles/k."""
+def vehicle_commands(k, vehicle, base=None, marker=None):
+    """Meshcat commands drawing one vehicle's outline parts under /sitl/vehicles/k (or
+    the path ``base``); ``marker`` (#rrggbb): also a dot of that colour, 9 px whatever
+    the distance, at the reference point."""
     from scenery.loader import triangulate
 
+    base = f"/sitl/vehicles/{k}" if base is None else base
     cmds = []
     for p in vehicle["parts"]:
         pts = np.asarray(p["points_m"], dtype=float)
@@ -931,13 +1233,18 @@ def vehicle_commands(k, vehicle):
             "emissive": _hexint(tuple(int(0.35 * c) for c in rgb)),
             "side": 2,
         }
-        cmds.append(
-            cmd_object(f"/sitl/vehicles/{k}/{p['name']}", mesh_object(pts, triangulate(pts), mat))
-        )
+        cmds.append(cmd_object(f"{base}/{p['name']}", mesh_object(pts, triangulate(pts), mat)))
     if not vehicle["parts"]:  # no outline: a marker box of 1 m
         pts = np.array([[1, 0, 0], [-1, 0.7, 0], [-1, -0.7, 0]], dtype=float)
         mat = {"type": "MeshLambertMaterial", "color": 0xE0B020, "side": 2}
-        cmds.append(cmd_object(f"/sitl/vehicles/{k}/marker", mesh_object(pts, [[0, 1, 2]], mat)))
+        cmds.append(cmd_object(f"{base}/marker", mesh_object(pts, [[0, 1, 2]], mat)))
+    if marker is not None:
+        rgb = tuple(int(marker[i : i + 2], 16) for i in (1, 3, 5))
+        mat = {"type": "PointsMaterial", "color": _hexint(rgb), "size": 9.0}
+        mat["sizeAttenuation"] = False
+        cmds.append(
+            cmd_object(f"{base}/dot", mesh_object([[0.0, 0.0, 0.0]], None, mat, kind="Points"))
+        )
     return cmds
 
 
@@ -967,6 +1274,7 @@ PAGE = r"""<!DOCTYPE html>
   <img id="panel" alt="pilot's view">
   <div id="cams"></div>
   <div id="info"></div>
+  <div id="remote"></div>
   <div style="margin-top:6px">keys: c camera, v vehicle</div>
  </div>
 </div>
@@ -1010,8 +1318,9 @@ function showHud(m) {
   if (!v) return;
   const state = m.lockstep ? "LOCKSTEP" : (m.paused ? "PAUSED" : "running");
   const hdg = ((v.yaw_deg % 360) + 360) % 360;
+  const who = v.remote ? `${esc(v.name)} (remote, t ${fmt(v.remote_t_s, 1)} s)` : esc(v.name);
   document.getElementById("hud").innerHTML =
-    `${v.name}   <span class="state">${state}</span>  t ${fmt(m.t_s, 1)} s  ` +
+    `${who}   <span class="state">${state}</span>  t ${fmt(m.t_s, 1)} s  ` +
     `x${m.speedup > 1e9 ? "max" : fmt(m.speedup, 1)}\n` +
     `airspeed ${fmt(v.airspeed_mps * 1.943844, 0)} kt  (${fmt(v.airspeed_mps, 1)} m/s)\n` +
     `altitude ${fmt(v.h_msl_m / 0.3048, 0)} ft MSL  ` +
@@ -1025,6 +1334,17 @@ function showHud(m) {
   document.getElementById("info").textContent =
     `${m.scenario}\nvehicle ${S.vehicle + 1}/${m.vehicles.length}, camera ${S.camera}\n` +
     `frames ${S.frames}, panel ${S.panels}`;
+  const r = m.remote || {};
+  let html = r.enabled ? `other processes (Zenoh): ${esc(r.status || "off")}` : "";
+  for (const o of m.vehicles) {
+    if (o.remote) html += `<br><span style="color:${o.color}">&#9632;</span> ${esc(o.name)}` +
+      ` ${esc(o.outline || "")}`;
+  }
+  document.getElementById("remote").innerHTML = html;
+}
+function esc(t) {
+  return String(t).replace(/[&<>"]/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;",
+    '"': "&quot;" })[c]);
 }
 function connect() {
   ws = new WebSocket(`ws://${location.host}/ws`);
@@ -1049,8 +1369,9 @@ function connect() {
 }
 document.addEventListener("keydown", (e) => {
   if (e.key === "c") setCamera(CAMERAS[(CAMERAS.indexOf(S.camera) + 1) % CAMERAS.length]);
-  if (e.key === "v" && S.vehicles) {
-    S.vehicle = (S.vehicle + 1) % S.vehicles;
+  const n = S.hud ? S.hud.vehicles.length : S.vehicles;
+  if (e.key === "v" && n) {
+    S.vehicle = (Math.min(S.vehicle, n - 1) + 1) % n;
     setCamera(S.camera);
   }
 });
@@ -1078,6 +1399,229 @@ class _Client:
         self.pending_since = 0.0
         self.fov = None
         self.ready = False
+
+
+def _zenoh_config(join):
+    """The view process's ``zenoh.Config``: the simulator's configuration without its
+    id, listeners, plugins and admin space, in client mode, connecting to
+    ``join["endpoints"]``. Raises ValueError naming the endpoints."""
+    import zenoh
+
+    base = dict(join.get("config") or {})
+    for key in ("id", "listen", "connect", "mode", "plugins", "plugins_loading", "adminspace"):
+        base.pop(key, None)
+    eps = list(join.get("endpoints") or [])
+    try:
+        conf = zenoh.Config.from_json5(json.dumps(base))
+    except zenoh.ZError:
+        conf = zenoh.Config()
+    try:
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("listen/endpoints", "[]")
+        conf.insert_json5("connect/endpoints", json.dumps(eps))
+    except zenoh.ZError as e:
+        raise ValueError(f"endpoints {eps}: {e}") from None
+    return conf
+
+
+class RemoteFeed:
+    """The view process's Zenoh side: a client session on the simulator's network that
+    keeps, for every vehicle of another simulator, its latest ``state`` sample and its
+    liveliness changes, and fetches its outline through ``info`` (see the module
+    docstring). Zenoh's threads fill it; :meth:`take` (the view's tick) empties it."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.latest = {}  # (sim, vehicle) -> (payload bytes, encoding, key, monotonic s)
+        self.events = []  # (sim, vehicle, alive)
+        self.specs = {}  # (sim, vehicle) -> vehicle description (JSON-able) or None
+        self.infos = {}
+        self.status = "waiting"  # for the simulator's Zenoh endpoint
+        self.error = None
+        self.endpoints = []
+        self.own_sim = None
+        self.received = 0
+        self.bad = 0
+        self.session = None
+        self._decl = []
+        self._wanted = queue.Queue()
+        self._stop = threading.Event()
+        self._vehicle_cache = {}
+
+    def start(self, join):
+        """Join the network ``join`` describes (:func:`zenoh_join`), in a thread."""
+        if join.get("off"):
+            self.status, self.error = "off", join["off"]
+            return
+        self.own_sim = join.get("sim")
+        self.endpoints = list(join.get("endpoints") or [])
+        threading.Thread(target=self._run, args=(join,), daemon=True).start()
+
+    def _run(self, join):
+        import zenoh
+
+        try:
+            conf = _zenoh_config(join)
+        except ValueError as e:
+            self.status, self.error = "error", str(e)
+            return
+        self.status = "connecting"
+        while not self._stop.is_set():
+            try:
+                session = zenoh.open(conf)
+                break
+            except zenoh.ZError as e:
+                self.error = f"cannot join the Zenoh network at {self.endpoints}: {e}"
+                self._stop.wait(REMOTE_RETRY_S)
+        else:
+            return
+        self.session = session
+        self.error = None
+        try:
+            self._decl.append(session.declare_subscriber("sitl/*/*/state", self._on_state))
+            self._decl.append(
+                session.liveliness().declare_subscriber(
+                    "sitl/*/*/alive", self._on_alive, history=True
+                )
+            )
+        except zenoh.ZError as e:
+            self.status, self.error = "error", f"cannot subscribe: {e}"
+            return
+        self.status = "connected"
+        print(f"remote vehicles: Zenoh client connected to {self.endpoints}", flush=True)
+        while not self._stop.is_set():
+            try:
+                key = self._wanted.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            self.specs[key] = self._fetch_spec(key)
+
+    def _key(self, sample):
+        parts = str(sample.key_expr).split("/")
+        if len(parts) != 4 or parts[0] != "sitl" or parts[1] == self.own_sim:
+            return None
+        return parts[1], parts[2]
+
+    def _on_state(self, sample):
+        k = self._key(sample)
+        if k is None:
+            return
+        item = (sample.payload.to_bytes(), str(sample.encoding), str(sample.key_expr))
+        with self.lock:
+            self.latest[k] = (*item, time.monotonic())
+            self.received += 1
+
+    def _on_alive(self, sample):
+        import zenoh
+
+        k = self._key(sample)
+        if k is not None:
+            with self.lock:
+                self.events.append((*k, sample.kind == zenoh.SampleKind.PUT))
+
+    def take(self):
+        """({(sim, vehicle): (payload, encoding, key, monotonic s)} new since the last
+        call, [(sim, vehicle, alive)] liveliness changes in order)."""
+        with self.lock:
+            latest, self.latest = self.latest, {}
+            events, self.events = self.events, []
+        return latest, events
+
+    def spec(self, key):
+        """The vehicle description of ``key`` once fetched (None meanwhile: asks)."""
+        if key not in self.specs:
+            self.specs[key] = None
+            self._wanted.put(key)
+        return self.specs[key]
+
+    def _fetch_spec(self, key):
+        """The outline of a vehicle: its ``info`` reply's vehicle file, else generic."""
+        from bridge import zenoh_bridge as zb
+
+        info = None
+        try:
+            for r in self.session.get(
+                f"sitl/{key[0]}/{key[1]}/info", timeout=REMOTE_INFO_TIMEOUT_S
+            ):
+                if r.ok is not None:
+                    info = zb.decode_json_object(r.ok.payload.to_bytes())
+                    break
+        except Exception as e:  # noqa: BLE001 - no info: the generic outline
+            self.error = f"sitl/{key[0]}/{key[1]}/info: {type(e).__name__}: {e}"
+        self.infos[key] = info
+        stem = remote_vehicle_file(info)
+        if stem is None:
+            return dict(GENERIC_AIRPLANE, outline="generic", model=(info or {}).get("model"))
+        if stem not in self._vehicle_cache:
+            from vehicles import loader as vl
+
+            try:
+                self._vehicle_cache[stem] = _vehicle_specs_from(vl.load(stem))
+            except Exception as e:  # noqa: BLE001 - a file that does not load here
+                self.error = f"vehicle file {stem!r}: {type(e).__name__}: {e}"
+                self._vehicle_cache[stem] = dict(GENERIC_AIRPLANE)
+        return dict(self._vehicle_cache[stem], outline=stem, model=info.get("model"))
+
+    def stats(self):
+        return {
+            "status": self.status,
+            "endpoints": self.endpoints,
+            "own_sim": self.own_sim,
+            "received": self.received,
+            "bad": self.bad,
+            "error": self.error,
+        }
+
+    def close(self):
+        self._stop.set()
+        for d in self._decl:
+            try:
+                d.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+        self._decl = []
+        if self.session is not None:
+            try:
+                self.session.close()
+            except Exception:  # noqa: BLE001
+                pass
+
+
+class _Remote:
+    """A vehicle from another process as drawn here (see the module docstring)."""
+
+    def __init__(self, key, color):
+        self.key = key
+        self.sim, self.vehicle = key
+        self.name = f"{key[0]}/{key[1]}"
+        sim, veh = (re.sub(r"[^A-Za-z0-9_.-]", "_", x) for x in key)
+        self.path = f"/sitl/remote/{sim}/{veh}"
+        self.trail_path = f"/sitl/remote_trails/{sim}/{veh}"
+        self.color = color
+        self.spec = None
+        self.row = None
+        self.extra = {}
+        self.recv = -math.inf
+        self.trail = []
+        self.objects = []  # packed commands that draw it (for browsers that come later)
+
+    def hud(self, now):
+        return {
+            "remote": True,
+            "sim": self.sim,
+            "vehicle": self.vehicle,
+            "model": self.spec.get("model"),
+            "outline": self.spec.get("outline"),
+            "color": self.color,
+            "age_s": now - self.recv,
+            "trail_points": len(self.trail),
+            **self.extra,
+        }
+
+
+def _finite_or_none(v):
+    return v if isinstance(v, str | bool) or v is None or math.isfinite(v) else None
 
 
 class Server:
@@ -1132,6 +1676,12 @@ class Server:
         self.panel_busy = False
         self.renderer = render.Renderer(self.scenes, render.Screen.from_fov(320, 240, 70.0))
         self._stop = threading.Event()
+        self.frame_t = -math.inf
+        self.frame = scene_frame(spec["origin"], spec["a_m"], spec["f"])
+        self.feed = RemoteFeed() if spec.get("remote") else None
+        self.remotes = {}  # (sim, vehicle) -> _Remote, drawn or waiting for its outline
+        self.remote_list = []  # those drawn, by name (replaced whole: the panel reads it)
+        self.gone = set()  # vehicles whose liveliness token went: their late states are ignored
 
     # ------------------------------------------------------------------ frames
     def tick(self):
@@ -1141,50 +1691,54 @@ class Server:
             return
         header, rows = got
         seq = header[0]
-        if seq == self.last_seq:
-            return
+        now = time.monotonic()
+        moved = self.update_remote(now)
+        if seq == self.last_seq and not (moved and now - self.frame_t >= 0.1):
+            return  # nothing new (remote vehicles alone: 10 Hz while the loop is still)
+        self.frame_t = now
         self.last_seq = seq
         self.last = (header, rows)
-        now = time.monotonic()
         if int(header[7]) != self.resets:
             self.resets = int(header[7])
             self.trails = [[] for _ in self.vehicles]
             self.trail_sent = -math.inf
+        remotes = self.remote_list
         if now - self.trail_t >= TRAIL_EVERY_S:
             self.trail_t = now
-            for k, row in enumerate(rows):
+            tracks = [(row, tr) for row, tr in zip(rows, self.trails, strict=True)]
+            tracks += [(r.row, r.trail) for r in remotes]
+            for row, tr in tracks:
                 p = [_field(row, "n_m"), _field(row, "e_m"), _field(row, "d_m")]
-                tr = self.trails[k]
                 if not tr or math.dist(tr[-1], p) > 0.5:
                     tr.append(p)
                     del tr[: max(0, len(tr) - int(TRAIL_S / TRAIL_EVERY_S))]
         common = []
-        for k, (row, v) in enumerate(zip(rows, self.vehicles, strict=True)):
+        poses = [
+            (f"/sitl/vehicles/{k}", row, v)
+            for k, (row, v) in enumerate(zip(rows, self.vehicles, strict=True))
+        ]
+        poses += [(r.path, r.row, r.spec) for r in remotes]
+        for path, row, v in poses:
             T = np.eye(4)
             T[:3, :3] = c_b2n(row)
             T[:3, 3] = reference_point(row, v)
-            common.append(self.pack(cmd_transform(f"/sitl/vehicles/{k}", T)))
+            common.append(self.pack(cmd_transform(path, T)))
             for p in v["parts"]:
                 if p["moves"]:
                     common.append(
-                        self.pack(
-                            cmd_transform(
-                                f"/sitl/vehicles/{k}/{p['name']}", hinge_transform(p, row)
-                            )
-                        )
+                        self.pack(cmd_transform(f"{path}/{p['name']}", hinge_transform(p, row)))
                     )
         if now - self.trail_sent >= 1.0:
             self.trail_sent = now
-            for k, tr in enumerate(self.trails):
+            lines = [(f"/sitl/trails/{k}", tr, 0xFF40C0) for k, tr in enumerate(self.trails)]
+            lines += [(r.trail_path, r.trail, int(r.color[1:], 16)) for r in remotes]
+            for path, tr, color in lines:
                 if len(tr) >= 2:
                     pts = np.repeat(np.array(tr), 2, axis=0)[1:-1]
-                    mat = {"type": "LineBasicMaterial", "color": 0xFF40C0}
+                    mat = {"type": "LineBasicMaterial", "color": color}
                     common.append(
                         self.pack(
-                            cmd_object(
-                                f"/sitl/trails/{k}",
-                                mesh_object(pts, None, mat, kind="LineSegments"),
-                            )
+                            cmd_object(path, mesh_object(pts, None, mat, kind="LineSegments"))
                         )
                     )
         frame_msg = json.dumps({"type": "frame", "t_s": float(header[1]), "seq": seq})
@@ -1192,6 +1746,7 @@ class Server:
         if now - self.hud_t >= 1.0 / HUD_HZ:
             self.hud_t = now
             hud = self.hud_message(header, rows)
+        drawn = self.drawn(rows)
         for c in list(self.clients):
             if not c.ready:
                 continue
@@ -1204,7 +1759,7 @@ class Server:
             try:
                 for m in common:
                     c.handler.write_message(m, binary=True)
-                for m in self.camera_commands(c, rows):
+                for m in self.camera_commands(c, drawn):
                     c.handler.write_message(self.pack(m), binary=True)
                 if hud is not None:
                     c.handler.write_message(hud)
@@ -1216,17 +1771,109 @@ class Server:
         self.counters["clients"] = len(self.clients)
         self.snapshot.write_stats([self.counters[k] for k in STATS])
 
+    def drawn(self, rows):
+        """[(row, vehicle description)]: this simulation's vehicles, then the remote
+        ones (the order of /state.json, the ``v`` key and ``?vehicle=``)."""
+        out = list(zip(rows, self.vehicles, strict=True))
+        return out + [(r.row, r.spec) for r in self.remote_list]
+
+    # --------------------------------------------------------- remote vehicles
+    def update_remote(self, now):
+        """Take the Zenoh feed's news: add, move and remove the vehicles of other
+        processes; the commands that add or remove one go to every browser at once
+        (never dropped). Returns whether a remote vehicle has a new state."""
+        feed = self.feed
+        if feed is None:
+            return False
+        samples, events = feed.take()
+        struct = []
+        for sim, veh, alive in events:
+            k = (sim, veh)
+            if alive:
+                self.gone.discard(k)
+                feed.spec(k)  # fetch its outline now
+            else:
+                self.gone.add(k)
+                struct += self._drop_remote(k)
+        moved = False
+        from bridge import zenoh_bridge as zb
+
+        for k, (data, enc, key, t) in samples.items():
+            if k in self.gone:
+                continue  # a late sample of a vehicle whose token went
+            try:
+                row, extra = remote_row(zb.decode_sample(key, data, enc), self.frame)
+            except (zb.BadInput, ValueError, TypeError, KeyError) as e:
+                feed.bad += 1
+                feed.error = f"{key}: {e}"
+                continue
+            rec = self.remotes.get(k)
+            if rec is None:
+                used = {r.color for r in self.remotes.values()}
+                free = [c for c in REMOTE_COLORS if c not in used] or list(REMOTE_COLORS)
+                rec = self.remotes[k] = _Remote(k, free[0])
+            rec.row, rec.extra, rec.recv = row, extra, t
+            moved = True
+        for k, rec in list(self.remotes.items()):
+            if now - rec.recv > REMOTE_TIMEOUT_S:
+                struct += self._drop_remote(k)
+            elif rec.spec is None:
+                spec = feed.spec(k)
+                if spec is not None:
+                    rec.spec = tinted(spec, rec.color)
+                    cmds = vehicle_commands(None, rec.spec, base=rec.path, marker=rec.color)
+                    rec.objects = [self.pack(c) for c in cmds]
+                    struct += rec.objects
+        self.remote_list = sorted(
+            (r for r in self.remotes.values() if r.spec is not None), key=lambda r: r.name
+        )
+        if struct:
+            for c in list(self.clients):
+                if not c.ready:
+                    continue
+                try:
+                    for m in struct:
+                        c.handler.write_message(m, binary=True)
+                except Exception:  # noqa: BLE001 - a closed browser: forget it
+                    self.clients.discard(c)
+        return moved
+
+    def _drop_remote(self, k):
+        rec = self.remotes.pop(k, None)
+        if rec is None:
+            return []
+        return [
+            self.pack({"type": "delete", "path": rec.path}),
+            self.pack({"type": "delete", "path": rec.trail_path}),
+        ]
+
+    def remote_objects(self):
+        """Packed commands drawing the remote vehicles now shown (for a new browser)."""
+        return [m for r in self.remote_list for m in r.objects]
+
     def hud_message(self, header, rows):
         from scenery.loader import ground_height_m
 
+        now = time.monotonic()
         vs = []
-        for row, v in zip(rows, self.vehicles, strict=True):
+        remotes = self.remote_list
+        items = [(row, v, None) for row, v in zip(rows, self.vehicles, strict=True)]
+        items += [(r.row, r.spec, r) for r in remotes]
+        for row, v, rec in items:
             d = {f: _field(row, f) for f in FIELDS}
-            d["name"] = v["name"]
+            d["name"] = v["name"] if rec is None else rec.name
             g = ground_height_m(self.scenes, d["n_m"], d["e_m"], self.ground_h_m)
             d["agl_m"] = d["h_msl_m"] - g
+            if rec is None:
+                d["remote"] = False
+            else:
+                d.update(rec.hud(now))
+                d = {k: _finite_or_none(x) for k, x in d.items()}
             vs.append(d)
         speed = float(header[4])
+        remote = {"enabled": bool(self.spec.get("remote"))}
+        if self.feed is not None:
+            remote.update(self.feed.stats(), vehicles=len(remotes))
         return json.dumps(
             {
                 "type": "hud",
@@ -1236,14 +1883,15 @@ class Server:
                 "speedup": speed if math.isfinite(speed) else 1e12,
                 "scenario": self.spec.get("scenario", ""),
                 "vehicles": vs,
+                "remote": remote,
             }
         )
 
-    def camera_commands(self, c, rows):
-        if c.camera == "free" or not len(rows):
+    def camera_commands(self, c, drawn):
+        if c.camera == "free" or not len(drawn):
             return []
-        k = min(max(c.vehicle, 0), len(rows) - 1)
-        row, v = rows[k], self.vehicles[k]
+        k = min(max(c.vehicle, 0), len(drawn) - 1)
+        row, v = drawn[k]
         p = reference_point(row, v)
         out = []
         fov = 55.0
@@ -1287,14 +1935,15 @@ class Server:
 
     def render_panel(self):
         header, rows = self.last
-        k = min(self.panel_vehicle, len(rows) - 1)
+        drawn = self.drawn(rows)
+        k = min(self.panel_vehicle, len(drawn) - 1)
         if k < 0:
             return
-        eye, c_n2e = pilot_eye(rows[k], self.vehicles[k])
+        eye, c_n2e = pilot_eye(*drawn[k])
         extra = []
-        for j, row in enumerate(rows):
+        for j, (row, v) in enumerate(drawn):
             if j != k:
-                extra += _vehicle_world_polygons(row, self.vehicles[j], f"v{j}")
+                extra += _vehicle_world_polygons(row, v, f"v{j}")
         img = self.renderer.render(eye, c_n2e, extra)
         self.panel_png = img
         msg = json.dumps({"type": "panel", "png": _png_data_url(img)})
@@ -1356,7 +2005,7 @@ class Server:
                 self.client = _Client(self)
                 server.clients.add(self.client)
                 server.counters["connections"] += 1
-                for m in server.static:
+                for m in server.static + server.remote_objects():
                     self.write_message(m, binary=True)
                 self.write_message(json.dumps({"type": "scene", "vehicles": len(server.vehicles)}))
                 self.client.ready = True
@@ -1393,8 +2042,8 @@ class Server:
                         ):
                             self.write_message(server.pack(cmd), binary=True)
                 v = m.get("vehicle")
-                if isinstance(v, int) and 0 <= v < len(server.vehicles):
-                    self.client.vehicle = v
+                if isinstance(v, int) and 0 <= v < 10000:  # clamped when used: remote
+                    self.client.vehicle = v  # vehicles come and go
                     server.panel_vehicle = v
 
             def on_close(self):
@@ -1466,8 +2115,12 @@ class Server:
 
             def watch_stdin():
                 try:
-                    while sys.stdin.readline():
-                        pass
+                    while line := sys.stdin.readline():
+                        if line.startswith("zenoh ") and self.feed is not None:
+                            try:
+                                self.feed.start(json.loads(line[6:]))
+                            except (ValueError, AttributeError) as e:
+                                self.feed.status, self.feed.error = "error", f"join: {e}"
                 except (OSError, ValueError):
                     pass
                 loop.call_soon_threadsafe(done.set)
@@ -1481,6 +2134,8 @@ class Server:
             pc.stop()
             self._stop.set()
             http.stop()
+            if self.feed is not None:
+                self.feed.close()
             return 0
 
         import tornado.netutil

@@ -75,9 +75,11 @@ Arguments come from the selector's parameters (``.../cmd/step?n=10``) and/or a J
 payload object (with ``"schema": 1``); a reply is JSON, an error reply
 (``reply_err``) a JSON ``{"schema": 1, "error": "..."}`` naming the problem.
 
-- ``info``: ``vehicle``, ``sim``, ``model``, ``schema``, ``encodings``, ``keys``,
-  ``fields`` (per key), ``units`` (per field), ``controls`` (name: [min, max]),
-  ``rates_hz``, ``dt_s``, ``commands``, ``failures``, ``params``.
+- ``info``: ``vehicle``, ``sim``, ``model``, ``vehicle_file`` (the vehicle file's name
+  without ``.toml``, as ``vehicles.loader.resolve`` takes it; null when unknown),
+  ``schema``, ``encodings``, ``keys``, ``fields`` (per key), ``units`` (per field),
+  ``controls`` (name: [min, max]), ``rates_hz``, ``dt_s``, ``commands``, ``failures``,
+  ``params``.
 - ``params``: no argument: every parameter (value, doc, min, max, writable); ``?NAME``
   (or ``{"get": [NAME, ...]}``): those; ``?NAME=VALUE`` (or ``{"set": {NAME: VALUE}}``):
   set them, all or none, replying with the values in force. The parameters are the
@@ -1244,8 +1246,11 @@ class ZenohBridge:
                 units[f] = unit_of(f)
         model = getattr(fleet.model, "name", None)
         spec = next((v for v in getattr(self.sim.scenario, "vehicles", []) if v.name == name), None)
+        vehicle_file = None
         if spec is not None:
             model = getattr(spec.vehicle, "name", model)
+            file = getattr(spec.vehicle, "file", None)
+            vehicle_file = os.path.splitext(os.path.basename(file))[0] if file else None
         table = self._param_table()
         src = self._sensor_source()
         sensor_kind = "sitl.sensors" if isinstance(src, _ModelSensors) else "truth"
@@ -1254,6 +1259,7 @@ class ZenohBridge:
             "vehicle": self.names[k],
             "scenario_name": name,
             "model": model,
+            "vehicle_file": vehicle_file,
             "scenario": getattr(self.sim.scenario, "name", None),
             "vehicle_id": int(fleet.x[i, S.VEHICLE_ID]),
             "index": k,

@@ -66,8 +66,8 @@ services:
       - --zenoh-connect
       - tcp/zenoh:7447
 
-  # The browser view of a simulator on the same network (its own C172; drawing the
-  # other simulators' vehicles from Zenoh is the view's to do).
+  # The browser view of a simulator on the same network: its own C172 and, from Zenoh,
+  # the other simulators' vehicles.
   view:
     <<: *sitl
     command:

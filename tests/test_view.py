@@ -586,7 +586,10 @@ def test_commanded_bank_shows_reload_and_browser_loss_do_not_disturb(tmp_path):
             if s["hud"] and s["hud"]["vehicles"][0]["roll_deg"] > 25.0:
                 break
             time.sleep(0.2)
-        time.sleep(0.5)
+        stop.set()  # then the stick centred: the bank holds instead of rolling on past 90
+        for _ in range(5):
+            conn.mav.rc_channels_override_send(1, 1, 1500, 0, 0, 0, 0, 0, 0, 0)
+            time.sleep(0.1)
         banked = browser.screenshot("bank_after")
         mask1 = airplane_mask(banked)
         a1 = principal_angle_deg(mask1)
