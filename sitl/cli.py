@@ -80,6 +80,11 @@ def cmd_run(args):
         return 2
     dt = sim.dt_s
     # --- end autopilot in the loop ---
+    # --- flight-test manoeuvres (sitl/manoeuvre.py): trim controls plus doublets / 3-2-1-1 ---
+    from sitl import manoeuvre as manoeuvre_mod
+
+    manoeuvre_mod.attach(args, loop, sim)
+    # --- end flight-test manoeuvres ---
     log = None
     if args.log:
         log = CsvLog(args.log, sim, every_steps=max(1, round(1.0 / (args.log_rate * dt))))
@@ -429,6 +434,13 @@ def build_parser():
     zenoh_bridge.add_arguments(r)
     zenoh_client.add_remote_command(sub)
     # --- end Zenoh ---
+    # --- model identification: sitl run --manoeuvre (sitl/manoeuvre.py), sitl fit (sitl/fit.py) ---
+    from sitl import fit as fit_mod
+    from sitl import manoeuvre as manoeuvre_mod
+
+    manoeuvre_mod.add_arguments(r)
+    fit_mod.add_command(sub)
+    # --- end model identification ---
     return p
 
 
