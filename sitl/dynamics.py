@@ -188,7 +188,17 @@ O_MASS_KG = 53
 O_ENGINE_MODE = 54
 O_WOW = 55
 O_QBAR_INDUCED_PA = 56
-N_OUT = 57
+O_PROP_FX_B_N = 57
+O_PROP_FY_B_N = 58
+O_PROP_FZ_B_N = 59
+O_PROP_L_B_NM = 60
+O_PROP_M_B_NM = 61
+O_PROP_N_B_NM = 62
+O_PDOT_RADPS2 = 63
+O_QDOT_RADPS2 = 64
+O_RDOT_RADPS2 = 65
+O_ALPHA_DOT_RADPS = 66
+N_OUT = 67
 
 OUTPUT_COLUMNS = (
     "lat_deg",
@@ -248,10 +258,24 @@ OUTPUT_COLUMNS = (
     "engine_mode",
     "wow",
     "qbar_induced_pa",
+    "prop_fx_b_n",
+    "prop_fy_b_n",
+    "prop_fz_b_n",
+    "prop_l_b_nm",
+    "prop_m_b_nm",
+    "prop_n_b_nm",
+    "pdot_radps2",
+    "qdot_radps2",
+    "rdot_radps2",
+    "alpha_dot_radps",
 )
 """Names (with units) of the ``O_*`` outputs, in order. Body rates p, q, r are relative to
 the Earth; p_i, q_i, r_i relative to inertial space; ax..az is the specific force
-(non-gravitational acceleration) at the CG in body axes."""
+(non-gravitational acceleration) at the CG in body axes; fx..n_b the aerodynamic force
+and moment about the CG, prop_fx..prop_n_b the propulsion's (engine and propeller, or
+the thrust stand-in), body axes; pdot..rdot the angular acceleration relative to
+inertial space, body axes; alpha_dot the filtered rate of alpha the aerodynamics use.
+Together they are what a flight tester measures to identify a model (``sitl.fit``)."""
 
 CARB_HEAT_DT_K = 30.0
 """Carburettor heat warms the intake air by this much (an estimate: alternate air from
@@ -600,7 +624,13 @@ def evaluate(x, ctrl, model, env, dx, out):
     n_contacts = active_contacts(x, p)
     wow = 0
     scrape = 0
-    if n_contacts > 0:
+    if n_contacts > 0 and not gear.clear_of_ground(
+        (n_loc, e_loc, d_loc),
+        (cgx, cgy, cgz),
+        ep[E_H0_M],
+        env.ground[:n_contacts],
+        model.contacts[:n_contacts],
+    ):
         gfx, gfy, gfz, gmx, gmy, gmz, wow, scrape, _bottom = gear.gear_forces(
             (n_loc, e_loc, d_loc),
             c_b2n,
@@ -630,6 +660,7 @@ def evaluate(x, ctrl, model, env, dx, out):
 
     # Thrust stand-in along body x.
     thrust = p[VP_THRUST_MAX_N] * max(0.0, min(1.0, ctrl[C.U_THROTTLE]))
+    tx = ty = tz = 0.0
     if thrust != 0.0:
         fx += thrust
         tx, ty, tz = frames.cross(
@@ -765,6 +796,16 @@ def evaluate(x, ctrl, model, env, dx, out):
         out[O_ENGINE_MODE] = x[S.ENGINE_MODE]
         out[O_WOW] = float(wow)
         out[O_QBAR_INDUCED_PA] = slipstream * qbar
+        out[O_PROP_FX_B_N] = po[propulsion.PO_FX_N] + thrust
+        out[O_PROP_FY_B_N] = po[propulsion.PO_FY_N]
+        out[O_PROP_FZ_B_N] = po[propulsion.PO_FZ_N]
+        out[O_PROP_L_B_NM] = po[propulsion.PO_MX_NM] + tx
+        out[O_PROP_M_B_NM] = po[propulsion.PO_MY_NM] + ty
+        out[O_PROP_N_B_NM] = po[propulsion.PO_MZ_NM] + tz
+        out[O_PDOT_RADPS2] = dpx
+        out[O_QDOT_RADPS2] = dpy
+        out[O_RDOT_RADPS2] = dpz
+        out[O_ALPHA_DOT_RADPS] = x[S.ALPHA_DOT_RADPS]
     return status, v_air, h, ua, wa
 
 
@@ -790,6 +831,16 @@ def gear_update(x, ctrl, model, env):
         x[S.FUEL : S.FUEL + mass_mod.MAX_TANKS],
         ctrl[C.U_PAYLOAD_KG],
     )
+    if gear.clear_of_ground(
+        (n_loc, e_loc, d_loc),
+        (cgx, cgy, cgz),
+        env.params[E_H0_M],
+        env.ground[:n_contacts],
+        model.contacts[:n_contacts],
+    ):  # what gear_state_step does to contacts off the ground: clear their anchors
+        for j in range(S.GEAR, S.GEAR + n_contacts * S.N_GEAR_STATE_PER_CONTACT):
+            x[j] = 0.0
+        return
     gear.gear_state_step(
         x[S.GEAR : S.GEAR + n_contacts * S.N_GEAR_STATE_PER_CONTACT],
         (n_loc, e_loc, d_loc),

@@ -45,8 +45,7 @@ Optional columns (what is used without them in brackets):
   propulsion force and moment about the CG, body axes (``thrust_n`` along the vehicle
   file's thrust axis at its thrust point, with a warning: engine torque, gyroscopic
   moment and p-factor then stay in C_l and C_n; a vehicle with an engine and neither
-  is an error). ``sitl.log`` does not log them yet: it should add these six columns and
-  the three angular accelerations;
+  is an error). ``sitl run --log`` logs all of these (``sitl.dynamics.OUTPUT_COLUMNS``);
 - ``mass_kg`` and ``fuel_kg``; ``ixx_kgm2 .. iyz_kgm2`` (products +integral(x y dm),
   body FRD); ``cg_x_m, cg_y_m, cg_z_m`` (CG about the body reference point, body
   FRD): else the vehicle file's, with ``fuel_kg`` shared over its tanks as loaded.

@@ -252,6 +252,27 @@ def contact_point_n(contacts, k, pos_cg_n_m, c_b2n, cg_b_m):
 
 
 @kernel
+def clear_of_ground(pos, cg, h_ref, ground, contacts):
+    """True when no contact can touch its ground: the CG (NED position pos, m) is higher
+    above every contact's ground plane than that contact's extended point is from the CG
+    (cg: CG in body axes about the reference point, m), whatever the attitude. Then
+    :func:`gear_forces` gives nothing and :func:`gear_state_step` only clears."""
+    for k in range(contacts.shape[0]):
+        rx = contacts[k, G_POS_B_M] - cg[0]
+        ry = contacts[k, G_POS_B_M + 1] - cg[1]
+        rz = contacts[k, G_POS_B_M + 2] - cg[2]
+        nx, ny, nz = _ground_normal(ground, k)
+        height = (
+            nx * (pos[0] - ground[k, GR_POINT_N_M])
+            + ny * (pos[1] - ground[k, GR_POINT_E_M])
+            + nz * (pos[2] - (h_ref - ground[k, GR_H_MSL_M]))
+        )
+        if not height > math.sqrt(rx * rx + ry * ry + rz * rz):
+            return False
+    return True
+
+
+@kernel
 def _contact(k, contacts, ground, pos, c, vel, omega, cg, h_ref, steer_cmd):
     """Geometry of contact k. Returns (touching, delta, delta_dot, F_n, bottomed, r' body
     (3), contact point NED (3), rolling dir f (3), side dir s (3), normal n (3), u, v,

@@ -4,8 +4,9 @@ CSV columns: ``t_s``, then ``vehicle`` when the simulation has more than one veh
 then ``sitl.dynamics.OUTPUT_COLUMNS`` in order (geodetic and ECEF position, NED
 velocity, Euler angles, body rates relative to the Earth and to inertial space,
 atmosphere, air data (airspeed, alpha, beta, qbar, Mach), local position, wind, body
-force and moment, specific force, surface deflections and throttle), then the pilot
-inputs ``CONTROL_COLUMNS`` (``sitl.controls`` convention, -1..1).
+force and moment, specific force, surface deflections and throttle, engine, propulsion
+force and moment, angular acceleration, alpha-dot), then the pilot inputs
+``CONTROL_COLUMNS`` (``sitl.controls`` convention, -1..1).
 """
 
 import csv
