@@ -194,17 +194,8 @@ class Rig:
 
 
 @pytest.fixture
-def rig():
-    made = []
-
-    def make(**kw):
-        r = Rig(**kw)
-        made.append(r)
-        return r
-
-    yield make
-    for r in made:
-        r.close()
+def rig(close_after):
+    return lambda **kw: close_after(Rig(**kw))
 
 
 def trim_pwm(sim):

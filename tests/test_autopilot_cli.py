@@ -6,15 +6,7 @@ MAVLink over TCP 4560 + I + k), in lockstep; the airplanes are N distinct vehicl
 
 import json
 import math
-import os
-import re
-import signal
 import socket
-import subprocess
-import sys
-import threading
-import time
-from pathlib import Path
 
 import pytest
 from test_ardupilot import packet
@@ -24,69 +16,9 @@ from bridge import ardupilot as AP
 from bridge import px4 as PX
 from sitl import scenario
 
-ROOT = Path(__file__).resolve().parent.parent
 INSTANCE = 41
 COMMON = ("--no-view", "--no-zenoh", "--no-progress", "--vehicles", "2")
-
-
-class Sitl:
-    """`python -m sitl.cli run ARGS` whose stdout lines are collected by a thread."""
-
-    def __init__(self, *args):
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "sitl.cli", "run", *args],
-            cwd=ROOT,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
-        self.lines = []
-        self.reader = threading.Thread(target=self._read, daemon=True)
-        self.reader.start()
-
-    def _read(self):
-        for line in self.proc.stdout:
-            self.lines.append(line)
-
-    def wait_for(self, pattern, count=1, timeout=120.0):
-        """The first ``count`` matches of ``pattern`` in stdout, waiting for them."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            found = [m for line in list(self.lines) if (m := re.search(pattern, line))]
-            if len(found) >= count:
-                return found[:count]
-            if self.proc.poll() is not None:
-                break
-            time.sleep(0.05)
-        err = self.proc.stderr.read() if self.proc.poll() is not None else ""
-        raise AssertionError(f"no {pattern!r} in {''.join(self.lines)}{err}")
-
-    def stop(self):
-        """SIGINT, as a user's Ctrl-C; returns (returncode, stderr)."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        try:
-            self.proc.wait(30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(10)
-        self.reader.join(5)
-        return self.proc.returncode, self.proc.stderr.read()
-
-
-@pytest.fixture
-def sitl_process():
-    made = []
-
-    def start(*args):
-        s = Sitl(*args)
-        made.append(s)
-        return s
-
-    yield start
-    for s in made:
-        s.stop()
+WAIT_S = 120.0  # for the simulator to say where it listens
 
 
 def test_copies_of_the_first_vehicle_line_up_behind_it():
@@ -105,8 +37,10 @@ def test_copies_of_the_first_vehicle_line_up_behind_it():
 
 
 def test_ardupilot_two_vehicles_two_instances_from_the_command_line(sitl_process):
-    s = sitl_process("--ardupilot", "--instance", str(INSTANCE), *COMMON, "--no-mavlink")
-    found = s.wait_for(r"ardupilot instance (\d+) \((\S+)\) on udp 127\.0\.0\.1:(\d+)", 2)
+    s = sitl_process("--ardupilot", "--instance", INSTANCE, *COMMON, "--no-mavlink")
+    found = s.wait_for(
+        r"ardupilot instance (\d+) \((\S+)\) on udp 127\.0\.0\.1:(\d+)", 2, timeout=WAIT_S
+    )
     got = [(int(m.group(1)), m.group(2), int(m.group(3))) for m in found]
     first = AP.DEFAULT_PORT + AP.PORT_STRIDE * INSTANCE
     assert got == [
@@ -133,15 +67,19 @@ def test_ardupilot_two_vehicles_two_instances_from_the_command_line(sitl_process
     assert first[0]["position"] != first[1]["position"]
     for c in clients:
         c.close()
-    code, err = s.stop()
-    assert code == 0, err
-    stats = json.loads(next(x for x in s.lines if x.startswith("sitl: ardupilot {"))[16:])
+    code, summary = s.stop()
+    assert code == 0, s.stderr()
+    stats = summary["ardupilot"]
     assert stats["frames"] == 100 and stats["steps"] == 50
 
 
 def test_px4_two_vehicles_two_instances_from_the_command_line(sitl_process):
-    s = sitl_process("--px4", "--instance", str(INSTANCE), *COMMON, "--no-mavlink")
-    found = s.wait_for(r"px4 instance (\d+) \((\S+), airframe (\S+)\) on tcp 127\.0\.0\.1:(\d+)", 2)
+    s = sitl_process("--px4", "--instance", INSTANCE, *COMMON, "--no-mavlink")
+    found = s.wait_for(
+        r"px4 instance (\d+) \((\S+), airframe (\S+)\) on tcp 127\.0\.0\.1:(\d+)",
+        2,
+        timeout=WAIT_S,
+    )
     got = [(int(m.group(1)), m.group(2), m.group(3), int(m.group(4))) for m in found]
     first = PX.DEFAULT_PORT + INSTANCE
     assert got == [
@@ -172,5 +110,5 @@ def test_px4_two_vehicles_two_instances_from_the_command_line(sitl_process):
     assert math.hypot(dn, de) == pytest.approx(30.0, abs=3.0)  # GPS noise and rounding
     for p in peers:
         p.close()
-    code, err = s.stop()
-    assert code == 0, err
+    code, _ = s.stop()
+    assert code == 0, s.stderr()

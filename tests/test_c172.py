@@ -15,6 +15,7 @@ import math
 import jsbsim
 import numpy as np
 import pytest
+from conftest import jsbsim_trim
 
 from sitl import controls as C
 from sitl import dynamics as D
@@ -30,21 +31,6 @@ DT_S = 1.0 / 120.0
 
 
 # ------------------------------------------------------------------------- JSBSim side
-def jsbsim_trim(kcas):
-    """JSBSim's c172p trimmed (full trim) in level flight at ``kcas`` and 4000 ft."""
-    fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
-    fdm.set_debug_level(0)
-    fdm.load_model("c172p")
-    fdm["ic/h-sl-ft"] = ALT_FT
-    fdm["ic/vc-kts"] = kcas
-    fdm["ic/gamma-deg"] = 0.0
-    fdm["ic/psi-true-deg"] = 0.0
-    fdm.run_ic()
-    fdm["propulsion/set-running"] = -1  # starts the engine (magnetos, mixture, RPM)
-    fdm["simulation/do_simple_trim"] = 1  # full trim
-    return fdm
-
-
 def _lon_modes(a):
     """(phugoid, short period) eigenvalues of a 4x4 longitudinal system matrix."""
     osc = sorted((v for v in np.linalg.eigvals(a) if v.imag > 0.0), key=abs)
@@ -56,7 +42,7 @@ def jsbsim_modes(kcas):
     """JSBSim's phugoid and short period, from JSBSim's numerical linearisation
     (FGLinearization, finite differences of its own equations of motion) about its trim,
     restricted to the longitudinal states (Vt, alpha, theta, q) like ours."""
-    fdm = jsbsim_trim(kcas)
+    fdm = jsbsim_trim("c172p", kcas, ALT_FT)
     lin = jsbsim.FGLinearization(fdm)
     names = list(lin.x_names)
     idx = [names.index(n) for n in ("Vt", "Alpha", "Theta", "Q")]
@@ -124,7 +110,7 @@ def _outputs(sim):
 def test_trim_alpha_matches_jsbsim(c172, kcas):
     t, out = our_trim(c172, kcas)
     assert t.residual < 1e-9
-    fdm = jsbsim_trim(kcas)
+    fdm = jsbsim_trim("c172p", kcas, ALT_FT)
     j_alpha = fdm["aero/alpha-deg"]
     j_elev = fdm["fcs/elevator-pos-deg"]
     j_thr = fdm["fcs/throttle-cmd-norm"]

@@ -6,13 +6,11 @@ alone or in a batch, provided it keeps its id (``id`` in ``[[vehicle]]``; by def
 its index in the file).
 """
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_interpreted
 
 from sitl import scenario, sim, wind
 from sitl import state as S
@@ -141,16 +139,7 @@ def test_compiled_equals_interpreted(tmp_path):
     identical bits; 1e-12 leaves room for libm/LLVM differences in sin, exp etc."""
     n = 50
     result = tmp_path / "interpreted.npz"
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
-    proc = subprocess.run(
-        [sys.executable, "-c", INTERPRETED, result, str(n), *map(str, COMPARED)],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert proc.returncode == 0, proc.stderr
+    run_interpreted("-c", INTERPRETED, result, n, *COMPARED, timeout=300)
     ref = np.load(result)
     for i, path in enumerate(COMPARED):
         s = sim.Simulation(scenario.load(path))

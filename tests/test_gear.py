@@ -8,13 +8,11 @@ vehicles/c172.toml). ``gear_state_step`` runs once per step before the four stag
 """
 
 import math
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_interpreted
 
 from sitl import gear as G
 from sitl.config import ConfigError, Section, load_toml
@@ -30,7 +28,6 @@ from sitl.frames import (
 )
 from sitl.jit import kernel
 
-ROOT = Path(__file__).resolve().parent.parent
 DT = 1.0 / 120.0
 MASS_KG = 852.75
 IXX, IYY, IZZ = 2066.9, 1876.8, 3424.2
@@ -989,16 +986,7 @@ def test_compiled_equals_interpreted(tmp_path):
     """The kernels and the test integrator compiled (here) and with NUMBA_DISABLE_JIT=1
     (a subprocess) agree to 1e-12 relative to max(1, |value|)."""
     result = tmp_path / "interpreted.npy"
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
-    proc = subprocess.run(
-        [sys.executable, "-c", INTERPRETED, str(result), str(Path(__file__).parent)],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr
+    run_interpreted("-c", INTERPRETED, result, Path(__file__).parent, timeout=600)
     want = np.load(result)
     got = comparison_run()
     assert got.shape == want.shape and np.isfinite(got).all()

@@ -18,7 +18,6 @@ Every process started is ended (SIGINT, then kill) in a ``finally``.
 
 import json
 import math
-import os
 import random
 import signal
 import socket
@@ -31,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import READY_TIMEOUT_S, free_port
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -43,9 +43,7 @@ from sitl.loop import SOURCE_MAVLINK, ControlArbiter, Loop
 from sitl.sim import Simulation
 from vehicles import loader
 
-ROOT = Path(__file__).resolve().parent.parent
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
-READY_TIMEOUT_S = 300.0  # a fresh numba cache compiles the kernels first
 V_TRIM_MPS = 50.0
 H_TRIM_M = 1000.0
 
@@ -112,70 +110,10 @@ v_body_mps = [{u!r}, {v!r}, {w!r}]
     return path, controls
 
 
-def free_port(kind=socket.SOCK_STREAM):
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Sitl:
-    """``sitl run ...`` in a subprocess; output to files; always ended by stop()."""
-
-    def __init__(self, tmp_path, *args, name="sitl"):
-        self.out_path = tmp_path / f"{name}.out"
-        self.err_path = tmp_path / f"{name}.err"
-        self.out = open(self.out_path, "w")  # noqa: SIM115 - closed in stop()
-        self.err = open(self.err_path, "w")  # noqa: SIM115
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "sitl.cli", "run", *map(str, args)],
-            cwd=ROOT,
-            stdout=self.out,
-            stderr=self.err,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
-        )
-        self.summary = None
-
-    def stdout(self):
-        return self.out_path.read_text()
-
-    def stderr(self):
-        return self.err_path.read_text()
-
-    def wait_ready(self, marker="sitl: mavlink "):
-        end = time.monotonic() + READY_TIMEOUT_S
-        while time.monotonic() < end:
-            if marker in self.stdout():
-                time.sleep(0.2)
-                return
-            if self.proc.poll() is not None:
-                raise AssertionError(f"sitl exited early:\n{self.stderr()}")
-            time.sleep(0.1)
-        raise AssertionError(f"sitl not ready after {READY_TIMEOUT_S} s:\n{self.stderr()}")
-
-    def stop(self, timeout=30.0):
-        """End the process (SIGINT, then kill); returns the parsed summary lines."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(10)
-        self.out.close()
-        self.err.close()
-        summary = {}
-        for line in self.stdout().splitlines():
-            for key in ("loop", "mavlink"):
-                if line.startswith(f"sitl: {key} {{"):
-                    summary[key] = json.loads(line[len(f"sitl: {key} ") :])
-        self.summary = summary
-        return summary
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.stop()
+def wait_ready(sitl, marker="sitl: mavlink "):
+    """Until ``sitl run`` says its MAVLink endpoint is up (READY_TIMEOUT_S at most)."""
+    sitl.wait_for(marker, timeout=READY_TIMEOUT_S)
+    time.sleep(0.2)
 
 
 def control_args(controls):
@@ -673,18 +611,19 @@ class MavProxy:
         self.reader.join(5)
 
 
-def test_mavproxy_downloads_parameters_sees_motion_and_sets_the_wind(tmp_path, trimmed):
+def test_mavproxy_downloads_parameters_sees_motion_and_sets_the_wind(
+    tmp_path, trimmed, sitl_process
+):
     path, controls = trimmed
     gcs = free_port(socket.SOCK_DGRAM)
-    sitl = Sitl(
-        tmp_path,
+    sitl = sitl_process(
         "--scenario", path, *control_args(controls),
         "--gcs", f"udp:127.0.0.1:{gcs}",
         "--mavlink-udp-listen", "off", "--mavlink-tcp-listen", "off",
     )  # fmt: skip
     mp = None
     try:
-        sitl.wait_ready()
+        wait_ready(sitl)
         mp = MavProxy(tmp_path, f"udp:127.0.0.1:{gcs}")
         mp.wait_for(f"Received {len(bm.PARAM_NAMES)} parameters", timeout=60)
         saved = (mp.dir / "mav.parm").read_text().split("\n")
@@ -699,7 +638,7 @@ def test_mavproxy_downloads_parameters_sees_motion_and_sets_the_wind(tmp_path, t
     finally:
         if mp is not None:
             mp.stop()
-        summary = sitl.stop()
+        _, summary = sitl.stop()
 
     rows = read_tlog(mp.tlog)
     ours = [(t, m) for t, m in rows if m.get_srcSystem() == 1]
@@ -772,17 +711,16 @@ class Recorder:
         return math.degrees(self.last["ATTITUDE"].yaw)
 
 
-def test_pymavlink_client_flies_the_airplane(tmp_path, trimmed):
+def test_pymavlink_client_flies_the_airplane(trimmed, sitl_process):
     path, controls = trimmed
     tcp = free_port()
-    sitl = Sitl(
-        tmp_path,
+    sitl = sitl_process(
         "--scenario", path, *control_args(controls),
         "--gcs", "off", "--mavlink-udp-listen", "off", "--mavlink-tcp-listen", tcp,
     )  # fmt: skip
     conn = None
     try:
-        sitl.wait_ready()
+        wait_ready(sitl)
         conn = connect_tcp(tcp)
         rec = Recorder(conn)
         rec.pump(2.0)
@@ -824,26 +762,25 @@ def test_pymavlink_client_flies_the_airplane(tmp_path, trimmed):
     finally:
         if conn is not None:
             conn.close()
-        summary = sitl.stop()
+        _, summary = sitl.stop()
     check_rx_invariant(summary["mavlink"]["rx"])
     loop = summary["loop"]
     assert loop["finite"] and loop["resets"] == 1 and loop["hook_errors"] == 0
     assert loop["controls"]["losses"] >= 1
 
 
-def test_tlog_replays_with_every_message_sent_and_received(tmp_path, trimmed):
+def test_tlog_replays_with_every_message_sent_and_received(tmp_path, trimmed, sitl_process):
     path, controls = trimmed
     tcp = free_port()
     tlog = tmp_path / "run.tlog"
-    sitl = Sitl(
-        tmp_path,
+    sitl = sitl_process(
         "--scenario", path, *control_args(controls), "--tlog", tlog,
         "--gcs", "off", "--mavlink-udp-listen", "off", "--mavlink-tcp-listen", tcp,
     )  # fmt: skip
     conn = None
     wall0 = time.time()
     try:
-        sitl.wait_ready()
+        wait_ready(sitl)
         conn = connect_tcp(tcp)
         rec = Recorder(conn)
         m = conn.mav
@@ -861,7 +798,7 @@ def test_tlog_replays_with_every_message_sent_and_received(tmp_path, trimmed):
     finally:
         if conn is not None:
             conn.close()
-        summary = sitl.stop()
+        _, summary = sitl.stop()
     wall1 = time.time()
     tx = summary["mavlink"]["tx"]["by_type"]
     rx = summary["mavlink"]["rx"]["by_type"]
@@ -1052,15 +989,14 @@ class Fuzzer:
         return out
 
 
-def test_fuzzed_frames_are_counted_and_never_break_the_simulation(tmp_path, trimmed):
+def test_fuzzed_frames_are_counted_and_never_break_the_simulation(trimmed, sitl_process):
     path, controls = trimmed
     udp = free_port(socket.SOCK_DGRAM)
     fuzz = Fuzzer()
     datagrams = fuzz.datagrams(N_FUZZ_ITEMS)
     n_items = sum(len(k) for _, k in datagrams)
     assert n_items == N_FUZZ_ITEMS
-    sitl = Sitl(
-        tmp_path,
+    sitl = sitl_process(
         "--scenario", path, *control_args(controls),
         "--gcs", "off", "--mavlink-tcp-listen", "off", "--mavlink-udp-listen", udp,
     )  # fmt: skip
@@ -1103,7 +1039,7 @@ def test_fuzzed_frames_are_counted_and_never_break_the_simulation(tmp_path, trim
             sock.settimeout(0.1)
 
     try:
-        sitl.wait_ready()
+        wait_ready(sitl)
         sync(0)
         t0 = time.monotonic()
         sent_items = 0
@@ -1140,7 +1076,7 @@ def test_fuzzed_frames_are_counted_and_never_break_the_simulation(tmp_path, trim
         assert got is not None
     finally:
         sock.close()
-        summary = sitl.stop()
+        _, summary = sitl.stop()
     assert sitl.proc.returncode == 0, sitl.stderr()
     loop = summary["loop"]
     assert loop["finite"], "the state is not finite"

@@ -20,13 +20,12 @@ once the vehicle loader reads [[aerodynamics.surfaces]].
 import json
 import math
 import os
-import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_interpreted
 
 from sitl import multipoint as mp
 from sitl.config import ConfigError, Section
@@ -774,17 +773,10 @@ _CASES = [
 def test_compiled_equals_interpreted(c172):
     surf, _ = c172
     assert hasattr(mp.multipoint_forces, "py_func")
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
-    proc = subprocess.run(
-        [sys.executable, "-W", "error", "-c", _INTERPRETED_SCRIPT, json.dumps(_CASES)],
-        input=C172_SURFACES_TOML,
-        env=env,
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert proc.returncode == 0, proc.stderr
+    proc = run_interpreted(
+        "-W", "error", "-c", _INTERPRETED_SCRIPT, json.dumps(_CASES),
+        input=C172_SURFACES_TOML, timeout=300,
+    )  # fmt: skip
     interpreted = [[float.fromhex(x) for x in row] for row in json.loads(proc.stdout)]
     for (v, w, d, ad), ref in zip(_CASES, interpreted, strict=True):
         res = list(mp.multipoint_forces(tuple(v), tuple(w), 1.1, tuple(d), ad, surf))

@@ -15,9 +15,9 @@ Run with ``pytest -s tests/test_pa28.py`` to see the figures.
 
 import math
 
-import jsbsim
 import numpy as np
 import pytest
+from conftest import jsbsim_trim
 
 from sitl import aero, environment, integrators, tables, trim
 from sitl import controls as C
@@ -44,21 +44,6 @@ def our_trim(vehicle, kcas, alt_ft=ALT_FT, env=None):
     _T, p_pa, rho, *_ = environment.air(h_m, env.params)
     v_tas = trim.tas_from_cas(kcas * KT_MPS, p_pa, rho)
     return trim.trim(vehicle.model, env, v_tas, h_m), env
-
-
-def jsbsim_trim(kcas):
-    """JSBSim's pa28 trimmed (full trim) in level flight at ``kcas`` and 4000 ft."""
-    fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
-    fdm.set_debug_level(0)
-    fdm.load_model("pa28")
-    fdm["ic/h-sl-ft"] = ALT_FT
-    fdm["ic/vc-kts"] = kcas
-    fdm["ic/gamma-deg"] = 0.0
-    fdm["ic/psi-true-deg"] = 0.0
-    fdm.run_ic()
-    fdm["propulsion/set-running"] = -1  # starts the engine (magnetos, mixture, RPM)
-    fdm["simulation/do_simple_trim"] = 1  # full trim
-    return fdm
 
 
 def forces(model, env, x, u):
@@ -126,7 +111,7 @@ def test_trim_alpha_matches_jsbsim_80_kcas(pa28):
     t, env = our_trim(pa28, kcas)
     assert t.residual < 1e-9
     _dx, out = trim._evaluate(t.x, t.u, pa28.model, env)
-    fdm = jsbsim_trim(kcas)
+    fdm = jsbsim_trim("pa28", kcas, ALT_FT)
     assert abs(fdm["velocities/vc-kts"] - kcas) < 1e-6, "JSBSim did not trim at the speed"
     assert fdm["inertia/weight-lbs"] == pytest.approx(1980.0)
     j_alpha = fdm["aero/alpha-deg"]

@@ -84,17 +84,8 @@ class Rig:
 
 
 @pytest.fixture
-def rig():
-    made = []
-
-    def make(**kw):
-        r = Rig(**kw)
-        made.append(r)
-        return r
-
-    yield make
-    for r in made:
-        r.close()
+def rig(close_after):
+    return lambda **kw: close_after(Rig(**kw))
 
 
 C1030 = {"rudder": 2, "flap_l": 3, "throttle": 4, "ail_l": 5, "ail_r": 6, "elev": 7, "flap_r": 8}

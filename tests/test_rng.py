@@ -1,13 +1,11 @@
 """Tests of the counter-based generator ``sitl.rng``."""
 
 import json
-import os
-import subprocess
-import sys
 
 import numba
 import numpy as np
 import pytest
+from conftest import run_interpreted
 
 from sitl import rng
 
@@ -110,15 +108,7 @@ print(json.dumps([[float(rng.uniform(*c)).hex(), float(rng.normal(*c)).hex()] fo
 def test_fully_interpreted_equals_compiled():
     """With NUMBA_DISABLE_JIT=1 every helper runs in Python: must match, with no warnings."""
     cases = CASES[:60]
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
-    out = subprocess.run(
-        [sys.executable, "-W", "error", "-c", _INTERPRETED_SCRIPT, json.dumps(cases)],
-        env=env,
-        capture_output=True,
-        text=True,
-        check=True,
-        timeout=120,
-    )
+    out = run_interpreted("-W", "error", "-c", _INTERPRETED_SCRIPT, json.dumps(cases), timeout=120)
     interpreted = json.loads(out.stdout)
     compiled = [[_bits(rng.uniform(*c)), _bits(rng.normal(*c))] for c in cases]
     assert interpreted == compiled

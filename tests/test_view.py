@@ -26,7 +26,6 @@ import shutil
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -35,13 +34,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import free_port
 
 from bridge import view as V
 from scenery import loader
 
 ROOT = Path(__file__).resolve().parent.parent
 ARTIFACTS = ROOT / "artifacts" / "view"
-READY_TIMEOUT_S = 300.0  # a fresh numba cache compiles the kernels first
 WIDTH, HEIGHT = 1280, 720
 PANE_W = WIDTH - 336  # the 3-D view; the side panel is 336 px wide
 ASPHALT = np.array(loader._hex_rgb(loader.COLORS["asphalt"]))
@@ -136,12 +135,6 @@ def test_camera_rig_and_root_node():
 
 
 # --------------------------------------------------------------------- in process
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 class WsClient:
     """A WebSocket client in its own thread: counts frames, or stalls on purpose."""
 
@@ -433,52 +426,6 @@ class Chromium:
         shutil.rmtree(self.tmp, ignore_errors=True)
 
 
-class Sitl:
-    """``sitl run ...`` in a subprocess, always ended (SIGINT, then kill) by stop()."""
-
-    def __init__(self, tmp_path, *args):
-        self.out_path, self.err_path = tmp_path / "sitl.out", tmp_path / "sitl.err"
-        self.out, self.err = open(self.out_path, "w"), open(self.err_path, "w")  # noqa: SIM115
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "sitl.cli", "run", *map(str, args)],
-            cwd=ROOT,
-            stdout=self.out,
-            stderr=self.err,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
-        )
-
-    def stdout(self):
-        return self.out_path.read_text()
-
-    def wait_for(self, pattern):
-        end = time.monotonic() + READY_TIMEOUT_S
-        while time.monotonic() < end:
-            m = re.search(pattern, self.stdout())
-            if m:
-                return m
-            if self.proc.poll() is not None:
-                raise AssertionError(f"sitl exited:\n{self.err_path.read_text()}")
-            time.sleep(0.1)
-        raise AssertionError(f"no {pattern!r} from sitl:\n{self.err_path.read_text()}")
-
-    def stop(self):
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(30)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(10)
-        self.out.close()
-        self.err.close()
-        summary = {}
-        for line in self.stdout().splitlines():
-            for key in ("loop", "view"):
-                if line.startswith(f"sitl: {key} {{"):
-                    summary[key] = json.loads(line[len(f"sitl: {key} ") :])
-        return summary
-
-
 def airplane_mask(img):
     """White / light grey or red pixels of the 3-D view (the C172's paint), outside the
     head-up panel."""
@@ -511,8 +458,8 @@ def fraction(img, rows, cols, rgb, tol=3):
     return float(np.mean(np.all(np.abs(region - rgb) <= tol, axis=-1)))
 
 
-def test_runway_and_airplane_in_chase_and_tower_cameras(tmp_path):
-    sitl = Sitl(tmp_path, "--duration", 600, "--no-mavlink", "--view-port", 0)
+def test_runway_and_airplane_in_chase_and_tower_cameras(sitl_process):
+    sitl = sitl_process("--duration", 600, "--no-mavlink", "--view-port", 0)
     browser = None
     try:
         url = sitl.wait_for(r"sitl: view (http://\S+) ").group(1)
@@ -545,17 +492,16 @@ def test_runway_and_airplane_in_chase_and_tower_cameras(tmp_path):
     finally:
         if browser is not None:
             browser.close()
-        summary = sitl.stop()
+        _, summary = sitl.stop()
     assert summary["loop"]["hook_errors"] == 0 and summary["loop"]["finite"]
     assert summary["view"]["connections"] >= 1 and summary["view"]["frames_sent"] > 30
 
 
-def test_commanded_bank_shows_reload_and_browser_loss_do_not_disturb(tmp_path):
+def test_commanded_bank_shows_reload_and_browser_loss_do_not_disturb(sitl_process):
     from pymavlink import mavutil
 
     tcp = free_port()
-    sitl = Sitl(
-        tmp_path,
+    sitl = sitl_process(
         "--start", "air", "--duration", 600, "--view-port", 0,
         "--gcs", "off", "--mavlink-udp-listen", "off", "--mavlink-tcp-listen", tcp,
     )  # fmt: skip
@@ -620,7 +566,7 @@ def test_commanded_bank_shows_reload_and_browser_loss_do_not_disturb(tmp_path):
             conn.close()
         if browser is not None:
             browser.close()
-        summary = sitl.stop()
+        _, summary = sitl.stop()
     loop = summary["loop"]
     assert loop["hook_errors"] == 0 and loop["finite"]
     assert summary["view"]["connections"] >= 2

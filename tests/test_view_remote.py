@@ -16,17 +16,14 @@
 
 import json
 import math
-import re
 import signal
-import socket
-import subprocess
-import sys
 import time
 import urllib.request
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import free_port, wait_until
 from test_view import HEIGHT, PANE_W, WIDTH, Chromium
 
 from bridge import view as V
@@ -34,65 +31,9 @@ from bridge.zenoh_client import Client
 from sitl import geodesy
 
 ROOT = Path(__file__).resolve().parent.parent
-READY_TIMEOUT_S = 300.0  # a fresh numba cache compiles the kernels first
 LEASE_S = 10.0  # Zenoh's default transport lease
 ORIGIN_A = (40.8543, -77.8391, 378.0)  # sitl/scenarios/default.toml
 NORTH_DEG = 0.005  # B's origin: this much north of A's (about 555 m)
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(predicate, timeout_s, what, period_s=0.1):
-    t_end = time.monotonic() + timeout_s
-    value = None
-    while time.monotonic() < t_end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(period_s)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what} (last: {value!r})")
-
-
-class Proc:
-    """``sitl run ARGS`` in a subprocess, output in files; stop() always ends it."""
-
-    def __init__(self, tmp_path, name, *args):
-        self.name = name
-        self.out_path, self.err_path = tmp_path / f"{name}.out", tmp_path / f"{name}.err"
-        with open(self.out_path, "w") as out, open(self.err_path, "w") as err:
-            self.proc = subprocess.Popen(
-                [sys.executable, "-u", "-m", "sitl.cli", "run", *map(str, args)],
-                cwd=ROOT,
-                stdout=out,
-                stderr=err,
-            )
-
-    def log(self):
-        return self.out_path.read_text() + self.err_path.read_text()
-
-    def wait_for(self, pattern):
-        def found():
-            if self.proc.poll() is not None:
-                raise AssertionError(
-                    f"sitl {self.name} ended ({self.proc.returncode}):\n{self.log()}"
-                )
-            return re.search(pattern, self.out_path.read_text())
-
-        return wait_for(found, READY_TIMEOUT_S, f"{pattern!r} from sitl {self.name}")
-
-    def stop(self, sig=signal.SIGINT):
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(30)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(10)
-        return self.proc.returncode
 
 
 def two_vehicle_scenario(path):
@@ -205,7 +146,7 @@ def test_view_without_remote_vehicles_serves_its_own(tmp_path):
 
         try:
             view.on_frame(sim, sim.t_s)  # the loop's first frame: no Zenoh endpoint there
-            state = wait_for(settled, 10, "the view's state")
+            state = wait_until(settled, 10, "the view's state")
             assert [v["name"] for v in state["vehicles"]] == ["c172"], argv
             assert {k: state["remote"][k] for k in remote} == remote, (argv, state["remote"])
             if remote["enabled"]:
@@ -233,18 +174,18 @@ SCENE_JS = """(() => {
 })()"""
 
 
-def test_remote_vehicles_appear_where_published_and_go_with_their_simulator(tmp_path):
+def test_remote_vehicles_appear_where_published_and_go_with_their_simulator(tmp_path, sitl_process):
     zport = free_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
     scen = two_vehicle_scenario(tmp_path / "two.toml")
-    a = Proc(
-        tmp_path, "A", "--no-mavlink", "--view-port", 0, "--duration", 600,
-        "--sim-name", "vrA", "--zenoh-listen", endpoint,
+    a = sitl_process(
+        "--no-mavlink", "--view-port", 0, "--duration", 600,
+        "--sim-name", "vrA", "--zenoh-listen", endpoint, name="A",
     )  # fmt: skip
-    b = Proc(
-        tmp_path, "B", "--no-mavlink", "--no-view", "--scenario", scen, "--start", "air",
+    b = sitl_process(
+        "--no-mavlink", "--no-view", "--scenario", scen, "--start", "air",
         "--duration", 600, "--sim-name", "vrB", "--zenoh-listen", "off",
-        "--zenoh-connect", endpoint,
+        "--zenoh-connect", endpoint, name="B",
     )  # fmt: skip
     client = browser = None
     try:
@@ -259,7 +200,7 @@ def test_remote_vehicles_appear_where_published_and_go_with_their_simulator(tmp_
             r = remote_of(state_json(url), "vrB")
             return set(r) == {"c172", "wing2"} and min(v["trail_points"] for v in r.values()) >= 3
 
-        wait_for(both_with_trails, 30, "A's view to list vrB's c172 and wing2 with trails")
+        wait_until(both_with_trails, 30, "A's view to list vrB's c172 and wing2 with trails")
         client.command("vrB", "c172", "pause")  # the whole of B stops: positions hold
         time.sleep(1.0)
         state = state_json(url)
@@ -296,7 +237,7 @@ def test_remote_vehicles_appear_where_published_and_go_with_their_simulator(tmp_
         # A's page, the chase camera behind B's c172 (vehicle 1: after A's own one)
         browser = Chromium(url + "?camera=chase&vehicle=1&gui=0")
         browser.wait_frames(20)
-        scene = wait_for(
+        scene = wait_until(
             lambda: json.loads(browser.eval(SCENE_JS % json.dumps("vrB"))),
             20,
             "vrB's nodes in A's Meshcat scene",
@@ -339,7 +280,7 @@ def test_remote_vehicles_appear_where_published_and_go_with_their_simulator(tmp_
         t_stop = time.monotonic()
         b.proc.send_signal(signal.SIGSTOP)
         try:
-            wait_for(
+            wait_until(
                 lambda: not remote_of(state_json(url), "vrB"),
                 V.REMOTE_TIMEOUT_S + 3.0,
                 "vrB's silent vehicles to time out",
@@ -349,7 +290,7 @@ def test_remote_vehicles_appear_where_published_and_go_with_their_simulator(tmp_
             b.proc.send_signal(signal.SIGCONT)
         print(f"vrB silent: gone from A's view after {quiet_s:.2f} s")
         assert V.REMOTE_TIMEOUT_S - 0.5 < quiet_s < LEASE_S
-        wait_for(
+        wait_until(
             lambda: set(remote_of(state_json(url), "vrB")) == {"c172", "wing2"},
             10,
             "vrB's vehicles to come back",
@@ -358,9 +299,9 @@ def test_remote_vehicles_appear_where_published_and_go_with_their_simulator(tmp_
         # B dies: its vehicles leave A's state and scene within Zenoh's lease
         t_kill = time.monotonic()
         b.stop(signal.SIGKILL)
-        wait_for(lambda: not remote_of(state_json(url), "vrB"), LEASE_S + 2.0, "vrB to go")
+        wait_until(lambda: not remote_of(state_json(url), "vrB"), LEASE_S + 2.0, "vrB to go")
         gone_s = time.monotonic() - t_kill
-        scene = wait_for(
+        scene = wait_until(
             lambda: json.loads(browser.eval(SCENE_JS % json.dumps("vrB"))) == {} or None,
             3,
             "vrB's nodes to leave the scene",
@@ -375,8 +316,8 @@ def test_remote_vehicles_appear_where_published_and_go_with_their_simulator(tmp_
         if client is not None:
             client.close()
         b.stop(signal.SIGKILL)
-        a.stop()
+        _, summary = a.stop()
     log = a.log()
     assert "Traceback" not in log, log
-    loop = json.loads(re.search(r"sitl: loop (\{.*\})", log).group(1))
+    loop = summary["loop"]
     assert loop["hook_errors"] == 0 and loop["finite"]

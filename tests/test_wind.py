@@ -2,13 +2,11 @@
 
 import json
 import math
-import os
-import subprocess
-import sys
 
 import numba
 import numpy as np
 import pytest
+from conftest import run_interpreted
 
 from sitl import wind as W
 
@@ -295,15 +293,7 @@ print(json.dumps(out))
 def test_fully_interpreted_equals_compiled():
     """NUMBA_DISABLE_JIT=1: every kernel (and the rng inside) runs in Python."""
     sched = [_interpreted_schedule(i) for i in range(300)]
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
-    proc = subprocess.run(
-        [sys.executable, "-W", "error", "-c", _INTERPRETED_SCRIPT, json.dumps(sched)],
-        env=env,
-        capture_output=True,
-        text=True,
-        check=True,
-        timeout=300,
-    )
+    proc = run_interpreted("-W", "error", "-c", _INTERPRETED_SCRIPT, json.dumps(sched), timeout=300)
     interpreted = json.loads(proc.stdout)
     s = np.zeros(W.N_TURB_STATES)
     W.dryden_reset(s, 7, 1, 0)

@@ -9,9 +9,7 @@ import math
 import os
 import shutil
 import signal
-import socket
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -19,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from conftest import free_port, wait_until
 
 from bridge import zenoh_bridge as zb
 from bridge.zenoh_client import Client, RemoteError
@@ -29,12 +28,6 @@ ROOT = Path(__file__).resolve().parent.parent
 START_TIMEOUT_S = 240.0  # a fresh machine compiles the physics first
 
 
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _run_options():
     """Options that keep a test's ``sitl run`` to itself (those this checkout has)."""
     from sitl.cli import build_parser
@@ -43,76 +36,27 @@ def _run_options():
     return [] if unknown else ["--no-view"]
 
 
-def wait_for(predicate, timeout_s, what, period_s=0.02):
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(period_s)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-
-
-class Sim:
-    """A ``sitl run`` subprocess with a Zenoh endpoint on its own port."""
-
-    def __init__(self, tmp_path, name, *extra, port=None):
-        self.name = name
-        self.port = port or free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        self.out = tmp_path / f"{name}.out"
-        self.err = tmp_path / f"{name}.err"
-        cmd = [
-            sys.executable,
-            "-m",
-            "sitl.cli",
-            "run",
-            "--start",
-            "air",
-            "--no-mavlink",
-            *_run_options(),
-            "--sim-name",
-            name,
-            "--zenoh-listen",
-            self.endpoint,
-            *map(str, extra),
-        ]
-        with open(self.out, "w") as out, open(self.err, "w") as err:
-            self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=err)
-
-    def wait_ready(self):
-        def ready():
-            if self.proc.poll() is not None:
-                raise AssertionError(f"sitl run ended ({self.proc.returncode}):\n{self.log()}")
-            return "sitl: zenoh " in self.out.read_text()
-
-        wait_for(ready, START_TIMEOUT_S, f"simulator {self.name} to start")
-        return self
-
-    def log(self):
-        return self.out.read_text() + self.err.read_text()
-
-    def stop(self, sig=signal.SIGTERM):
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(10)
-
-
 @pytest.fixture
-def net(tmp_path):
-    """start(name, *options) -> Sim (ready); client(endpoint) -> Client. All ended after."""
-    sims, clients = [], []
+def net(sitl_process):
+    """start(name, *options) -> SitlProcess (ready), a ``sitl run`` with a Zenoh endpoint
+    on its own port (``.port``, ``.endpoint``); client(endpoint) -> Client. All ended
+    after (the simulators with SIGTERM)."""
+    clients = []
 
     class Net:
         @staticmethod
         def start(name, *extra, wait=True, port=None):
-            sim = Sim(tmp_path, name, *extra, port=port)
-            sims.append(sim)
-            return sim.wait_ready() if wait else sim
+            port = port or free_port()
+            endpoint = f"tcp/127.0.0.1:{port}"
+            sim = sitl_process(
+                "--start", "air", "--no-mavlink", *_run_options(), "--sim-name", name,
+                "--zenoh-listen", endpoint, *extra,
+                name=name, stop_signal=signal.SIGTERM, stop_timeout=20.0,
+            )  # fmt: skip
+            sim.port, sim.endpoint = port, endpoint
+            if wait:
+                sim.wait_for("sitl: zenoh ", timeout=START_TIMEOUT_S)
+            return sim
 
         @staticmethod
         def client(*endpoints, **kw):
@@ -123,8 +67,6 @@ def net(tmp_path):
     yield Net
     for c in clients:
         c.close()
-    for sim in sims:
-        sim.stop()
 
 
 class Inbox:
@@ -476,7 +418,7 @@ def test_two_simulators_ten_vehicles_one_subscriber(net):
 
     c.subscribe("*", "*", "state", on_state)
     want = {(s, f"c172_{i}") for s in ("simA", "simB") for i in range(1, 6)}
-    wait_for(lambda: keys >= want, 30, f"states of {sorted(want)}")
+    wait_until(lambda: keys >= want, 30, f"states of {sorted(want)}", period_s=0.02)
     assert keys == want and len(keys) == 10
     assert set(c.vehicles()) == want
     assert a.proc.poll() is None and b.proc.poll() is None
