@@ -544,7 +544,7 @@ class ArduPilotBridge:
             inst.k,
         )
         if self.restart == "reset":
-            with self.loop._lock:
+            with self.loop.lock:
                 f, i = inst.fleet, inst.row
                 f.x[i] = f.x0[i]
                 f.x[i, S.TIME] = self.sim.t_s
@@ -679,7 +679,7 @@ class ArduPilotBridge:
             self._report(f"lockstep waiting for ArduPilot {names}", SEV_WARNING)
 
     def _report(self, text, severity=SEV_INFO, vehicle=None):
-        with self.loop._lock:
+        with self.loop.lock:
             self.loop.report(f"ardupilot: {text}", severity, vehicle)
 
     # ------------------------------------------------------------------ stats

@@ -81,10 +81,18 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.ardupilot import set_physics_step
+from sitl import controls as C
 from sitl import dynamics as D
 from sitl import frames
 from sitl import sensors as SN
-from sitl.loop import SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_AUTOPILOT
+from sitl.loop import (
+    SEV_INFO,
+    SEV_NOTICE,
+    SEV_WARNING,
+    SOURCE_AUTOPILOT,
+    SOURCE_MAVLINK,
+    SOURCE_ZENOH,
+)
 
 DEFAULT_PORT = 4560
 STEP_S = 0.004
@@ -720,13 +728,12 @@ class PX4Bridge:
 
     def _rc(self, inst, t):
         """RC_CHANNELS from a live pilot source below the autopilot, or None."""
-        arb = self.loop.arbiter
-        for source in ("mavlink", "zenoh"):
-            row = arb._rows.get((source, inst.k))
-            seen = arb._seen.get((source, inst.k))
-            if row is None or seen is None:
+        for source in (SOURCE_MAVLINK, SOURCE_ZENOH):
+            row = self.loop.arbiter.live(source, inst.k)
+            if row is None:
                 continue
-            pitch, roll, yaw, thr = row[0], row[1], row[2], row[3]
+            pitch, roll, yaw = row[C.U_PITCH], row[C.U_ROLL], row[C.U_YAW]
+            thr = row[C.U_THROTTLE]
             ch = [
                 _pwm(1500 + 500 * roll),
                 _pwm(1500 - 500 * pitch),
@@ -800,7 +807,7 @@ class PX4Bridge:
             self._report(f"lockstep waiting for PX4 {who}", SEV_WARNING)
 
     def _report(self, text, severity=SEV_INFO, vehicle=None):
-        with self.loop._lock:
+        with self.loop.lock:
             self.loop.report(f"px4: {text}", severity, vehicle)
 
     def stats(self):

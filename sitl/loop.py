@@ -179,6 +179,13 @@ class ControlArbiter:
             controls.sanitize(row, values, self.counters[source])
             self._seen[(source, k)] = self.clock()
 
+    def live(self, source, k):
+        """A copy of the controls (NU) ``source`` last submitted for vehicle k, or None
+        when it has submitted none since it last timed out (or the last reset)."""
+        with self._lock:
+            row = self._rows.get((source, k))
+            return None if row is None else row.copy()
+
     def apply(self):
         """Write the winning source's controls into the fleets; report changes."""
         events = []
@@ -285,7 +292,9 @@ class Loop:
         self.status = 0
         self._reported_status = 0
         self._commands = queue.Queue()
-        self._lock = threading.RLock()
+        self.lock = threading.RLock()
+        """Held while the physics steps and commands run; a bridge that changes a
+        vehicle's state from its own thread holds it too."""
         self._stop = False
         self._stopped = threading.Event()
         self._hook_failed = set()
@@ -390,7 +399,7 @@ class Loop:
         """Carry out the queued commands (the loop does this at the start of each frame)."""
         if not self._commands.queue:  # nothing queued (a put racing this is seen next frame)
             return
-        with self._lock:
+        with self.lock:
             while True:
                 try:
                     name, args, done = self._commands.get_nowait()
@@ -511,7 +520,7 @@ class Loop:
 
     def advance(self, n_steps=1):
         """Lockstep: advance n_steps now (any thread); returns the steps done."""
-        with self._lock:
+        with self.lock:
             self.process_commands()
             if self.paused or n_steps <= 0:
                 return 0
@@ -526,7 +535,7 @@ class Loop:
         """Run until :meth:`stop` or until ``duration_s`` more simulated seconds."""
         total = None if duration_s is None else self.sim.steps + round(duration_s / self.dt_s)
         self._stopped.clear()
-        with self._lock:
+        with self.lock:
             self._stop = False
             self.sim.step(0)  # loads the compiled kernels before the clock starts
             self.sim.outputs()
@@ -546,14 +555,14 @@ class Loop:
         return self.stats()
 
     def _idle_frame(self):
-        with self._lock:
+        with self.lock:
             self.counters["idle_frames"] += 1
             self._call_outputs()
             self._poll_inputs()
         self.sleep(0.001 if self.lockstep and not self.paused else 1.0 / self.rate_hz)
 
     def _frame(self, total):
-        with self._lock:
+        with self.lock:
             fast = math.isinf(self.speedup)
             start = self.clock()
             lag = 0.0 if fast else start - self.deadline()

@@ -367,3 +367,35 @@ def test_free_running_mode_paces_by_the_wall_clock(rig):
 def test_struct_layouts_match_pymavlink():
     assert PX.HIL_SENSOR.size == 65 and PX.HIL_ACT.size == 81
     assert struct.calcsize(mavlink.MAVLink_hil_gps_message.unpacker.format) == PX.HIL_GPS.size
+
+
+def test_rc_channels_carry_a_live_pilot_source_and_stop_without_one(rig):
+    """A ground station's stick (the MAVLink source, below the autopilot) reaches PX4 as
+    RC_CHANNELS: channel 1 roll, 2 pitch (stick back low), 3 throttle, 4 yaw; none while
+    no pilot source is live."""
+    r = rig()
+    p = Px4Peer(r.port)
+
+    def frames(n):
+        """Answer n HIL_SENSOR frames; every RC_CHANNELS message seen meanwhile."""
+        rcs = []
+        for _ in range(n):
+            while (m := p.recv()).get_type() != "HIL_SENSOR":
+                if m.get_type() == "RC_CHANNELS":
+                    rcs.append(m)
+            p.actuators(controls_1030(throttle=0.6), m.time_usec)
+        return rcs
+
+    assert frames(30) == []  # no pilot yet
+    values = {"roll": 0.5, "pitch": 0.2, "yaw": -0.4, "throttle": 0.3}
+    r.loop.arbiter.submit(L.SOURCE_MAVLINK, 0, values)
+    rcs = frames(60)
+    assert rcs, "no RC_CHANNELS with a live pilot source"
+    rc = rcs[-1]
+    assert rc.chancount == 4
+    assert (rc.chan1_raw, rc.chan2_raw, rc.chan3_raw, rc.chan4_raw) == (1750, 1400, 1300, 1300)
+    # the pilot falls silent: after the control timeout the arbiter forgets it
+    end = time.monotonic() + r.loop.arbiter.timeout(L.SOURCE_MAVLINK) + 0.5
+    while time.monotonic() < end:
+        frames(1)
+    assert frames(60) == []
