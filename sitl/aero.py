@@ -29,7 +29,7 @@ The domain ``aero_domain`` float64 (N_VARS, 2) gives each variable's valid range
 import math
 
 from sitl import tables
-from sitl.jit import kernel
+from sitl.jit import inline_kernel, kernel
 
 MAX_FACTORS = 6
 
@@ -111,7 +111,7 @@ OUTPUTS = {
 C_n about the aerodynamic reference point; wind-axis drag, side force and lift."""
 
 
-@kernel
+@inline_kernel
 def _uses_coefficients(factors, i):
     for k in range(MAX_FACTORS):
         j = factors[i, k]
@@ -122,7 +122,7 @@ def _uses_coefficients(factors, i):
     return False
 
 
-@kernel
+@inline_kernel
 def _accumulate(factors, coef, out, var, rate_len, half_rho, v_mps, acc, second_pass):
     for i in range(coef.shape[0]):
         if _uses_coefficients(factors, i) != second_pass:
@@ -151,7 +151,7 @@ def _accumulate(factors, coef, out, var, rate_len, half_rho, v_mps, acc, second_
         acc[out[i]] += value
 
 
-@kernel
+@inline_kernel
 def coefficients(model, var, rate_len, rho_kgpm3, v_mps, acc):
     """Sum the model's polynomial and table terms into acc (N_OUT,), times qbar (Pa).
 
@@ -199,7 +199,7 @@ V_MIN_TABLE_MPS = 0.5
 """Airspeed below which table rates are made nondimensional with this speed instead."""
 
 
-@kernel
+@inline_kernel
 def tabular(tab_meta, tab_bp, tab_val, terms, scale, out, xt, qbar_pa, acc):
     """Add each table term, times qbar (Pa), to acc[out]; returns True if any table
     input was outside its breakpoints. ``xt`` (N_VARS,): nondimensional variables."""

@@ -43,7 +43,7 @@ from sitl.environment import (
     EARTH_ROUND,
     POSITION_SPHERICAL,
 )
-from sitl.jit import kernel
+from sitl.jit import inline_kernel, kernel
 
 Model = namedtuple(
     "Model",
@@ -363,7 +363,7 @@ def surface_rad(cmd, p, slot):
     return s * p[slot] if s >= 0.0 else s * p[slot + 1]
 
 
-@kernel
+@inline_kernel
 def _corrections(model, var, c):
     """Empirical ground effect on C_L and C_D, then Prandtl-Glauert on every coefficient."""
     p = model.params
@@ -376,7 +376,7 @@ def _corrections(model, var, c):
         c[:] /= math.sqrt(1.0 - m * m)
 
 
-@kernel
+@inline_kernel
 def kinematics(x, env):
     """Where the vehicle is and how it is turned, from its state.
 

@@ -14,7 +14,7 @@ from collections import namedtuple
 import numpy as np
 
 from sitl import atmosphere, gear, geodesy, state, wind
-from sitl.jit import kernel
+from sitl.jit import inline_kernel, kernel
 
 Env = namedtuple("Env", ["params", "wind", "thermals", "ground"])
 
@@ -118,7 +118,7 @@ def air(h_m, p):
     )
 
 
-@kernel
+@inline_kernel
 def mean_wind_ned(n_m, e_m, h_m, t_s, env):
     """Mean wind (NED, m/s) at local position (n, e) m, altitude h_m MSL, time t_s.
 

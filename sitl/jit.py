@@ -40,6 +40,13 @@ if not os.environ.get("NUMBA_CACHE_DIR"):
 kernel = numba.njit(cache=True, nogil=True, error_model="numpy")
 """Decorator for scalar physics functions: compiled, cached, no Python objects inside."""
 
+inline_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+"""Decorator for the kernels of the hot path that take arrays (or a Model / Env of
+arrays): numba inlines them into their callers, where the reference counting of those
+arrays (an atomic increment and decrement per array per call) is pruned. For the C172
+one evaluation went from 4.0 to 3.3 us; inlining every kernel gains little more and
+makes the first compilation ten times longer."""
+
 parallel_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
 """Decorator for the fleet step that spreads vehicles over cores (numba.prange)."""
 

@@ -13,7 +13,7 @@ Tanks are a float64 array (MAX_TANKS, N_TANK_FIELDS): ``T_POS_B_M`` (3), ``T_CAP
 
 import numpy as np
 
-from sitl.jit import kernel
+from sitl.jit import inline_kernel
 
 MAX_TANKS = 4
 T_POS_B_M = 0
@@ -22,7 +22,7 @@ T_INITIAL_KG = 4
 N_TANK_FIELDS = 5
 
 
-@kernel
+@inline_kernel
 def mass_properties(params_mass, tanks, fuel_kg, payload_kg):
     """Total (mass_kg, cg_x, cg_y, cg_z, ixx, iyy, izz, ixy, ixz, iyz).
 

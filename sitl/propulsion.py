@@ -166,7 +166,7 @@ import math
 import numpy as np
 
 from sitl.atmosphere import GAMMA, R_JPKGK
-from sitl.jit import kernel
+from sitl.jit import inline_kernel, kernel
 
 # --------------------------------------------------------------------------- constants
 
@@ -677,7 +677,7 @@ def _governor_rate(omega, blade, ctrl_propeller, params):
 # ------------------------------------------------------------------- top-level kernels
 
 
-@kernel
+@inline_kernel
 def propulsion_evaluate(
     eng_cont,
     eng_disc,

@@ -70,7 +70,7 @@ import operator
 
 import numpy as np
 
-from sitl.jit import kernel
+from sitl.jit import inline_kernel, kernel
 
 LINEAR = 0
 """Interpolation method: multilinear."""
@@ -113,7 +113,7 @@ def meta_axis_col(axis, field):
 # --------------------------------------------------------------------------- kernels
 
 
-@kernel
+@inline_kernel
 def _interval(tab_bp, off, n, xv):
     """Segment k in [0, n-2] with bp[k] <= xv < bp[k+1]; end segments for outside points.
 
@@ -130,7 +130,7 @@ def _interval(tab_bp, off, n, xv):
     return lo
 
 
-@kernel
+@inline_kernel
 def _pick(c, m, a0, a1, b0, b1):
     """Weight of corner ``c`` (0/1) and derivative order ``m`` (0/1) along one axis."""
     if m == 0:
@@ -138,7 +138,7 @@ def _pick(c, m, a0, a1, b0, b1):
     return b0 if c == 0 else b1
 
 
-@kernel
+@inline_kernel
 def lookup(tab_meta, tab_bp, tab_val, i_table, x):
     """Value of table ``i_table`` at the point ``x`` (float64 array indexed by variable id).
 

@@ -185,9 +185,12 @@ def test_controls_reach_the_airplane_within_two_frames(net):
         10,
         "the airplane's response",
     )
-    assert first["frame"] - sent["frame"] <= 2, (first["frame"], sent["frame"])
-    later = [m for m in states.since(n0) if m["frame"] <= sent["frame"] + 2]
-    assert any(m is first for m in later)
+    # within two frames as the client sees them: the first or second state published
+    # after the one it answered (states go out at 50 Hz of the loop's 60 Hz frames, so
+    # a loop frame between them may not be published)
+    after = [m for m in states.since(n0) if m["frame"] > sent["frame"]]
+    assert any(m is first for m in after[:2]), (sent["frame"], [m["frame"] for m in after[:3]])
+    assert first["frame"] - sent["frame"] <= 3, (first["frame"], sent["frame"])
     ack = controls.wait(lambda m: m["seq"] == sent["seq"], 5, "the controls to show the seq")
     assert ack["source"] == "zenoh" and ack["controls"]["pitch"] == 1.0
     assert ack["applied_step"] >= 0 and ack["applied_wall_s"] > 0
