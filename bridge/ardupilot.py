@@ -85,7 +85,7 @@ from sitl import frames, jit
 from sitl import sensors as SN
 from sitl import state as S
 from sitl.jit import kernel
-from sitl.loop import SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_AUTOPILOT
+from sitl.loop import SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_AUTOPILOT, LockstepWait
 
 DEFAULT_PORT = 9002
 PORT_STRIDE = 10
@@ -350,15 +350,11 @@ class ArduPilotBridge:
                 "skipped_frames",
                 "rate_mismatch",
                 "send_errors",
-                "waits",
             ),
             0,
         )
         self.dropped = dict.fromkeys(REASONS, 0)
-        self.wait_s = 0.0
-        self._waiting_since = None
-        self._wait_reported = False
-        self._last_step_wall = clock()
+        self.wait = LockstepWait(self._report, clock, WAIT_REPORT_S)
         self._buf = bytearray(2048)
         self._out = np.zeros(REPLY_BYTES, dtype=np.uint8)
         # compiled (or loaded) now, not while the first autopilot frame waits
@@ -598,14 +594,7 @@ class ArduPilotBridge:
         ys = self.sensors.sample()
         outs = self.sensors.outs
         t = self.sim.t_s
-        now = self.clock()
-        if self._waiting_since is not None:
-            waited = now - self._waiting_since
-            if self._wait_reported:
-                self.wait_s += waited
-                self._report(f"lockstep resumed after {waited:.1f} s", SEV_INFO)
-            self._waiting_since = None
-            self._wait_reported = False
+        self.wait.stepped(self.clock())
         for inst in self.instances:
             inst.last_count = inst.pending_count
             inst.pending = False
@@ -613,7 +602,6 @@ class ArduPilotBridge:
             reply = self._format(t, inst.fleet.x[i], outs[fi][i], ys[fi][i])
             inst.reply = reply
             self._send(inst, reply)
-        self._last_step_wall = now
 
     def _steps_for(self, rate):
         frame_s = 1.0 / rate
@@ -663,20 +651,17 @@ class ArduPilotBridge:
                     SEV_WARNING,
                     inst.k,
                 )
-        if self._barrier_complete():
-            return
-        if self._waiting_since is None:
-            self._waiting_since = self._last_step_wall
-        if not self._wait_reported and now - self._waiting_since >= WAIT_REPORT_S:
-            self._wait_reported = True
-            self.counters["waits"] += 1
-            missing = [i for i in self.instances if not i.pending]
-            names = ", ".join(
-                f"instance {self.instance + i.k} (UDP {i.port}"
-                + (")" if i.peer is not None else ", never connected)")
-                for i in missing
-            )
-            self._report(f"lockstep waiting for ArduPilot {names}", SEV_WARNING)
+        if not self._barrier_complete():
+            self.wait.stalled(now, self._waiting_for)
+
+    def _waiting_for(self):
+        names = ", ".join(
+            f"instance {self.instance + i.k} (UDP {i.port}"
+            + (")" if i.peer is not None else ", never connected)")
+            for i in self.instances
+            if not i.pending
+        )
+        return f"lockstep waiting for ArduPilot {names}"
 
     def _report(self, text, severity=SEV_INFO, vehicle=None):
         with self.loop.lock:
@@ -684,13 +669,11 @@ class ArduPilotBridge:
 
     # ------------------------------------------------------------------ stats
     def stats(self):
-        waiting = 0.0
-        if self._waiting_since is not None and self._wait_reported:
-            waiting = self.clock() - self._waiting_since
         return {
             **self.counters,
+            "waits": self.wait.count,
             "dropped": dict(self.dropped),
-            "wait_s": self.wait_s + waiting,
+            "wait_s": self.wait.waited_s(self.clock()),
             "steps_per_frame": self.steps_per_frame,
             "instances": [
                 {

@@ -92,6 +92,7 @@ from sitl.loop import (
     SOURCE_AUTOPILOT,
     SOURCE_MAVLINK,
     SOURCE_ZENOH,
+    LockstepWait,
 )
 
 DEFAULT_PORT = 4560
@@ -322,16 +323,12 @@ class PX4Bridge:
                 "connects",
                 "disconnects",
                 "send_errors",
-                "waits",
                 "no_lockstep_flag",
             ),
             0,
         )
         self.dropped = dict.fromkeys(REASONS, 0)
-        self.wait_s = 0.0
-        self._waiting_since = None
-        self._wait_reported = False
-        self._last_step_wall = clock()
+        self.wait = LockstepWait(self._report, clock, WAIT_REPORT_S)
         self._free_wall0 = None
         self._free_steps0 = 0
         self.opened = False
@@ -579,19 +576,11 @@ class PX4Bridge:
         slow = self._steps_since_slow >= self.slow_every
         if slow:
             self._steps_since_slow = 0
-        now = self.clock()
-        if self._waiting_since is not None:
-            if self._wait_reported:
-                waited = now - self._waiting_since
-                self.wait_s += waited
-                self._report(f"lockstep resumed after {waited:.1f} s", SEV_INFO)
-            self._waiting_since = None
-            self._wait_reported = False
+        self.wait.stepped(self.clock())
         for inst in self.instances:
             inst.pending = False
             if inst.conn is not None:
                 self._send_sensors(inst, slow)
-        self._last_step_wall = now
 
     def _time_us(self, inst):
         t_us = T0_US + round(self.sim.t_s * 1e6) + inst.time_offset_us
@@ -792,32 +781,27 @@ class PX4Bridge:
             and all(i.state == LOCKSTEP for i in self.instances)
             and not all(i.pending for i in self.instances)
         )
-        if not stalled:
-            return
-        if self._waiting_since is None:
-            self._waiting_since = self._last_step_wall
-        if not self._wait_reported and now - self._waiting_since >= WAIT_REPORT_S:
-            self._wait_reported = True
-            self.counters["waits"] += 1
-            who = ", ".join(
-                f"instance {self.instance + i.k} (TCP {i.port}, {i.state})"
-                for i in self.instances
-                if i.state == DISCONNECTED or not i.pending
-            )
-            self._report(f"lockstep waiting for PX4 {who}", SEV_WARNING)
+        if stalled:
+            self.wait.stalled(now, self._waiting_for)
+
+    def _waiting_for(self):
+        who = ", ".join(
+            f"instance {self.instance + i.k} (TCP {i.port}, {i.state})"
+            for i in self.instances
+            if i.state == DISCONNECTED or not i.pending
+        )
+        return f"lockstep waiting for PX4 {who}"
 
     def _report(self, text, severity=SEV_INFO, vehicle=None):
         with self.loop.lock:
             self.loop.report(f"px4: {text}", severity, vehicle)
 
     def stats(self):
-        waiting = 0.0
-        if self._waiting_since is not None and self._wait_reported:
-            waiting = self.clock() - self._waiting_since
         return {
             **self.counters,
+            "waits": self.wait.count,
             "dropped": dict(self.dropped),
-            "wait_s": self.wait_s + waiting,
+            "wait_s": self.wait.waited_s(self.clock()),
             "instances": [
                 {"vehicle": i.name, "port": i.port, "state": i.state, "connects": i.connects}
                 for i in self.instances

@@ -248,6 +248,46 @@ A_WINDOW = 9
 change the steps per frame, a sustained load does within a few frames."""
 
 
+class LockstepWait:
+    """The waits of a lockstep bridge for its autopilot(s), in wall time (s).
+
+    A wait starts at the last step; once it has lasted ``report_after_s`` it is reported
+    (``describe()``, a warning) and counted, and when the next step comes its end is
+    reported; ``total_s`` sums the reported waits."""
+
+    def __init__(self, report, clock, report_after_s):
+        self.report, self.clock, self.report_after_s = report, clock, report_after_s
+        self.total_s = 0.0
+        self.count = 0
+        self._since = None
+        self._reported = False
+        self._last_step = clock()
+
+    def stepped(self, now):
+        """A step was made at ``now``: a reported wait ends."""
+        if self._since is not None and self._reported:
+            waited = now - self._since
+            self.total_s += waited
+            self.report(f"lockstep resumed after {waited:.1f} s", SEV_INFO)
+        self._since = None
+        self._reported = False
+        self._last_step = now
+
+    def stalled(self, now, describe):
+        """No step can be made at ``now``."""
+        if self._since is None:
+            self._since = self._last_step
+        if not self._reported and now - self._since >= self.report_after_s:
+            self._reported = True
+            self.count += 1
+            self.report(describe(), SEV_WARNING)
+
+    def waited_s(self, now):
+        """The reported waits so far, the one going on included."""
+        going_on = now - self._since if self._since is not None and self._reported else 0.0
+        return self.total_s + going_on
+
+
 class Loop:
     """Runs a :class:`sitl.sim.Simulation` in real time (or K times it, or in lockstep).
 

@@ -394,7 +394,7 @@ def test_two_instances_barrier_and_a_vanishing_autopilot(rig, tmp_path, monkeypa
     monkeypatch.setattr(AP, "WAIT_REPORT_S", 0.2)
     monkeypatch.setattr(AP, "PEER_TIMEOUT_S", 0.5)
     r = rig(path=str(two_vehicle_scenario(tmp_path)), start=None)
-    assert [i.port - r.bridge.instances[0].port for i in r.bridge.instances] == [0, 0] or True
+    assert len({i.port for i in r.bridge.instances}) == 2
     a, b = r.client(0), r.client(1)
     for k in range(5):
         a.send(packet(k, [1500] * 4))
@@ -420,7 +420,7 @@ def test_two_instances_barrier_and_a_vanishing_autopilot(rig, tmp_path, monkeypa
     a.settimeout(2.0)
     assert sim_json_parse(a.recv(4096)) and sim_json_parse(b.recv(4096))
     assert r.sim.steps == 6 and any("resumed" in e for e in r.events)
-    assert r.bridge.counters["waits"] == 1 and r.bridge.stats()["wait_s"] > 0.5
+    assert r.bridge.stats()["waits"] == 1 and r.bridge.stats()["wait_s"] > 0.5
     assert L.finite_state(r.sim)
 
 
