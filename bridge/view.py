@@ -101,6 +101,7 @@ import math
 import os
 import queue
 import re
+import signal
 import socket
 import subprocess
 import sys
@@ -2155,7 +2156,10 @@ def _span(vehicle):
 
 
 def serve(spec_path):
-    """Entry point of the view process."""
+    """Entry point of the view process. It ends when the simulation closes its stdin, so
+    a Ctrl-C in the terminal (SIGINT to the whole process group) is the simulation's to
+    act on, not the view's."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     with open(spec_path) as f:
         spec = json.load(f)
     try:

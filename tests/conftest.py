@@ -126,11 +126,19 @@ READY_TIMEOUT_S = 300.0  # a fresh numba cache compiles the kernels first
 SUMMARY_LINE = re.compile(r"sitl: (\w+) (\{.*\})\s*$")
 
 
+def _signal_group(pgid, sig):
+    try:
+        os.killpg(pgid, sig)
+    except ProcessLookupError:  # ended meanwhile, children and all
+        pass
+
+
 class SitlProcess:
     """``python -m sitl.cli run ARGS`` in a subprocess, its stdout and stderr in files.
 
     ``wait_for`` waits for a regular expression in its stdout (a line at a time);
-    ``stop`` ends it (``stop_signal``, by default SIGINT as a user's Ctrl-C, then kill)
+    ``stop`` ends it (``stop_signal`` to its process group, by default SIGINT as a user's
+    Ctrl-C, then kill)
     and returns ``(returncode, summary)``, the summary being the ``sitl: <key> {json}``
     lines as ``{key: parsed json}``. ``stop`` may be called again: it returns the same.
     The ``sitl_process`` fixture starts these and stops every one at the end of a test.
@@ -167,6 +175,7 @@ class SitlProcess:
                 stdout=out,
                 stderr=err,
                 env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
+                start_new_session=True,  # its own process group, as a shell job
             )
 
     def stdout(self):
@@ -214,11 +223,12 @@ class SitlProcess:
         ``stop_timeout``), then kill. Returns ``(returncode, summary)``."""
         if self._text is None:
             if self.proc.poll() is None:
-                self.proc.send_signal(self.stop_signal if sig is None else sig)
+                # to the whole group, as a terminal's Ctrl-C: the view process gets it too
+                _signal_group(self.proc.pid, self.stop_signal if sig is None else sig)
                 try:
                     self.proc.wait(self.stop_timeout if timeout is None else timeout)
                 except subprocess.TimeoutExpired:
-                    self.proc.kill()
+                    _signal_group(self.proc.pid, signal.SIGKILL)
                     self.proc.wait(10)
             self.returncode = self.proc.returncode
             self._text = (self.out_path.read_text(), self.err_path.read_text())

@@ -572,3 +572,14 @@ def test_commanded_bank_shows_reload_and_browser_loss_do_not_disturb(sitl_proces
     assert summary["view"]["connections"] >= 2
     wall = float(re.search(r"simulated [0-9.]+ s in ([0-9.]+) s wall", sitl.stdout()).group(1))
     print(f"\nbank run: {loop['t_s']:.2f} s simulated in {wall:.2f} s wall, loop {loop}")
+
+
+def test_ctrl_c_ends_the_simulation_and_its_view_without_a_traceback(sitl_process):
+    """A terminal's Ctrl-C reaches the whole process group: the simulation stops cleanly
+    and prints its summaries; the view process leaves quietly when its stdin closes."""
+    sitl = sitl_process("--no-mavlink", "--no-zenoh", "--view-port", 0)
+    sitl.wait_for(r"sitl: view (http://\S+) ")
+    code, summary = sitl.stop()  # SIGINT to the group
+    assert code == 0, sitl.log()
+    assert "Traceback" not in sitl.log() and "KeyboardInterrupt" not in sitl.log(), sitl.log()
+    assert "loop" in summary and "view" in summary
