@@ -671,9 +671,8 @@ class ArduPilotBridge:
     def stats(self):
         return {
             **self.counters,
-            "waits": self.wait.count,
+            **self.wait.stats(),
             "dropped": dict(self.dropped),
-            "wait_s": self.wait.waited_s(self.clock()),
             "steps_per_frame": self.steps_per_frame,
             "instances": [
                 {

@@ -354,6 +354,21 @@ def split_frames(buf, rx, stream):
 
 
 # --------------------------------------------------------------------------- links
+def _read_datagrams(sock, bridge, senders=None, now=None):
+    """Hand the datagrams waiting on ``sock`` (at most MAX_DATAGRAMS_PER_POLL) to the
+    bridge; with ``senders``, note each sender's address there as last heard at ``now``."""
+    for _ in range(MAX_DATAGRAMS_PER_POLL):
+        try:
+            data, addr = sock.recvfrom(65535)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:  # ICMP port unreachable from an absent listener, and the like
+            continue
+        if senders is not None:
+            senders[addr] = now
+        bridge._datagram(data, f"udp {addr[0]}:{addr[1]}")
+
+
 class _UdpOut:
     """Sends to one ground station's address; receives its replies on the same socket."""
 
@@ -375,14 +390,7 @@ class _UdpOut:
             self.send_errors += 1
 
     def receive(self, bridge, now):
-        for _ in range(MAX_DATAGRAMS_PER_POLL):
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:  # ICMP port unreachable from an absent listener, and the like
-                continue
-            bridge._datagram(data, f"udp {addr[0]}:{addr[1]}")
+        _read_datagrams(self.sock, bridge)
 
     def close(self):
         self.sock.close()
@@ -412,15 +420,7 @@ class _UdpListen:
                 self.send_errors += 1
 
     def receive(self, bridge, now):
-        for _ in range(MAX_DATAGRAMS_PER_POLL):
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                continue
-            self.peers[addr] = now
-            bridge._datagram(data, f"udp {addr[0]}:{addr[1]}")
+        _read_datagrams(self.sock, bridge, self.peers, now)
 
     def close(self):
         self.sock.close()

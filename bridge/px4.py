@@ -799,9 +799,8 @@ class PX4Bridge:
     def stats(self):
         return {
             **self.counters,
-            "waits": self.wait.count,
+            **self.wait.stats(),
             "dropped": dict(self.dropped),
-            "wait_s": self.wait.waited_s(self.clock()),
             "instances": [
                 {"vehicle": i.name, "port": i.port, "state": i.state, "connects": i.connects}
                 for i in self.instances

@@ -1131,26 +1131,25 @@ class ZenohBridge:
             )
         except Exception:
             pass
-        try:
-            query.drop()
-        except Exception:
-            pass
+        _drop(query)
 
-    def _safely(self, query, fn):
+    def _run_handler(self, query, fn):
+        """(True, fn()); or, when it raised, (False, None) after an error reply that names
+        the problem."""
         try:
-            fn()
+            return True, fn()
         except BadInput as e:
             self._reply_err(query, str(e))
-            return
         except Exception as e:
             self.handler_errors += 1
             traceback.print_exc(file=sys.stderr)
             self._reply_err(query, f"internal error: {type(e).__name__}: {e}")
-            return
-        try:
-            query.drop()
-        except Exception:
-            pass
+        return False, None
+
+    def _safely(self, query, fn):
+        """Run a handler that replies itself, then end the query."""
+        if self._run_handler(query, fn)[0]:
+            _drop(query)
 
     def _answer(self, what, query):
         self.queries += 1
@@ -1196,21 +1195,11 @@ class ZenohBridge:
 
     def _safely_pending(self, query, fn):
         """Run a command handler; it returns None (replied) or (events, finish)."""
-        try:
-            result = fn()
-        except BadInput as e:
-            self._reply_err(query, str(e))
-            return
-        except Exception as e:
-            self.handler_errors += 1
-            traceback.print_exc(file=sys.stderr)
-            self._reply_err(query, f"internal error: {type(e).__name__}: {e}")
+        ok, result = self._run_handler(query, fn)
+        if not ok:
             return
         if result is None:
-            try:
-                query.drop()
-            except Exception:
-                pass
+            _drop(query)
         else:
             done, finish = result
             self._pending.append((done, finish, query))
@@ -1684,6 +1673,14 @@ def _only(args, allowed, what):
     if extra:
         ok = f" (takes {', '.join(allowed)})" if allowed else " (takes none)"
         raise BadInput("malformed", f"{what}: unknown argument(s) {', '.join(extra)}{ok}")
+
+
+def _drop(query):
+    """End a query (its replies are sent); a query Zenoh already closed is no error."""
+    try:
+        query.drop()
+    except Exception:
+        pass
 
 
 def _number_or_text(v):

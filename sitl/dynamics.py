@@ -326,6 +326,21 @@ def active_contacts(x, p):
     return int(p[VP_N_FIXED_CONTACTS])
 
 
+@inline_kernel
+def _fuel_available(x, feed_mask):
+    """1.0 when a tank of ``feed_mask`` (bit i: tank i feeds the engine) holds fuel."""
+    for i in range(mass_mod.MAX_TANKS):
+        if (feed_mask >> i) & 1 and x[S.FUEL + i] > 0.0:
+            return 1.0
+    return 0.0
+
+
+@inline_kernel
+def _intake_t_k(t_amb_k, ctrl):
+    """The engine's intake air temperature, K: ambient, warmed by the carburettor heat."""
+    return t_amb_k + CARB_HEAT_DT_K * max(0.0, min(1.0, ctrl[C.U_CARB_HEAT]))
+
+
 @kernel
 def _burn(x, dx, mask, flow_kgps):
     """Fuel derivatives: the flow drawn equally from the fed tanks that hold fuel."""
@@ -482,10 +497,7 @@ def evaluate(x, ctrl, model, env, dx, out):
     if model.eng_params.shape[0] > 0:
         ep_ = model.eng_params
         mask = int(ep_[propulsion.EP_FEED_TANK_MASK])
-        fuel_ok = 0.0
-        for i in range(mass_mod.MAX_TANKS):
-            if (mask >> i) & 1 and x[S.FUEL + i] > 0.0:
-                fuel_ok = 1.0
+        fuel_ok = _fuel_available(x, mask)
         po = propulsion.propulsion_evaluate(
             x[S.ENGINE : S.ENGINE + propulsion.N_ENGINE_CONT],
             x[S.ENGINE_MODE : S.ENGINE_MODE + propulsion.N_ENGINE_DISC],
@@ -497,7 +509,7 @@ def evaluate(x, ctrl, model, env, dx, out):
             fuel_ok,
             rho,
             p_pa,
-            T_K + CARB_HEAT_DT_K * max(0.0, min(1.0, ctrl[C.U_CARB_HEAT])),
+            _intake_t_k(T_K, ctrl),
             ua,
             va,
             wa,
@@ -877,10 +889,7 @@ def systems_update(x, ctrl, model, env, dt):
     h = kinematics(x, env)[5]
     T_K, p_pa, _rho, _a, _mu, _ok = environment.air(h, env.params)
     mask = int(ep_[propulsion.EP_FEED_TANK_MASK])
-    fuel_ok = 0.0
-    for i in range(mass_mod.MAX_TANKS):
-        if (mask >> i) & 1 and x[S.FUEL + i] > 0.0:
-            fuel_ok = 1.0
+    fuel_ok = _fuel_available(x, mask)
     mode, qs, pm, om, blade = propulsion.engine_mode_step(
         x[S.ENGINE : S.ENGINE + propulsion.N_ENGINE_CONT],
         x[S.ENGINE_MODE : S.ENGINE_MODE + propulsion.N_ENGINE_DISC],
@@ -890,7 +899,7 @@ def systems_update(x, ctrl, model, env, dt):
         ctrl[C.U_MAGNETOS],
         fuel_ok,
         p_pa,
-        T_K + CARB_HEAT_DT_K * max(0.0, min(1.0, ctrl[C.U_CARB_HEAT])),
+        _intake_t_k(T_K, ctrl),
         dt,
         ep_,
         model.eng_tables,

@@ -282,10 +282,13 @@ class LockstepWait:
             self.count += 1
             self.report(describe(), SEV_WARNING)
 
-    def waited_s(self, now):
-        """The reported waits so far, the one going on included."""
-        going_on = now - self._since if self._since is not None and self._reported else 0.0
-        return self.total_s + going_on
+    def stats(self):
+        """``waits`` (how many were reported) and ``wait_s`` (their total so far, the one
+        going on included)."""
+        going_on = 0.0
+        if self._since is not None and self._reported:
+            going_on = self.clock() - self._since
+        return {"waits": self.count, "wait_s": self.total_s + going_on}
 
 
 class Loop:
