@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint format bench venv clean
+.PHONY: run test lint format bench venv clean arduplane test-autopilots
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -38,6 +38,15 @@ lint: $(STAMP)
 format: $(STAMP)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
+
+# ArduPlane SITL from public ArduPilot source, built outside the repository
+# (bridge/build/arduplane.sh documents SRC, OUT, ARDUPILOT_GIT, ARDUPILOT_REF, GIT_MIRROR).
+arduplane:
+	bridge/build/arduplane.sh $(SRC)
+
+# Only the tests that fly the real autopilots (ARDUPLANE=<binary>; they skip without it).
+test-autopilots: $(STAMP)
+	$(BIN)/python -m pytest -m autopilot $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(BIN)/sitl bench
