@@ -277,6 +277,26 @@ def home_of(sim, k=0):
     )
 
 
+def start_lines(host, instance, home, vehicle):
+    """The two ways to start ArduPlane for one instance: the binary's own arguments, and
+    ``sim_vehicle.py``'s equivalent. ``home`` is (lat, lon, alt, heading); the
+    parameter file is the vehicle's own (complete on its own), or ArduPilot's stock
+    plane.parm when the vehicle has none."""
+    loc = "{:.7f},{:.7f},{:.2f},{:.1f}".format(*home)
+    params = vehicle.autopilot_params("arduplane")
+    common = f"--model JSON:{host} -I{instance}"
+    if params is None:
+        return [
+            f"arduplane {common} --home {loc} --defaults Tools/autotest/models/plane.parm"
+            f"  (no {vehicle.file.stem}.arduplane.parm beside {vehicle.file})",
+            f"sim_vehicle.py -v ArduPlane {common} --custom-location={loc}",
+        ]
+    return [
+        f"arduplane {common} --home {loc} --defaults {params}",
+        f"sim_vehicle.py -v ArduPlane {common} --custom-location={loc} --add-param-file={params}",
+    ]
+
+
 def home_argument(sim, k=0):
     """The exact ``--home lat,lon,alt,heading`` to start ArduPilot's instance for
     vehicle k with."""
@@ -763,15 +783,10 @@ def attach(args, loop, sim):
         flush=True,
     )
     host = args.ardupilot_bind if args.ardupilot_bind != "0.0.0.0" else "127.0.0.1"
+    vehicles = {spec.name: spec.vehicle for spec in sim.scenario.vehicles}
     for inst, where in zip(bridge.instances, made, strict=True):
         i = bridge.instance + inst.k
-        home = home_argument(sim, inst.k)
-        print(
-            f"sitl: ardupilot instance {i} ({inst.name}) on {where}: start ArduPlane with\n"
-            f"sitl:   sim_vehicle.py -v ArduPlane --model JSON:{host} -I{i} "
-            f"--custom-location={home.split()[1]}\n"
-            f"sitl:   or: arduplane --model JSON:{host} -I{i} {home} --serial0 tcp:0 "
-            f"--defaults Tools/autotest/default_params/plane.parm",
-            flush=True,
-        )
+        print(f"sitl: ardupilot instance {i} ({inst.name}) on {where}", flush=True)
+        for line in start_lines(host, i, home_of(sim, inst.k), vehicles[inst.name]):
+            print(f"sitl:   {line}", flush=True)
     return bridge

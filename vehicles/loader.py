@@ -64,8 +64,11 @@ the body reference point, seed 1.2.1)::
     [autopilot.ardupilot]             # optional: ArduPilot servo outputs (bridge/ardupilot.py)
     outputs = [[1, "roll", "centred"], ...]  # [channel 1..32, control, "centred" for
                                       # (pwm - 1500) / 500 | "range" for (pwm - 1000) / 1000]
+    params = "c172.arduplane.parm"    # optional: ArduPlane parameter file beside this one
+                                      # (default <stem>.arduplane.parm when it exists)
     [autopilot.px4]                   # optional: PX4 actuator mix (bridge/px4.py)
     airframe = "1030_plane"           # the PX4 airframe the mix is for (printed)
+    params = "c172.px4.params"        # optional: PX4 parameter file (default <stem>.px4.params)
     mix = { roll = [[5, -0.5], [6, 0.5]], ... }  # control = sum(w c[i]) / sum(|w|) over
                                       # [HIL_ACTUATOR_CONTROLS index 0..15, weight w]
 Without ``[autopilot]`` the bridges use ArduPlane's default outputs and PX4's 1030_plane.
@@ -132,6 +135,13 @@ class Vehicle:
     px4_airframe: str | None = None
     px4_mix: dict | None = None
     """{control name: ((HIL_ACTUATOR_CONTROLS index, weight), ...)}; None: the default."""
+    params_files: dict = field(default_factory=dict)
+    """{"arduplane" | "px4": absolute Path of that autopilot's parameter file}."""
+
+    def autopilot_params(self, autopilot="arduplane"):
+        """The autopilot's parameter file kept beside the vehicle file (absolute Path),
+        None if there is none."""
+        return self.params_files.get(autopilot)
 
 
 def resolve(name_or_path, relative_to=None):
@@ -400,11 +410,32 @@ AUTOPILOT_CONTROLS = ("roll", "pitch", "yaw", "throttle", "flaps")
 """The controls an autopilot's outputs may drive (``sitl.controls`` names)."""
 
 
-def _autopilot(sec):
-    """[autopilot] -> (ardupilot outputs, px4 airframe, px4 mix), None for each missing."""
+AUTOPILOT_PARAMS = {"arduplane": ".arduplane.parm", "px4": ".px4.params"}
+"""Autopilot -> the suffix of its parameter file's default name, ``<vehicle stem><suffix>``."""
+
+
+def _params_file(sec, path, autopilot):
+    """The parameter file named by ``sec``'s ``params`` key (a file beside the vehicle
+    file), else ``<stem><suffix>`` when it exists; absolute Path or None."""
+    name = sec.raw("params", None) if sec is not None else None
+    if name is None:
+        default = path.with_name(path.stem + AUTOPILOT_PARAMS[autopilot])
+        return default.resolve() if default.is_file() else None
+    plain = isinstance(name, str) and name.strip() and "/" not in name and "\\" not in name
+    given = path.with_name(name) if plain else None
+    if given is None or not given.is_file():
+        raise sec.error("params", name, f"expected the name of a file beside {path.name}")
+    return given.resolve()
+
+
+def _autopilot(sec, path):
+    """[autopilot] -> (ardupilot outputs, px4 airframe, px4 mix, {autopilot: parameter
+    file}), None for each missing."""
     outputs = airframe = mix = None
-    if sec.has("ardupilot"):
-        ap = sec.section("ardupilot")
+    ap = sec.section("ardupilot") if sec.has("ardupilot") else None
+    px = sec.section("px4") if sec.has("px4") else None
+    files = {"arduplane": _params_file(ap, path, "arduplane"), "px4": _params_file(px, path, "px4")}
+    if ap is not None:
         raw = ap.raw("outputs")
         if not isinstance(raw, list) or not raw:
             raise ap.error("outputs", raw, "expected a list of [channel, control, kind]")
@@ -422,8 +453,7 @@ def _autopilot(sec):
             outputs.append((ch, control, kind))
         outputs = tuple(outputs)
         ap.close()
-    if sec.has("px4"):
-        px = sec.section("px4")
+    if px is not None:
         airframe = px.string("airframe")
         table = px.section("mix")
         mix = {}
@@ -445,7 +475,7 @@ def _autopilot(sec):
         table.close()
         px.close()
     sec.close()
-    return outputs, airframe, mix
+    return outputs, airframe, mix, {k: v for k, v in files.items() if v is not None}
 
 
 def _geometry(sec):
@@ -641,7 +671,7 @@ def load(name_or_path, relative_to=None):
         )
         ini.close()
     geometry = _geometry(top.section("geometry", {}))
-    ap_outputs, px4_airframe, px4_mix = _autopilot(top.section("autopilot", {}))
+    ap_outputs, px4_airframe, px4_mix, params_files = _autopilot(top.section("autopilot", {}), path)
     top.close()
     model = dynamics.Model(
         params,
@@ -656,4 +686,6 @@ def load(name_or_path, relative_to=None):
         eng_tables,
         contacts,
     )
-    return Vehicle(name, path, model, initial, geometry, ap_outputs, px4_airframe, px4_mix)
+    return Vehicle(
+        name, path, model, initial, geometry, ap_outputs, px4_airframe, px4_mix, params_files
+    )
