@@ -441,6 +441,9 @@ def build_parser():
     manoeuvre_mod.add_arguments(r)
     fit_mod.add_command(sub)
     # --- end model identification ---
+    from sitl import mission as mission_mod
+
+    mission_mod.add_command(sub)
     return p
 
 

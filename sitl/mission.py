@@ -1,0 +1,750 @@
+"""Fly a real autopilot's AUTO mission on our physics and measure it.
+
+``sitl mission`` starts ``sitl run --ardupilot`` and an ArduPlane SITL binary (or
+ArduPlane alone on its built-in physics, ``--model plane``), uploads a mission over
+MAVLink (take-off, a left-hand rectangular circuit, approach on the extended centre
+line, landing), arms in AUTO and records the flight until the airplane has stopped on
+the runway. It prints the figures and draws the flight as a PNG.
+
+Frames and units
+----------------
+Runway frame: origin at the threshold the scenario starts on, x (m) along the runway
+heading, y (m) to the right of it, h (m) up from the threshold's height. Positions come
+from the autopilot's SIM_STATE message (the physics' own position and attitude, as
+ArduPilot received it; lat/lon in deg, alt m MSL), converted with ArduPilot's own
+flat-Earth scaling about the home, so both physics are measured the same way.
+Attitude deg, speeds m/s, times s of simulated time (the autopilot's boot clock).
+"""
+
+import argparse
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from vehicles import loader
+
+LOCATION_SCALING_M_PER_DEG = 0.011131884502145034 * 1e7
+"""ArduPilot's LOCATION_SCALING_FACTOR: metres per degree of latitude (Location.cpp)."""
+PLANE_MODE_AUTO = 10
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_DO_LAND_START = 189
+FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+ARM_TIMEOUT_S = 180.0
+"""Simulated seconds from boot within which the autopilot must accept to arm."""
+LIGHT_TURBULENCE_W20_MPS = 7.7
+"""MIL-F-8785C low-altitude light turbulence: 15 kt wind speed at 20 ft."""
+
+
+@dataclass
+class Circuit:
+    """A left- or right-hand rectangular circuit about the runway (runway frame, m).
+
+    The upwind leg ends ``legs_m - final_m`` past the threshold, the downwind leg is
+    ``width_m`` to the circuit side, the approach point is ``final_m`` before the
+    threshold on the centre line at ``final_h_m``, and the landing aims ``aim_m`` past
+    the threshold."""
+
+    legs_m: float
+    width_m: float
+    height_m: float
+    final_m: float
+    final_h_m: float
+    takeoff_h_m: float
+    aim_m: float
+    side: str = "left"
+    altitude_tolerance_m: float = 25.0
+    final_tolerance_m: float = 60.0
+
+    def corners(self):
+        """[(x, y, h)] of the upwind end, the downwind start and end, the approach point."""
+        s = -1.0 if self.side == "left" else 1.0
+        x_up = self.legs_m - self.final_m
+        return [
+            (x_up, 0.0, self.height_m),
+            (x_up, s * self.width_m, self.height_m),
+            (-self.final_m, s * self.width_m, self.height_m),
+            (-self.final_m, 0.0, self.final_h_m),
+        ]
+
+
+CIRCUITS = {
+    "skywalker_2013": Circuit(
+        legs_m=600.0,
+        width_m=400.0,
+        height_m=60.0,
+        final_m=300.0,
+        final_h_m=25.0,
+        takeoff_h_m=30.0,
+        aim_m=40.0,
+        altitude_tolerance_m=12.0,
+        final_tolerance_m=40.0,
+    ),
+    "c172": Circuit(
+        legs_m=2500.0,
+        width_m=1500.0,
+        height_m=150.0,
+        final_m=1200.0,
+        final_h_m=75.0,
+        takeoff_h_m=60.0,
+        aim_m=150.0,
+        altitude_tolerance_m=25.0,
+        final_tolerance_m=60.0,
+    ),
+}
+"""The circuits flown (issue 14's table); a vehicle not listed flies the C172's."""
+
+
+def circuit_for(vehicle):
+    base = Path(str(vehicle)).stem
+    for name, c in CIRCUITS.items():
+        if base == name or base.startswith(name + "_"):
+            return c
+    return CIRCUITS["c172"]
+
+
+# ------------------------------------------------------------------ geometry
+@dataclass
+class Runway:
+    """The threshold (deg, deg, m MSL), the heading (deg true) and the runway's size (m)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    heading_deg: float
+    length_m: float = 2042.0
+    width_m: float = 45.7
+
+    def to_runway(self, lat_deg, lon_deg):
+        """(x, y) in the runway frame (m) of latitudes/longitudes (deg, arrays), by
+        ArduPilot's flat-Earth scaling about the threshold."""
+        north = (np.asarray(lat_deg) - self.lat_deg) * LOCATION_SCALING_M_PER_DEG
+        east = (
+            (np.asarray(lon_deg) - self.lon_deg)
+            * LOCATION_SCALING_M_PER_DEG
+            * np.cos(np.radians((np.asarray(lat_deg) + self.lat_deg) / 2.0))
+        )
+        h = math.radians(self.heading_deg)
+        return north * math.cos(h) + east * math.sin(h), -north * math.sin(h) + east * math.cos(h)
+
+    def to_latlon(self, x_m, y_m):
+        """(lat_deg, lon_deg) of a runway-frame point (the inverse of :meth:`to_runway`)."""
+        h = math.radians(self.heading_deg)
+        north = x_m * math.cos(h) - y_m * math.sin(h)
+        east = x_m * math.sin(h) + y_m * math.cos(h)
+        lat = self.lat_deg + north / LOCATION_SCALING_M_PER_DEG
+        lon = self.lon_deg + east / (
+            LOCATION_SCALING_M_PER_DEG * math.cos(math.radians((lat + self.lat_deg) / 2.0))
+        )
+        return lat, lon
+
+
+def mission_items(runway, circuit):
+    """The mission as [(command, x_m, y_m, h_m, param1)] in the runway frame, home first;
+    h above the threshold. DO_LAND_START comes before the approach point."""
+    corners = circuit.corners()
+    items = [(MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, 0.0, 0.0)]  # seq 0: home
+    items.append((MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, circuit.takeoff_h_m, 10.0))
+    for x, y, h in corners[:3]:
+        items.append((MAV_CMD_NAV_WAYPOINT, x, y, h, 0.0))
+    items.append((MAV_CMD_DO_LAND_START, 0.0, 0.0, 0.0, 0.0))
+    x, y, h = corners[3]
+    items.append((MAV_CMD_NAV_WAYPOINT, x, y, h, 0.0))
+    items.append((MAV_CMD_NAV_LAND, circuit.aim_m, 0.0, 0.0, 0.0))
+    return items
+
+
+# ------------------------------------------------------------------ the record
+@dataclass
+class Flight:
+    """One flight, sampled at the autopilot's SIM_STATE rate (arrays of equal length)."""
+
+    t_s: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    h_m: np.ndarray  # above the threshold
+    roll_deg: np.ndarray
+    pitch_deg: np.ndarray
+    groundspeed_mps: np.ndarray
+    airspeed_mps: np.ndarray  # the autopilot's estimate (VFR_HUD)
+    vd_mps: np.ndarray
+    seq: np.ndarray  # mission item being flown
+    armed: np.ndarray
+    messages: list = field(default_factory=list)  # (t_s, text) of STATUSTEXT
+
+    def save(self, path):
+        np.savez_compressed(
+            path,
+            **{k: v for k, v in asdict(self).items() if k != "messages"},
+            messages=np.array([f"{t:.2f} {m}" for t, m in self.messages]),
+        )
+
+
+def figures(flight, circuit, runway, items):
+    """The flight's figures (dict); see the README's "Flying ArduPlane"."""
+    f = flight
+    h0 = float(np.median(f.h_m[: max(1, min(len(f.h_m), 20))]))  # parked CG height
+    agl = f.h_m - h0
+    out = {"samples": int(len(f.t_s))}
+    armed_at = np.flatnonzero(f.armed)
+    t_arm = float(f.t_s[armed_at[0]]) if len(armed_at) else float("nan")
+    airborne = np.flatnonzero(agl > 1.0)
+    if len(airborne) == 0:
+        out["airborne"] = False
+        return out
+    out["airborne"] = True
+    i_lift = airborne[0]
+    out["takeoff_roll_m"] = float(f.x_m[i_lift] - f.x_m[0])
+    out["liftoff_airspeed_mps"] = float(f.airspeed_mps[i_lift])
+    out["max_bank_deg"] = float(np.max(np.abs(f.roll_deg)))
+    out["pitch_min_deg"] = float(np.min(f.pitch_deg))
+    out["pitch_max_deg"] = float(np.max(f.pitch_deg))
+    out["max_height_m"] = float(np.max(agl))
+    seq_land_start = next(i for i, it in enumerate(items) if it[0] == MAV_CMD_DO_LAND_START)
+    seq_land = len(items) - 1
+    # circuit legs at height: from the first time within 3 m of it until the approach
+    legs = f.seq < seq_land_start
+    reached = np.flatnonzero(legs & (np.abs(agl - circuit.height_m) < 3.0))
+    if len(reached):
+        on = np.zeros_like(legs)
+        on[reached[0] :] = True
+        on &= legs
+        err = agl[on] - circuit.height_m
+        out["legs_altitude_error_m"] = [float(np.min(err)), float(np.max(err))]
+    else:
+        out["legs_altitude_error_m"] = None
+    # established final: on the landing leg, from half the final to 100 m out
+    fin = (f.seq >= seq_land) & (f.x_m > -0.5 * circuit.final_m) & (f.x_m < -100.0)
+    fin &= agl > 2.0
+    out["final_max_offset_m"] = float(np.max(np.abs(f.y_m[fin]))) if fin.any() else None
+    # touch-down: back on the ground in the landing leg
+    down = np.flatnonzero((f.seq >= seq_land) & (np.arange(len(agl)) > i_lift) & (agl < 0.15))
+    if len(down):
+        i = down[0]
+        out["touchdown_x_m"] = float(f.x_m[i])
+        out["touchdown_y_m"] = float(f.y_m[i])
+        out["touchdown_sink_mps"] = float(np.max(f.vd_mps[max(0, i - 5) : i + 1]))
+        still = np.flatnonzero((np.arange(len(agl)) > i) & (f.groundspeed_mps < 0.3))
+        j = still[0] if len(still) else len(agl) - 1
+        out["stopped"] = bool(len(still))
+        out["stop_x_m"] = float(f.x_m[j])
+        out["stop_y_m"] = float(f.y_m[j])
+        out["time_to_stop_s"] = float(f.t_s[j] - t_arm)
+        out["on_runway"] = bool(
+            0.0 <= out["touchdown_x_m"] <= runway.length_m
+            and abs(out["touchdown_y_m"]) <= runway.width_m / 2.0
+        )
+    else:
+        out["touchdown_x_m"] = None
+    return out
+
+
+def verdict(fig, circuit):
+    """[(criterion, passed)] of issue 14's mission criteria."""
+    legs = fig.get("legs_altitude_error_m")
+    return [
+        ("airborne", bool(fig.get("airborne"))),
+        ("bank within 65 deg", fig.get("max_bank_deg", 99.0) <= 65.0),
+        (
+            "pitch within -30..+35 deg",
+            fig.get("pitch_min_deg", -99.0) >= -30.0 and fig.get("pitch_max_deg", 99.0) <= 35.0,
+        ),
+        (
+            f"altitude on the legs within +-{circuit.altitude_tolerance_m:g} m",
+            legs is not None and max(abs(legs[0]), abs(legs[1])) <= circuit.altitude_tolerance_m,
+        ),
+        (
+            f"final within {circuit.final_tolerance_m:g} m of the centre line",
+            fig.get("final_max_offset_m") is not None
+            and fig["final_max_offset_m"] <= circuit.final_tolerance_m,
+        ),
+        ("touch-down on the runway", bool(fig.get("on_runway"))),
+        (
+            "stopped within 25 m of the centre line",
+            bool(fig.get("stopped")) and abs(fig.get("stop_y_m", 99.0)) <= 25.0,
+        ),
+    ]
+
+
+def plot(flights, runway, circuit, path, title):
+    """Track over the runway, and height and airspeed against time, of one or more
+    flights ({label: Flight}) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(12, 8.5))
+    gs = fig.add_gridspec(2, 2, height_ratios=[1.3, 1])
+    ax = fig.add_subplot(gs[0, :])
+    w = runway.width_m / 2.0
+    ax.fill([0, runway.length_m, runway.length_m, 0], [-w, -w, w, w], color="0.6", label="runway")
+    cx = [0.0] + [c[0] for c in circuit.corners()] + [circuit.aim_m]
+    cy = [0.0] + [c[1] for c in circuit.corners()] + [0.0]
+    ax.plot(cx, cy, "k:", lw=1, label="mission")
+    for label, f in flights.items():
+        ax.plot(f.x_m, f.y_m, lw=1.2, label=label)
+    ax.set_xlabel("x along the runway heading from the threshold (m)")
+    ax.set_ylabel("y right of the centre line (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.invert_yaxis()
+    ax.grid(True, lw=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title)
+    a1 = fig.add_subplot(gs[1, 0])
+    a2 = fig.add_subplot(gs[1, 1])
+    for label, f in flights.items():
+        h0 = float(np.median(f.h_m[: max(1, min(len(f.h_m), 20))]))
+        a1.plot(f.t_s - f.t_s[0], f.h_m - h0, lw=1, label=label)
+        a2.plot(f.t_s - f.t_s[0], f.airspeed_mps, lw=1, label=label)
+    a1.axhline(circuit.height_m, color="k", ls=":", lw=0.8, label="circuit height")
+    a1.set_xlabel("time (s)")
+    a1.set_ylabel("height above the runway (m)")
+    a2.set_xlabel("time (s)")
+    a2.set_ylabel("airspeed, autopilot estimate (m/s)")
+    for a in (a1, a2):
+        a.grid(True, lw=0.3)
+        a.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------ processes
+def param_file(vehicle):
+    """The ArduPlane parameter file kept beside a vehicle file (absolute path)."""
+    path = loader.resolve(vehicle)
+    return path.with_name(path.stem + ".arduplane.parm")
+
+
+def _scenario_text(wind_mps, wind_from_deg, turbulence_w20_mps, seed):
+    """A scenario file: the default KUNV runway-24 start with this wind."""
+    base = (Path(__file__).resolve().parent / "scenarios" / "default.toml").read_text()
+    head, _, rest = base.partition("[wind]")
+    _, _, vehicles = rest.partition("[[vehicle]]")
+    return (
+        head.replace("[simulation]", f"[simulation]\nseed = {int(seed)}")
+        + f"[wind]\nspeed_mps = {wind_mps!r}\nfrom_deg = {wind_from_deg!r}\n\n"
+        + f"[turbulence]\nw20_mps = {turbulence_w20_mps!r}\n\n[[vehicle]]"
+        + vehicles
+    )
+
+
+class Procs:
+    """The processes of one flight, ended (process group) on close."""
+
+    def __init__(self):
+        self.procs = []
+
+    def start(self, argv, log_path, cwd=None, env=None):
+        out = open(log_path, "w")  # noqa: SIM115 - closed with the process
+        p = subprocess.Popen(
+            argv,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            cwd=cwd,
+            env=env,
+            start_new_session=True,
+        )
+        p._log = out
+        self.procs.append(p)
+        return p
+
+    def close(self):
+        for p in reversed(self.procs):
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGINT)
+        deadline = time.monotonic() + 5.0
+        for p in reversed(self.procs):
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+            p._log.close()
+        self.procs = []
+
+
+def _wait_for_line(path, text, proc, timeout_s):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            raise RuntimeError(f"{proc.args[0]} exited ({proc.returncode}); see {path}")
+        lines = Path(path).read_text(errors="replace").splitlines()
+        for line in lines:
+            if text in line:
+                return line
+        time.sleep(0.1)
+    raise TimeoutError(f"no {text!r} in {path} after {timeout_s:g} s")
+
+
+@dataclass
+class Options:
+    arduplane: str
+    vehicle: str = "c172"
+    builtin_model: str | None = None  # e.g. "plane": ArduPilot's own physics
+    params: list = field(default_factory=list)  # parameter files, loaded in order
+    wind_mps: float = 2.5
+    wind_from_deg: float = 240.0
+    turbulence_w20_mps: float = 0.0
+    seed: int = 1
+    speedup: float = 20.0
+    instance: int = 0
+    timeout_s: float = 900.0  # simulated
+    workdir: str | None = None
+
+
+def fly(opt, runway=None, circuit=None, log=print):
+    """Fly the mission once; returns (Flight, figures, runway, circuit, items)."""
+    from pymavlink import mavutil
+
+    circuit = circuit or circuit_for(opt.vehicle)
+    work = Path(opt.workdir or tempfile.mkdtemp(prefix="sitl-mission-"))
+    work.mkdir(parents=True, exist_ok=True)
+    procs = Procs()
+    try:
+        if opt.builtin_model is None:
+            scen = work / "scenario.toml"
+            scen.write_text(
+                _scenario_text(opt.wind_mps, opt.wind_from_deg, opt.turbulence_w20_mps, opt.seed)
+            )
+            sim = procs.start(
+                [
+                    sys.executable,
+                    "-m",
+                    "sitl.cli",
+                    "run",
+                    "--scenario",
+                    str(scen),
+                    "--vehicle",
+                    opt.vehicle,
+                    "--ardupilot",
+                    "--instance",
+                    str(opt.instance),
+                    "--no-view",
+                    "--no-zenoh",
+                    "--no-progress",
+                    "--log",
+                    str(work / "sitl.csv"),
+                ],
+                work / "sitl.log",
+            )
+            line = _wait_for_line(work / "sitl.log", "arduplane --model JSON", sim, 120.0)
+            home = line.split("--home ")[1].split()[0]
+            model = "JSON:127.0.0.1"
+        else:
+            if runway is None:
+                raise ValueError("a built-in model needs the runway (home) given")
+            home = (
+                f"{runway.lat_deg:.7f},{runway.lon_deg:.7f},{runway.alt_m:.2f},"
+                f"{runway.heading_deg:.1f}"
+            )
+            model = opt.builtin_model
+        lat, lon, alt, hdg = (float(v) for v in home.split(","))
+        runway = runway or Runway(lat, lon, alt, hdg)
+        params = [str(Path(p).resolve()) for p in opt.params] or [str(param_file(opt.vehicle))]
+        ap = procs.start(
+            [
+                opt.arduplane,
+                "--model",
+                model,
+                f"-I{opt.instance}",
+                "--home",
+                home,
+                "--defaults",
+                ",".join(params),
+                "--speedup",
+                f"{opt.speedup:g}",
+                "-w",
+            ],
+            work / "arduplane.log",
+            cwd=work,
+        )
+        port = 5760 + 10 * opt.instance
+        m = _connect(mavutil, port, ap, work)
+        items = mission_items(runway, circuit)
+        flight = _fly_mission(m, mavutil, runway, items, opt, log)
+        flight.save(work / "flight.npz")
+        fig = figures(flight, circuit, runway, items)
+        return flight, fig, runway, circuit, items
+    finally:
+        procs.close()
+
+
+def _connect(mavutil, port, ap, work):
+    end = time.monotonic() + 60.0
+    while True:
+        if ap.poll() is not None:
+            raise RuntimeError(f"ArduPlane exited ({ap.returncode}); see {work}/arduplane.log")
+        try:
+            m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=250)
+            if m.wait_heartbeat(timeout=5):
+                return m
+            m.close()
+        except OSError:
+            pass
+        if time.monotonic() > end:
+            raise TimeoutError(f"no heartbeat from ArduPlane on TCP {port}")
+        time.sleep(0.5)
+
+
+def _interval(m, mavutil, msg_id, hz):
+    m.mav.command_long_send(
+        m.target_system,
+        m.target_component,
+        mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+        0,
+        msg_id,
+        1e6 / hz,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
+
+
+def _upload(m, mavutil, runway, items):
+    m.mav.mission_count_send(m.target_system, m.target_component, len(items), 0)
+    sent = set()
+    end = time.monotonic() + 30.0
+    while time.monotonic() < end:
+        msg = m.recv_match(
+            type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], timeout=1
+        )
+        if msg is None:
+            continue
+        if msg.get_type() == "MISSION_ACK":
+            if msg.type != 0:
+                raise RuntimeError(f"mission upload refused: MISSION_ACK type {msg.type}")
+            if len(sent) == len(items):
+                return
+            continue
+        cmd, x, y, h, p1 = items[msg.seq]
+        lat, lon = runway.to_latlon(x, y)
+        m.mav.mission_item_int_send(
+            m.target_system,
+            m.target_component,
+            msg.seq,
+            FRAME_GLOBAL_RELATIVE_ALT_INT,
+            cmd,
+            0,
+            1,
+            p1,
+            0,
+            0,
+            0,
+            int(round(lat * 1e7)),
+            int(round(lon * 1e7)),
+            h,
+            0,
+        )
+        sent.add(msg.seq)
+    raise TimeoutError("mission upload: no MISSION_ACK")
+
+
+def _fly_mission(m, mavutil, runway, items, opt, log):
+    for msg_id, hz in ((108, 20), (74, 10), (42, 5), (2, 5)):  # SIM_STATE VFR_HUD ...
+        _interval(m, mavutil, msg_id, hz)
+    rows = []
+    messages = []
+    state = {"t": 0.0, "seq": 0, "armed": False, "air": 0.0}
+    phase = "wait"
+    t_next_try = 0.0
+    landed_since = None
+    said = set()  # messages printed once
+    end_wall = time.monotonic() + opt.timeout_s / max(1.0, opt.speedup) * 4 + 120
+    while time.monotonic() < end_wall:
+        msg = m.recv_match(blocking=True, timeout=1)
+        if msg is None:
+            continue
+        kind = msg.get_type()
+        if kind == "SYSTEM_TIME":
+            state["t"] = msg.time_boot_ms / 1000.0
+        elif hasattr(msg, "time_boot_ms"):
+            state["t"] = msg.time_boot_ms / 1000.0
+        if kind == "HEARTBEAT" and msg.get_srcSystem() == m.target_system:
+            if msg.type != mavutil.mavlink.MAV_TYPE_GCS:
+                state["armed"] = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif kind == "MISSION_CURRENT":
+            state["seq"] = msg.seq
+        elif kind == "VFR_HUD":
+            state["air"] = msg.airspeed
+        elif kind == "STATUSTEXT":
+            messages.append((state["t"], msg.text))
+            if msg.text not in said:
+                said.add(msg.text)
+                log(f"  {state['t']:7.1f} s  {msg.text}")
+        elif kind == "SIM_STATE":
+            lat = msg.lat_int / 1e7 if getattr(msg, "lat_int", 0) else msg.lat
+            lon = msg.lon_int / 1e7 if getattr(msg, "lon_int", 0) else msg.lon
+            rows.append(
+                (
+                    state["t"],
+                    lat,
+                    lon,
+                    msg.alt,
+                    math.degrees(msg.roll),
+                    math.degrees(msg.pitch),
+                    math.hypot(msg.vn, msg.ve),
+                    state["air"],
+                    msg.vd,
+                    state["seq"],
+                    state["armed"],
+                )
+            )
+            if state["t"] > opt.timeout_s:
+                log("  timeout")
+                break
+        if phase == "wait" and state["t"] >= t_next_try and state["t"] > 5.0:
+            # until the autopilot accepts: upload, AUTO, arm (pre-arm checks as they are)
+            t_next_try = state["t"] + 5.0
+            if state["seq"] == 0 and not getattr(m, "_uploaded", False):
+                _upload(m, mavutil, runway, items)
+                m._uploaded = True
+                log(f"  {state['t']:7.1f} s  mission of {len(items)} items uploaded")
+            m.mav.set_mode_send(
+                m.target_system, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PLANE_MODE_AUTO
+            )
+            m.mav.command_long_send(
+                m.target_system,
+                m.target_component,
+                mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                0,
+                1,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        if phase == "wait" and state["t"] > ARM_TIMEOUT_S:
+            refusals = [t for _, t in messages if t.startswith(("PreArm", "Arm"))][-3:]
+            raise RuntimeError(f"not armed after {ARM_TIMEOUT_S:g} s: {refusals}")
+        if phase == "wait" and state["armed"]:
+            phase = "flying"
+            log(f"  {state['t']:7.1f} s  armed in AUTO")
+        if phase == "flying" and rows and state["seq"] >= len(items) - 1:
+            gs = rows[-1][6]
+            if gs < 0.3 and not state["armed"] or gs < 0.05:
+                landed_since = landed_since if landed_since is not None else state["t"]
+                if state["t"] - landed_since > 3.0:
+                    log(f"  {state['t']:7.1f} s  stopped")
+                    break
+            else:
+                landed_since = None
+    if not rows:
+        raise RuntimeError("no SIM_STATE received from the autopilot")
+    a = np.array(rows, dtype=float)
+    x, y = runway.to_runway(a[:, 1], a[:, 2])
+    return Flight(
+        t_s=a[:, 0],
+        x_m=x,
+        y_m=y,
+        h_m=a[:, 3] - runway.alt_m,
+        roll_deg=a[:, 4],
+        pitch_deg=a[:, 5],
+        groundspeed_mps=a[:, 6],
+        airspeed_mps=a[:, 7],
+        vd_mps=a[:, 8],
+        seq=a[:, 9].astype(int),
+        armed=a[:, 10].astype(bool),
+        messages=messages,
+    )
+
+
+# ------------------------------------------------------------------ command line
+def add_command(sub):
+    p = sub.add_parser(
+        "mission",
+        help="fly an ArduPlane AUTO mission (take-off, circuit, landing) and measure it",
+    )
+    p.add_argument("--arduplane", default=os.environ.get("ARDUPLANE"), help="binary ($ARDUPLANE)")
+    p.add_argument("--vehicle", default="c172", help="vehicle file or name (default c172)")
+    p.add_argument(
+        "--builtin",
+        metavar="MODEL",
+        help="fly ArduPilot's own physics (e.g. plane) instead of sitl's, for comparison",
+    )
+    p.add_argument(
+        "--params",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="ArduPlane parameter file(s) in order (default: the vehicle's own)",
+    )
+    p.add_argument("--wind", type=float, default=2.5, metavar="MPS", help="wind speed")
+    p.add_argument("--wind-from", type=float, default=240.0, metavar="DEG", help="true")
+    p.add_argument(
+        "--turbulence",
+        choices=("none", "light"),
+        default="none",
+        help="Dryden turbulence (light: W20 = 15 kt)",
+    )
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--speedup", type=float, default=20.0)
+    p.add_argument("--instance", type=int, default=0)
+    p.add_argument("--timeout", type=float, default=900.0, help="simulated seconds")
+    p.add_argument("--workdir", help="keep the logs here (default: a temporary folder)")
+    p.add_argument("--png", help="draw the flight here")
+    p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
+    p.set_defaults(func=main)
+
+
+def main(args):
+    if not args.arduplane or not shutil.which(args.arduplane):
+        print(
+            "sitl: error: no ArduPlane binary: build one with `make arduplane` and pass "
+            "--arduplane or set ARDUPLANE",
+            file=sys.stderr,
+        )
+        return 2
+    opt = Options(
+        arduplane=args.arduplane,
+        vehicle=args.vehicle,
+        builtin_model=args.builtin,
+        params=args.params,
+        wind_mps=args.wind,
+        wind_from_deg=args.wind_from,
+        turbulence_w20_mps=LIGHT_TURBULENCE_W20_MPS if args.turbulence == "light" else 0.0,
+        seed=args.seed,
+        speedup=args.speedup,
+        instance=args.instance,
+        timeout_s=args.timeout,
+        workdir=args.workdir,
+    )
+    runway = None
+    if args.builtin:
+        runway = Runway(40.8543, -77.8391, 378.0, 236.0)
+    flight, fig, runway, circuit, _items = fly(opt, runway=runway)
+    checks = verdict(fig, circuit)
+    if args.json:
+        print(json.dumps({"figures": fig, "checks": dict(checks)}))
+    else:
+        for k, v in fig.items():
+            print(f"{k:28s} {v}")
+        for name, ok in checks:
+            print(f"{'pass' if ok else 'FAIL'}  {name}")
+    if args.png:
+        label = args.builtin and f"ArduPilot --model {args.builtin}" or f"sitl {args.vehicle}"
+        plot({label: flight}, runway, circuit, args.png, f"ArduPlane AUTO mission: {label}")
+    return 0 if all(ok for _, ok in checks) else 1
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(prog="sitl")
+    add_command(ap.add_subparsers(dest="command", required=True))
+    a = ap.parse_args()
+    sys.exit(a.func(a))
