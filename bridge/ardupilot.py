@@ -59,7 +59,11 @@ ArduPilot's ``strstr`` finds each at its first occurrence)
 -------------------------------------------------------------------------------------
 ``timestamp`` (s, simulated time), ``imu.gyro`` (rad/s, body) and ``imu.accel_body``
 (m/s^2, body, specific force) from ``sitl.sensors`` (noise, bias, drift; IMU at its mount
-point), ``position`` (m, NED from the scenario origin, which is ArduPilot's ``--home``),
+point), ``position`` (m, "NED" from the scenario origin, which is ArduPilot's ``--home``: the
+offsets that ArduPilot's own flat-Earth conversion, ``Location::offset`` about the home,
+turns back into the vehicle's geodetic latitude, longitude and height, so that its GPS
+reads our position exactly, on a flat or a round Earth, however far the flight goes; see
+:func:`ardupilot_offsets`),
 ``velocity`` (m/s NED), ``quaternion`` (body -> NED, w x y z), ``airspeed`` (m/s, the
 pitot's indicated airspeed: ArduPilot's SITL turns it into a differential pressure and
 adds its own sensor noise), ``velocity_wind`` (m/s NED, the wind at the airplane) and
@@ -188,13 +192,33 @@ def _put_fixed(buf, pos, v, decimals):
     return pos
 
 
+LOCATION_SCALING_M_PER_DEG = 0.011131884502145034 * 1e7
+"""ArduPilot's LOCATION_SCALING_FACTOR (AP_Common/Location.h): m per deg of latitude."""
+
+
 @kernel
-def write_reply(buf, t_s, y, o, q):
+def ardupilot_offsets(lat_deg, lon_deg, h_m, home):
+    """(north, east, down) offsets (m) from ``home`` = (lat0_deg, lon0_deg, h0_m) that
+    ArduPilot's SITL turns back into (lat_deg, lon_deg, h_m): it sets
+    ``lat = lat0 + n / S``, ``lon = lon0 + e / (S cos((lat0 + lat) / 2))`` (S in m per
+    deg) and ``alt = h0 - d`` (SIM_Aircraft::update_position, Location::offset_latlng)."""
+    dlat = lat_deg - home[0]
+    dlon = (lon_deg - home[1] + 540.0) % 360.0 - 180.0
+    mid = math.radians(home[0] + 0.5 * dlat)
+    north = dlat * LOCATION_SCALING_M_PER_DEG
+    east = dlon * LOCATION_SCALING_M_PER_DEG * math.cos(mid)
+    return north, east, home[2] - h_m
+
+
+@kernel
+def write_reply(buf, t_s, y, o, q, home):
     """The JSON reply for one vehicle into buf (uint8); returns its length in bytes.
 
     t_s simulated time (s); y the vehicle's ``sitl.sensors`` readings (N_Y); o its
-    ``sitl.dynamics`` outputs (N_OUT); q its attitude quaternion body -> NED (w x y z).
+    ``sitl.dynamics`` outputs (N_OUT); q its attitude quaternion body -> NED (w x y z);
+    home ArduPilot's home (lat0_deg, lon0_deg, h0_m), the scenario origin.
     """
+    n_m, e_m, d_m = ardupilot_offsets(o[D.O_LAT_DEG], o[D.O_LON_DEG], o[D.O_H_MSL_M], home)
     values = (
         t_s,
         y[SN.Y_GYRO],
@@ -203,9 +227,9 @@ def write_reply(buf, t_s, y, o, q):
         y[SN.Y_ACC],
         y[SN.Y_ACC + 1],
         y[SN.Y_ACC + 2],
-        o[D.O_N_M],
-        o[D.O_E_M],
-        o[D.O_D_M],
+        n_m,
+        e_m,
+        d_m,
         o[D.O_VN_MPS],
         o[D.O_VE_MPS],
         o[D.O_VD_MPS],
@@ -377,9 +401,19 @@ class ArduPilotBridge:
         self.wait = LockstepWait(self._report, clock, WAIT_REPORT_S)
         self._buf = bytearray(2048)
         self._out = np.zeros(REPLY_BYTES, dtype=np.uint8)
+        ep = sim.env.params
+        self._home = np.array(
+            [math.degrees(ep[E.E_LAT0_RAD]), math.degrees(ep[E.E_LON0_RAD]), float(ep[E.E_H0_M])]
+        )
         # compiled (or loaded) now, not while the first autopilot frame waits
         self._write_reply = jit.bind(
-            write_reply, self._out, 0.0, np.zeros(SN.N_Y), np.zeros(D.N_OUT), np.zeros(4)
+            write_reply,
+            self._out,
+            0.0,
+            np.zeros(SN.N_Y),
+            np.zeros(D.N_OUT),
+            np.zeros(4),
+            np.zeros(3),
         )
         self._view = memoryview(self._buf)
         self._socks = []
@@ -649,7 +683,7 @@ class ArduPilotBridge:
                     math.radians(o[D.O_YAW_DEG]),
                 )
             )
-        n = self._write_reply(self._out, float(t), y, o, q)
+        n = self._write_reply(self._out, float(t), y, o, q, self._home)
         return self._out[:n].tobytes()
 
     def _send(self, inst, data):

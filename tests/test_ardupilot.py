@@ -527,12 +527,15 @@ def test_compiled_reply_numbers_are_the_fixed_decimal_text_of_the_values():
     checked = 0
     for v in cases:
         y, o, q, t = v[: SN.N_Y], v[SN.N_Y : SN.N_Y + D.N_OUT], v[-5:-1], abs(v[-1])
-        n = AP.write_reply(buf, t, y, o, q)
+        home = np.array([40.85, -77.84, 378.0])
+        o[[D.O_LAT_DEG, D.O_LON_DEG]] = home[:2] + rng.normal(0.0, 0.05, 2)
+        n = AP.write_reply(buf, t, y, o, q, home)
         text = buf[:n].tobytes()
+        ned = AP.ardupilot_offsets(o[D.O_LAT_DEG], o[D.O_LON_DEG], o[D.O_H_MSL_M], home)
         assert text.startswith(b"\n{") and text.endswith(b"}\n") and b" " not in text
         values = [t, *y[[SN.Y_GYRO, SN.Y_GYRO + 1, SN.Y_GYRO + 2]]]
         values += [*y[[SN.Y_ACC, SN.Y_ACC + 1, SN.Y_ACC + 2]]]
-        values += [*o[[D.O_N_M, D.O_E_M, D.O_D_M, D.O_VN_MPS, D.O_VE_MPS, D.O_VD_MPS]]]
+        values += [*ned, *o[[D.O_VN_MPS, D.O_VE_MPS, D.O_VD_MPS]]]
         values += [*q, y[SN.Y_IAS_MPS]]
         values += [*o[[D.O_WIND_N_MPS, D.O_WIND_E_MPS, D.O_WIND_D_MPS]], y[SN.Y_RNG_M]]
         numbers = re.findall(rb"(?<=[:\[,])-?\d+\.\d+", text)
@@ -545,9 +548,61 @@ def test_compiled_reply_numbers_are_the_fixed_decimal_text_of_the_values():
             checked += 1
     assert checked == len(cases) * len(AP.REPLY_KEYS)
     bad = np.full(SN.N_Y + D.N_OUT + 5, np.nan)
-    n = AP.write_reply(buf, 1.0, bad[: SN.N_Y], bad[SN.N_Y : SN.N_Y + D.N_OUT], bad[-5:-1])
+    n = AP.write_reply(
+        buf, 1.0, bad[: SN.N_Y], bad[SN.N_Y : SN.N_Y + D.N_OUT], bad[-5:-1], np.zeros(3)
+    )
     assert b"nan" not in buf[:n].tobytes()
     assert json.loads(buf[:n].tobytes())["imu"]["gyro"] == [0.0, 0.0, 0.0]
+
+
+def _ardupilot_location(home, n_m, e_m, d_m):
+    """ArduPilot's SIM_Aircraft::update_position, transcribed: home offset by (n, e) in
+    its integer 1e-7 deg arithmetic (Location::offset_latlng), alt = home alt - d."""
+    lat0, lon0 = round(home[0] * 1e7), round(home[1] * 1e7)
+    scaling = 0.011131884502145034  # LOCATION_SCALING_FACTOR, m per 1e-7 deg
+    dlat = int(n_m / scaling)
+    dlng = int((e_m / scaling) / math.cos(math.radians((lat0 + dlat / 2) * 1e-7)))
+    return (lat0 + dlat) * 1e-7, (lon0 + dlng) * 1e-7, home[2] - d_m
+
+
+@pytest.mark.parametrize("distance_km", [0.1, 10.0, 300.0])
+def test_positions_are_where_ardupilots_own_conversion_puts_them(distance_km):
+    """The JSON position turned into a location by ArduPilot's own arithmetic is the
+    vehicle's geodetic position within its 1e-7 deg resolution, however far the flight
+    has gone (the tangent-plane NED would be metres off after tens of km)."""
+    home = np.array([40.8543, -77.8391, 378.0])
+    rng = np.random.default_rng(3)
+    worst_m = 0.0
+    for bearing in rng.uniform(0.0, 2.0 * math.pi, 50):
+        lat = home[0] + distance_km * 1e3 * math.cos(bearing) / 111_000.0
+        lon = home[1] + distance_km * 1e3 * math.sin(bearing) / 84_000.0
+        h = 378.0 + rng.uniform(-300.0, 3000.0)
+        n, e, d = AP.ardupilot_offsets(lat, lon, h, home)
+        lat_ap, lon_ap, h_ap = _ardupilot_location(home, n, e, d)
+        err_m = math.hypot((lat_ap - lat) * 111_000.0, (lon_ap - lon) * 84_000.0)
+        worst_m = max(worst_m, err_m)
+        assert h_ap == pytest.approx(h, abs=1e-9)
+    assert worst_m < 0.03, f"ArduPilot would put the vehicle {worst_m:.3f} m away"
+    # the tangent-plane offsets are not what ArduPilot expects: it fails on those
+    if distance_km >= 10.0:
+        from sitl import geodesy
+
+        lat, lon = home[0] + distance_km / 111.0, home[1]
+        x0 = geodesy.geodetic_to_ecef(
+            math.radians(home[0]),
+            math.radians(home[1]),
+            home[2],
+            geodesy.WGS84_A_M,
+            geodesy.WGS84_F,
+        )
+        x1 = geodesy.geodetic_to_ecef(
+            math.radians(lat), math.radians(lon), home[2], geodesy.WGS84_A_M, geodesy.WGS84_F
+        )
+        n, e, d = geodesy.ecef_to_ned_vec(
+            *(np.subtract(x1, x0)), math.radians(home[0]), math.radians(home[1])
+        )
+        lat_ap, _, h_ap = _ardupilot_location(home, n, e, d)
+        assert abs(lat_ap - lat) * 111_000.0 > 1.0 or abs(h_ap - home[2]) > 1.0
 
 
 def test_the_vehicle_files_outputs_drive_the_controls(tmp_path):
