@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint format bench venv clean arduplane test-autopilots
+.PHONY: run test lint format bench venv clean arduplane px4 test-autopilots
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -43,6 +43,10 @@ format: $(STAMP)
 # (bridge/build/arduplane.sh documents SRC, OUT, ARDUPILOT_GIT, ARDUPILOT_REF, GIT_MIRROR).
 arduplane:
 	bridge/build/arduplane.sh $(SRC)
+
+# PX4 SITL from public PX4 source, built outside the repository (bridge/build/px4.sh).
+px4:
+	bridge/build/px4.sh $(SRC)
 
 # Only the tests that fly the real autopilots (ARDUPLANE=<binary>; they skip without it).
 test-autopilots: $(STAMP)

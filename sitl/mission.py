@@ -323,9 +323,11 @@ def plot(flights, runway, circuit, path, title):
 
 # ------------------------------------------------------------------ processes
 def param_file(vehicle):
-    """The ArduPlane parameter file kept beside a vehicle file (absolute path)."""
-    path = loader.resolve(vehicle)
-    return path.with_name(path.stem + ".arduplane.parm")
+    """The vehicle's own ArduPlane parameter file (absolute path)."""
+    path = loader.load(vehicle).autopilot_params("arduplane")
+    if path is None:
+        raise ValueError(f"{loader.resolve(vehicle)}: no ArduPlane parameter file beside it")
+    return path
 
 
 def _scenario_text(wind_mps, wind_from_deg, turbulence_w20_mps, seed):
@@ -564,7 +566,7 @@ def _fly_mission(m, mavutil, runway, items, opt, log):
     t_next_try = 0.0
     landed_since = None
     said = set()  # messages printed once
-    end_wall = time.monotonic() + opt.timeout_s / max(1.0, opt.speedup) * 4 + 120
+    end_wall = time.monotonic() + opt.timeout_s + 120.0  # at least real time
     while time.monotonic() < end_wall:
         msg = m.recv_match(blocking=True, timeout=1)
         if msg is None:
