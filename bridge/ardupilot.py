@@ -259,6 +259,18 @@ def write_reply(buf, t_s, y, o, q, home):
     return pos
 
 
+FAILABLE = {
+    "airspeed": np.array([SN.Y_IAS_MPS]),
+    "rangefinder": np.array([SN.Y_RNG_M]),
+    "imu": np.r_[SN.Y_GYRO : SN.Y_GYRO + 3, SN.Y_ACC : SN.Y_ACC + 3],
+}
+"""The failable sensors the JSON reply carries: name -> indices into the readings."""
+DEAD_READING = {"airspeed": 0.0, "rangefinder": -1.0, "imu": 0.0}
+OWN_SENSORS = {"gps": "SIM_GPS1_ENABLE 0", "mag": "SIM_MAG1_FAIL 1", "baro": "SIM_BARO_DISABLE 1"}
+"""Sensors ArduPilot's SITL computes itself from the JSON position and attitude, and its
+own parameter that fails each."""
+
+
 def pwm_to_control(pwm, kind):
     """A PWM value (us) to the control value of an output of ``kind``."""
     if kind == RANGE:
@@ -342,6 +354,7 @@ class _Instance:
         self.pwm = None
         self.rate = None
         self.reply = None  # bytes of the last reply
+        self.frozen = {}  # sensor name -> its readings when it froze
         self.outputs = ARDUPLANE_OUTPUTS
         self.fleet_index = 0
         self.driven = False
@@ -419,6 +432,7 @@ class ArduPilotBridge:
         self._socks = []
         self.steps_per_frame = 1
         self._rate_warned = set()
+        self._told = set()  # (vehicle, sensor) failures ArduPilot must fail itself, reported
         self.opened = False
         self.print_stats = False
 
@@ -653,9 +667,38 @@ class ArduPilotBridge:
             inst.last_count = inst.pending_count
             inst.pending = False
             fi, i = inst.fleet_index, inst.row
-            reply = self._format(t, inst.fleet.x[i], outs[fi][i], ys[fi][i])
+            y = ys[fi][i]
+            failed = self.sim.failures[inst.k].get("sensor")
+            if failed or inst.frozen:
+                y = self._failed_readings(inst, y, failed or {})
+            reply = self._format(t, inst.fleet.x[i], outs[fi][i], y)
             inst.reply = reply
             self._send(inst, reply)
+
+    def _failed_readings(self, inst, y, failed):
+        """The readings ArduPilot gets with sensor failures (``sim.failures``): a dead
+        pitot reads zero (blocked), a dead rangefinder no return, a dead IMU zeros; a
+        frozen sensor repeats its reading from when it froze. The sensors ArduPilot
+        simulates itself from the position (GPS, compass, barometer) are failed through
+        ArduPilot's own SIM_ parameters instead (:data:`OWN_SENSORS`)."""
+        y = y.copy()
+        for name, index in FAILABLE.items():
+            mode = failed.get(name)
+            if mode is None:
+                inst.frozen.pop(name, None)
+            elif mode == "frozen":
+                y[index] = inst.frozen.setdefault(name, y[index].copy())
+            else:
+                y[index] = DEAD_READING[name]
+        for name in failed:
+            if name not in FAILABLE and (inst.k, name) not in self._told:
+                self._told.add((inst.k, name))
+                self._report(
+                    f"{inst.name}: sensor {name} failure: ArduPilot simulates its {name} "
+                    f"itself; set {OWN_SENSORS.get(name, 'its SIM_ parameters')} in ArduPilot",
+                    SEV_WARNING,
+                )
+        return y
 
     def _steps_for(self, rate):
         frame_s = 1.0 / rate

@@ -746,7 +746,7 @@ class ZenohBridge:
         self._last_seq = {}
         self.applied = [(-1, -1, None)] * len(self.vehicles)  # (seq, step, wall time)
         self.latency_s = collections.deque(maxlen=LATENCY_SAMPLES)
-        self.failures = [{} for _ in self.vehicles]
+        self.failures = sim.failures  # shared: the autopilot bridges honour them too
         self.received = 0
         self.accepted = 0
         self.dropped = dict.fromkeys(REASONS, 0)

@@ -25,6 +25,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -378,17 +379,17 @@ class Procs:
         self.procs = []
 
 
-def _wait_for_line(path, text, proc, timeout_s):
+def _wait_for_lines(path, text, proc, n, timeout_s):
+    """The first n lines of the log at ``path`` that hold ``text``, once there are n."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         if proc.poll() is not None:
             raise RuntimeError(f"{proc.args[0]} exited ({proc.returncode}); see {path}")
-        lines = Path(path).read_text(errors="replace").splitlines()
-        for line in lines:
-            if text in line:
-                return line
+        lines = [ln for ln in Path(path).read_text(errors="replace").splitlines() if text in ln]
+        if len(lines) >= n:
+            return lines[:n]
         time.sleep(0.1)
-    raise TimeoutError(f"no {text!r} in {path} after {timeout_s:g} s")
+    raise TimeoutError(f"fewer than {n} lines with {text!r} in {path} after {timeout_s:g} s")
 
 
 @dataclass
@@ -403,12 +404,22 @@ class Options:
     seed: int = 1
     speedup: float = 20.0
     instance: int = 0
+    vehicles: int = 1  # airplanes flying at once (sitl run --vehicles), one ArduPlane each
     timeout_s: float = 900.0  # simulated
     workdir: str | None = None
 
 
 def fly(opt, runway=None, circuit=None, log=print):
-    """Fly the mission once; returns (Flight, figures, runway, circuit, items)."""
+    """Fly the mission once; returns (Flight, figures, runway, circuit, items) of the
+    first airplane. With ``opt.vehicles`` > 1, see :func:`fly_all`."""
+    flights, figs, runway, circuit, items = fly_all(opt, runway, circuit, log)
+    return flights[0], figs[0], runway, circuit, items
+
+
+def fly_all(opt, runway=None, circuit=None, log=print):
+    """Fly the mission with ``opt.vehicles`` airplanes at once, one ArduPlane each (each
+    from its own home: the airplanes behind the first start 30 m apart behind it);
+    returns ([Flight], [figures], runway, circuit, items), runway the first's home."""
     from pymavlink import mavutil
 
     circuit = circuit or circuit_for(opt.vehicle)
@@ -421,74 +432,71 @@ def fly(opt, runway=None, circuit=None, log=print):
             scen.write_text(
                 _scenario_text(opt.wind_mps, opt.wind_from_deg, opt.turbulence_w20_mps, opt.seed)
             )
-            sim = procs.start(
-                [
-                    sys.executable,
-                    "-m",
-                    "sitl.cli",
-                    "run",
-                    "--scenario",
-                    str(scen),
-                    "--vehicle",
-                    opt.vehicle,
-                    "--ardupilot",
-                    "--instance",
-                    str(opt.instance),
-                    "--no-view",
-                    "--no-zenoh",
-                    "--no-progress",
-                    "--log",
-                    str(work / "sitl.csv"),
-                ],
-                work / "sitl.log",
+            argv = [sys.executable, "-m", "sitl.cli", "run", "--scenario", str(scen)]
+            argv += ["--vehicle", opt.vehicle, "--ardupilot", "--instance", str(opt.instance)]
+            argv += ["--vehicles", str(opt.vehicles), "--no-view", "--no-zenoh"]
+            argv += ["--no-progress", "--log", str(work / "sitl.csv")]
+            sim = procs.start(argv, work / "sitl.log")
+            lines = _wait_for_lines(
+                work / "sitl.log", "arduplane --model JSON", sim, opt.vehicles, 180.0
             )
-            line = _wait_for_line(work / "sitl.log", "arduplane --model JSON", sim, 120.0)
-            home = line.split("--home ")[1].split()[0]
+            homes = [line.split("--home ")[1].split()[0] for line in lines]
             model = "JSON:127.0.0.1"
         else:
             if runway is None:
                 raise ValueError("a built-in model needs the runway (home) given")
-            home = (
+            homes = [
                 f"{runway.lat_deg:.7f},{runway.lon_deg:.7f},{runway.alt_m:.2f},"
                 f"{runway.heading_deg:.1f}"
-            )
+            ] * opt.vehicles
             model = opt.builtin_model
-        lat, lon, alt, hdg = (float(v) for v in home.split(","))
+        lat, lon, alt, hdg = (float(v) for v in homes[0].split(","))
         runway = runway or Runway(lat, lon, alt, hdg)
         params = [str(Path(p).resolve()) for p in opt.params] or [str(param_file(opt.vehicle))]
-        ap = procs.start(
-            [
-                opt.arduplane,
-                "--model",
-                model,
-                f"-I{opt.instance}",
-                "--home",
-                home,
-                "--defaults",
-                ",".join(params),
-                "--speedup",
-                f"{opt.speedup:g}",
-                "-w",
-            ],
-            work / "arduplane.log",
-            cwd=work,
-        )
-        port = 5760 + 10 * opt.instance
-        m = _connect(mavutil, port, ap, work)
         items = mission_items(runway, circuit)
-        flight = _fly_mission(m, mavutil, runway, items, opt, log)
-        flight.save(work / "flight.npz")
-        fig = figures(flight, circuit, runway, items)
-        return flight, fig, runway, circuit, items
+        links = []
+        for k, home in enumerate(homes):
+            i = opt.instance + k
+            cwd = work / f"arduplane{i}"  # its eeprom.bin and logs
+            cwd.mkdir(exist_ok=True)
+            ap = procs.start(
+                [opt.arduplane, "--model", model, f"-I{i}", "--home", home]
+                + ["--defaults", ",".join(params), "--speedup", f"{opt.speedup:g}", "-w"]
+                + [f"--sysid={k + 1}"],
+                work / f"arduplane{i}.log",
+                cwd=cwd,
+            )
+            links.append(_connect(mavutil, 5760 + 10 * i, ap, work / f"arduplane{i}.log"))
+        results = [None] * len(links)
+
+        def one(k):
+            say = log if opt.vehicles == 1 else (lambda text: log(f"[{k}] {text}"))
+            try:
+                results[k] = _fly_mission(links[k], mavutil, runway, items, opt, say)
+            except Exception as exc:  # noqa: BLE001 - raised in the caller
+                results[k] = exc
+
+        threads = [threading.Thread(target=one, args=(k,)) for k in range(len(links))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        for r in results:
+            if isinstance(r, Exception):
+                raise r
+        for k, flight in enumerate(results):
+            flight.save(work / f"flight{k}.npz")
+        figs = [figures(f, circuit, runway, items) for f in results]
+        return results, figs, runway, circuit, items
     finally:
         procs.close()
 
 
-def _connect(mavutil, port, ap, work):
+def _connect(mavutil, port, ap, log_path):
     end = time.monotonic() + 60.0
     while True:
         if ap.poll() is not None:
-            raise RuntimeError(f"ArduPlane exited ({ap.returncode}); see {work}/arduplane.log")
+            raise RuntimeError(f"ArduPlane exited ({ap.returncode}); see {log_path}")
         try:
             m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=250)
             if m.wait_heartbeat(timeout=5):
@@ -698,6 +706,9 @@ def add_command(sub):
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--speedup", type=float, default=20.0)
     p.add_argument("--instance", type=int, default=0)
+    p.add_argument(
+        "--vehicles", type=int, default=1, metavar="N", help="N airplanes at once (sitl's swarm)"
+    )
     p.add_argument("--timeout", type=float, default=900.0, help="simulated seconds")
     p.add_argument("--workdir", help="keep the logs here (default: a temporary folder)")
     p.add_argument("--png", help="draw the flight here")
@@ -724,25 +735,33 @@ def main(args):
         seed=args.seed,
         speedup=args.speedup,
         instance=args.instance,
+        vehicles=args.vehicles,
         timeout_s=args.timeout,
         workdir=args.workdir,
     )
     runway = None
     if args.builtin:
         runway = Runway(40.8543, -77.8391, 378.0, 236.0)
-    flight, fig, runway, circuit, _items = fly(opt, runway=runway)
-    checks = verdict(fig, circuit)
+    flights, figs, runway, circuit, _items = fly_all(opt, runway=runway)
+    checks = [verdict(fig, circuit) for fig in figs]
     if args.json:
-        print(json.dumps({"figures": fig, "checks": dict(checks)}))
+        out = [{"figures": f, "checks": dict(c)} for f, c in zip(figs, checks, strict=True)]
+        print(json.dumps(out[0] if len(out) == 1 else out))
     else:
-        for k, v in fig.items():
-            print(f"{k:28s} {v}")
-        for name, ok in checks:
-            print(f"{'pass' if ok else 'FAIL'}  {name}")
+        for k, (fig, check) in enumerate(zip(figs, checks, strict=True)):
+            if len(figs) > 1:
+                print(f"--- airplane {k} (ArduPlane instance {args.instance + k})")
+            for key, v in fig.items():
+                print(f"{key:28s} {v}")
+            for name, ok in check:
+                print(f"{'pass' if ok else 'FAIL'}  {name}")
     if args.png:
         label = args.builtin and f"ArduPilot --model {args.builtin}" or f"sitl {args.vehicle}"
-        plot({label: flight}, runway, circuit, args.png, f"ArduPlane AUTO mission: {label}")
-    return 0 if all(ok for _, ok in checks) else 1
+        tracks = {
+            label if len(flights) == 1 else f"{label} [{k}]": f for k, f in enumerate(flights)
+        }
+        plot(tracks, runway, circuit, args.png, f"ArduPlane AUTO mission: {label}")
+    return 0 if all(ok for check in checks for _, ok in check) else 1
 
 
 if __name__ == "__main__":

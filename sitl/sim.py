@@ -263,6 +263,10 @@ class Simulation:
         for model, names, rows, u0 in groups.values():
             self.fleets.append(Fleet(model, names, rows, u0))
         self.steps = 0
+        self.failures = [{} for _ in scenario.vehicles]
+        """Per vehicle k (:meth:`vehicles` order): the failures injected (the Zenoh
+        bridge's ``cmd/fail``; ``{"engine": True, "surface": {...}, "sensor": {name:
+        "dead" | "frozen"}}``), honoured by every bridge that carries that sensor."""
 
     @property
     def t_s(self):
@@ -293,6 +297,8 @@ class Simulation:
         for fleet in self.fleets:
             fleet.reset()
         self.steps = 0
+        for f in self.failures:
+            f.clear()
 
     def outputs(self):
         """List of (fleet, out) with out (N, dynamics.N_OUT) for the current state."""

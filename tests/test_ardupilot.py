@@ -233,7 +233,10 @@ def test_servo_packet_and_reply_fields_and_units(rig, channels):
     o, y, x = sn.outs[0][0], sn.ys[0][0], sim.fleets[0].x[0]
     assert sim.steps == 1 and sim.dt_s == pytest.approx(1 / 1200)
     assert fields["timestamp"] == pytest.approx(1 / 1200, abs=1e-9)
-    np.testing.assert_allclose(fields["position"], o[[D.O_N_M, D.O_E_M, D.O_D_M]], atol=1e-4)
+    home = np.array([40.8543, -77.8391, 378.0])
+    want = AP.ardupilot_offsets(o[D.O_LAT_DEG], o[D.O_LON_DEG], o[D.O_H_MSL_M], home)
+    np.testing.assert_allclose(fields["position"], want, atol=1e-4)
+    np.testing.assert_allclose(fields["position"], o[[D.O_N_M, D.O_E_M, D.O_D_M]], atol=0.01)
     assert fields["position"][2] == pytest.approx(378.0 - o[D.O_H_MSL_M], abs=1e-3)  # NED
     np.testing.assert_allclose(
         fields["velocity"], o[[D.O_VN_MPS, D.O_VE_MPS, D.O_VD_MPS]], atol=1e-4
@@ -252,6 +255,31 @@ def test_servo_packet_and_reply_fields_and_units(rig, channels):
     )  # indicated ~ equivalent airspeed, m/s
     assert fields["rng_1"] == -1.0  # 1000 m up: no return
     assert b'"velocity_wind":[' in reply
+
+
+def test_failed_sensors_reach_the_json_reply(rig):
+    """sim.failures (Zenoh's cmd/fail) in what ArduPilot receives: a dead pitot reads 0,
+    a dead rangefinder no return, a frozen IMU its reading from when it froze; a GPS
+    failure, which ArduPilot simulates itself, is reported with the SIM_ parameter to
+    set; clearing them gives live readings again."""
+    r = rig(start="runway")
+    c = r.client()
+    pwm = trim_pwm(r.sim)
+    first, _ = sim_json_parse(r.exchange(c, packet(0, pwm)))
+    assert first["airspeed"] >= 0.0 and first["rng_1"] > 0.0  # parked: the ground below
+    r.sim.failures[0]["sensor"] = {"airspeed": "dead", "rangefinder": "dead", "imu": "frozen"}
+    r.sim.failures[0]["sensor"]["gps"] = "dead"
+    frozen, _ = sim_json_parse(r.exchange(c, packet(1, pwm)))
+    later = [sim_json_parse(r.exchange(c, packet(n, pwm)))[0] for n in range(2, 40)]
+    for f in later:
+        assert f["airspeed"] == 0.0 and f["rng_1"] == -1.0
+        assert f["imu.gyro"] == frozen["imu.gyro"]
+        assert f["imu.accel_body"] == frozen["imu.accel_body"]
+    assert any("SIM_GPS1_ENABLE 0" in e for e in r.events)
+    r.sim.failures[0].clear()
+    live = [sim_json_parse(r.exchange(c, packet(n, pwm)))[0] for n in range(40, 60)]
+    assert all(f["rng_1"] > 0.0 for f in live)
+    assert len({tuple(f["imu.accel_body"]) for f in live}) > 1  # noisy again
 
 
 def test_pwm_mapping_signs_and_not_driven_channels(rig):
