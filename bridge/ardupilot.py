@@ -79,6 +79,7 @@ import select
 import socket
 import struct
 import sys
+import threading
 import time
 
 import numpy as np
@@ -266,9 +267,57 @@ FAILABLE = {
 }
 """The failable sensors the JSON reply carries: name -> indices into the readings."""
 DEAD_READING = {"airspeed": 0.0, "rangefinder": -1.0, "imu": 0.0}
-OWN_SENSORS = {"gps": "SIM_GPS1_ENABLE 0", "mag": "SIM_MAG1_FAIL 1", "baro": "SIM_BARO_DISABLE 1"}
-"""Sensors ArduPilot's SITL computes itself from the JSON position and attitude, and its
-own parameter that fails each."""
+OWN_SENSORS = {
+    "gps": ("SIM_GPS1_ENABLE", 0.0, 1.0),
+    "mag": ("SIM_MAG1_FAIL", 1.0, 0.0),
+    "baro": ("SIM_BARO_DISABLE", 1.0, 0.0),
+}
+"""Sensors ArduPilot's SITL computes itself from the JSON position and attitude: name ->
+(its own SIM_ parameter, value when failed, value when healthy). The bridge sets it over
+ArduPilot's MAVLink port :data:`ARDUPILOT_MAVLINK_PORT` + 10 I."""
+ARDUPILOT_MAVLINK_PORT = 5763
+"""ArduPilot SITL's SERIAL2 (``tcp:3``, MAVLink 2 by default), left free by ground stations."""
+
+
+def set_ardupilot_params(host, port, params, log, timeout_s=10.0):
+    """PARAM_SET each (name, value) of ``params`` on the ArduPilot at TCP host:port and
+    wait for its PARAM_VALUE echo; reports each result through ``log``. Blocking: run
+    it off the lockstep loop (a thread)."""
+    from pymavlink import mavutil
+
+    try:
+        m = mavutil.mavlink_connection(f"tcp:{host}:{port}", source_system=254, autoreconnect=False)
+    except OSError as exc:
+        log(f"cannot reach ArduPilot's MAVLink port {host}:{port} to set {params}: {exc}")
+        return False
+    try:
+        if m.wait_heartbeat(timeout=timeout_s) is None:
+            log(f"no heartbeat on ArduPilot's MAVLink port {host}:{port}; {params} not set")
+            return False
+        ok = True
+        for name, value in params:
+            echoed = None
+            for _ in range(3):
+                m.mav.param_set_send(
+                    m.target_system,
+                    m.target_component,
+                    name.encode(),
+                    float(value),
+                    mavutil.mavlink.MAV_PARAM_TYPE_REAL32,
+                )
+                end = time.monotonic() + timeout_s / 3.0
+                while time.monotonic() < end:
+                    msg = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+                    if msg is not None and msg.param_id == name:
+                        echoed = msg.param_value
+                        break
+                if echoed is not None:
+                    break
+            ok = ok and echoed == float(value)
+            log(f"ArduPilot {host}:{port}: {name} = {echoed} (asked {value:g})")
+        return ok
+    finally:
+        m.close()
 
 
 def pwm_to_control(pwm, kind):
@@ -355,6 +404,7 @@ class _Instance:
         self.rate = None
         self.reply = None  # bytes of the last reply
         self.frozen = {}  # sensor name -> its readings when it froze
+        self.own_failed = set()  # failed sensors ArduPilot simulates itself (OWN_SENSORS)
         self.outputs = ARDUPLANE_OUTPUTS
         self.fleet_index = 0
         self.driven = False
@@ -432,7 +482,6 @@ class ArduPilotBridge:
         self._socks = []
         self.steps_per_frame = 1
         self._rate_warned = set()
-        self._told = set()  # (vehicle, sensor) failures ArduPilot must fail itself, reported
         self.opened = False
         self.print_stats = False
 
@@ -669,7 +718,7 @@ class ArduPilotBridge:
             fi, i = inst.fleet_index, inst.row
             y = ys[fi][i]
             failed = self.sim.failures[inst.k].get("sensor")
-            if failed or inst.frozen:
+            if failed or inst.frozen or inst.own_failed:
                 y = self._failed_readings(inst, y, failed or {})
             reply = self._format(t, inst.fleet.x[i], outs[fi][i], y)
             inst.reply = reply
@@ -679,8 +728,9 @@ class ArduPilotBridge:
         """The readings ArduPilot gets with sensor failures (``sim.failures``): a dead
         pitot reads zero (blocked), a dead rangefinder no return, a dead IMU zeros; a
         frozen sensor repeats its reading from when it froze. The sensors ArduPilot
-        simulates itself from the position (GPS, compass, barometer) are failed through
-        ArduPilot's own SIM_ parameters instead (:data:`OWN_SENSORS`)."""
+        simulates itself from the position (GPS, compass, barometer) are failed, and
+        restored, through ArduPilot's own SIM_ parameters (:data:`OWN_SENSORS`), set
+        over its MAVLink port from a thread."""
         y = y.copy()
         for name, index in FAILABLE.items():
             mode = failed.get(name)
@@ -690,14 +740,25 @@ class ArduPilotBridge:
                 y[index] = inst.frozen.setdefault(name, y[index].copy())
             else:
                 y[index] = DEAD_READING[name]
-        for name in failed:
-            if name not in FAILABLE and (inst.k, name) not in self._told:
-                self._told.add((inst.k, name))
-                self._report(
-                    f"{inst.name}: sensor {name} failure: ArduPilot simulates its {name} "
-                    f"itself; set {OWN_SENSORS.get(name, 'its SIM_ parameters')} in ArduPilot",
-                    SEV_WARNING,
-                )
+        own = {name for name in failed if name in OWN_SENSORS}
+        if own != inst.own_failed and inst.peer is not None:
+            changes = [
+                (OWN_SENSORS[n][0], OWN_SENSORS[n][1 if n in own else 2])
+                for n in sorted(own ^ inst.own_failed)
+            ]
+            port = ARDUPILOT_MAVLINK_PORT + PORT_STRIDE * (self.instance + inst.k)
+            self._report(
+                f"{inst.name}: sensor failures {sorted(own) or 'cleared'}: ArduPilot simulates "
+                f"those itself; setting {', '.join(f'{n} {v:g}' for n, v in changes)} over "
+                f"its MAVLink port TCP {port}",
+                SEV_WARNING,
+            )
+            threading.Thread(
+                target=set_ardupilot_params,
+                args=(inst.peer[0], port, changes, self.log),
+                daemon=True,
+            ).start()
+            inst.own_failed = own
         return y
 
     def _steps_for(self, rate):

@@ -262,7 +262,7 @@ def test_failed_sensors_reach_the_json_reply(rig):
     a dead rangefinder no return, a frozen IMU its reading from when it froze; a GPS
     failure, which ArduPilot simulates itself, is reported with the SIM_ parameter to
     set; clearing them gives live readings again."""
-    r = rig(start="runway")
+    r = rig(start="runway", instance=77)  # ArduPilot's MAVLink port 5763 + 770: no one
     c = r.client()
     pwm = trim_pwm(r.sim)
     first, _ = sim_json_parse(r.exchange(c, packet(0, pwm)))
@@ -280,6 +280,43 @@ def test_failed_sensors_reach_the_json_reply(rig):
     live = [sim_json_parse(r.exchange(c, packet(n, pwm)))[0] for n in range(40, 60)]
     assert all(f["rng_1"] > 0.0 for f in live)
     assert len({tuple(f["imu.accel_body"]) for f in live}) > 1  # noisy again
+
+
+def test_ardupilot_params_are_set_over_its_mavlink_port():
+    """set_ardupilot_params against a MAVLink peer on TCP (pymavlink) that answers a
+    PARAM_SET with its PARAM_VALUE, as ArduPilot does."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    seen = []
+
+    def peer():
+        conn, _ = server.accept()
+        link = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        conn.sendall(link.heartbeat_encode(1, 3, 0, 0, 0).pack(link))
+        conn.settimeout(5.0)
+        while len(seen) < 2:
+            for msg in link.parse_buffer(conn.recv(4096)) or []:
+                if msg.get_type() == "PARAM_SET":
+                    seen.append((msg.param_id, msg.param_value))
+                    echo = link.param_value_encode(msg.param_id.encode(), msg.param_value, 9, 1, 0)
+                    conn.sendall(echo.pack(link))
+        conn.close()
+
+    t = threading.Thread(target=peer, daemon=True)
+    t.start()
+    said = []
+    port = server.getsockname()[1]
+    changes = [("SIM_GPS1_ENABLE", 0.0), ("SIM_BARO_DISABLE", 1.0)]
+    assert AP.set_ardupilot_params("127.0.0.1", port, changes, said.append)
+    t.join(5.0)
+    server.close()
+    assert seen == changes and len(said) == 2 and "SIM_GPS1_ENABLE = 0.0" in said[0]
+    # nobody listening: False, and said why
+    assert not AP.set_ardupilot_params("127.0.0.1", port, changes, said.append, timeout_s=1)
+    assert "SIM_GPS1_ENABLE" in said[-1]
 
 
 def test_pwm_mapping_signs_and_not_driven_channels(rig):
