@@ -405,6 +405,9 @@ class Options:
     speedup: float = 20.0
     instance: int = 0
     vehicles: int = 1  # airplanes flying at once (sitl run --vehicles), one ArduPlane each
+    failures: list = field(default_factory=list)
+    """[(t_s after arming, {cmd/fail arguments})], injected through sitl's Zenoh endpoint
+    into the first airplane, e.g. (60.0, {"failure": "sensor", "sensor": "gps"})."""
     timeout_s: float = 900.0  # simulated
     workdir: str | None = None
 
@@ -426,6 +429,7 @@ def fly_all(opt, runway=None, circuit=None, log=print):
     work = Path(opt.workdir or tempfile.mkdtemp(prefix="sitl-mission-"))
     work.mkdir(parents=True, exist_ok=True)
     procs = Procs()
+    inject = None
     try:
         if opt.builtin_model is None:
             scen = work / "scenario.toml"
@@ -434,8 +438,14 @@ def fly_all(opt, runway=None, circuit=None, log=print):
             )
             argv = [sys.executable, "-m", "sitl.cli", "run", "--scenario", str(scen)]
             argv += ["--vehicle", opt.vehicle, "--ardupilot", "--instance", str(opt.instance)]
-            argv += ["--vehicles", str(opt.vehicles), "--no-view", "--no-zenoh"]
-            argv += ["--no-progress", "--log", str(work / "sitl.csv")]
+            argv += ["--vehicles", str(opt.vehicles), "--no-view", "--no-progress"]
+            argv += ["--log", str(work / "sitl.csv")]
+            zenoh_at = None
+            if opt.failures:
+                zenoh_at = f"tcp/127.0.0.1:{_free_tcp_port()}"
+                argv += ["--zenoh-listen", zenoh_at, "--sim-name", f"mission{os.getpid()}"]
+            else:
+                argv += ["--no-zenoh"]
             sim = procs.start(argv, work / "sitl.log")
             lines = _wait_for_lines(
                 work / "sitl.log", "arduplane --model JSON", sim, opt.vehicles, 180.0
@@ -445,6 +455,9 @@ def fly_all(opt, runway=None, circuit=None, log=print):
         else:
             if runway is None:
                 raise ValueError("a built-in model needs the runway (home) given")
+            if opt.failures:
+                raise ValueError("failures are injected through sitl, not a built-in model")
+            zenoh_at = None
             homes = [
                 f"{runway.lat_deg:.7f},{runway.lon_deg:.7f},{runway.alt_m:.2f},"
                 f"{runway.heading_deg:.1f}"
@@ -468,11 +481,13 @@ def fly_all(opt, runway=None, circuit=None, log=print):
             )
             links.append(_connect(mavutil, 5760 + 10 * i, ap, work / f"arduplane{i}.log"))
         results = [None] * len(links)
+        inject = _injector(zenoh_at, f"mission{os.getpid()}", log) if zenoh_at else None
 
         def one(k):
             say = log if opt.vehicles == 1 else (lambda text: log(f"[{k}] {text}"))
+            fail = inject if k == 0 else None
             try:
-                results[k] = _fly_mission(links[k], mavutil, runway, items, opt, say)
+                results[k] = _fly_mission(links[k], mavutil, runway, items, opt, say, fail)
             except Exception as exc:  # noqa: BLE001 - raised in the caller
                 results[k] = exc
 
@@ -489,7 +504,46 @@ def fly_all(opt, runway=None, circuit=None, log=print):
         figs = [figures(f, circuit, runway, items) for f in results]
         return results, figs, runway, circuit, items
     finally:
+        if inject is not None:
+            inject.close()
         procs.close()
+
+
+def _free_tcp_port():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _injector:
+    """Sends cmd/fail to sitl's first vehicle over Zenoh, off the caller's thread."""
+
+    def __init__(self, endpoint, sim_name, log):
+        from bridge import zenoh_client
+
+        self.client = zenoh_client.Client([endpoint], timeout_s=10.0)
+        self.sim_name, self.log = sim_name, log
+        self.threads = []
+
+    def __call__(self, t_s, args):
+        def send():
+            try:
+                names = [v for s, v in self.client.vehicles(self.sim_name) if s == self.sim_name]
+                reply = self.client.command(self.sim_name, names[0], "fail", **args)
+                self.log(f"  {t_s:7.1f} s  injected {args}: {reply.get('failures')}")
+            except Exception as exc:  # noqa: BLE001 - reported, the flight goes on
+                self.log(f"  {t_s:7.1f} s  could not inject {args}: {exc}")
+
+        t = threading.Thread(target=send, daemon=True)
+        t.start()
+        self.threads.append(t)
+
+    def close(self):
+        for t in self.threads:
+            t.join(15.0)
+        self.client.close()
 
 
 def _connect(mavutil, port, ap, log_path):
@@ -564,7 +618,7 @@ def _upload(m, mavutil, runway, items):
     raise TimeoutError("mission upload: no MISSION_ACK")
 
 
-def _fly_mission(m, mavutil, runway, items, opt, log):
+def _fly_mission(m, mavutil, runway, items, opt, log, inject=None):
     for msg_id, hz in ((108, 20), (74, 10), (42, 5), (2, 5)):  # SIM_STATE VFR_HUD ...
         _interval(m, mavutil, msg_id, hz)
     rows = []
@@ -645,6 +699,10 @@ def _fly_mission(m, mavutil, runway, items, opt, log):
             raise RuntimeError(f"not armed after {ARM_TIMEOUT_S:g} s: {refusals}")
         if phase == "wait" and state["armed"]:
             phase = "flying"
+            t_armed = state["t"]
+            due = sorted(opt.failures, key=lambda f: f[0]) if inject else []
+        if phase == "flying" and due and state["t"] >= t_armed + due[0][0]:
+            inject(state["t"], dict(due.pop(0)[1]))
             log(f"  {state['t']:7.1f} s  armed in AUTO")
         if phase == "flying" and rows and state["seq"] >= len(items) - 1:
             gs = rows[-1][6]
@@ -709,11 +767,38 @@ def add_command(sub):
     p.add_argument(
         "--vehicles", type=int, default=1, metavar="N", help="N airplanes at once (sitl's swarm)"
     )
+    p.add_argument(
+        "--fail",
+        action="append",
+        default=[],
+        type=_failure_arg,
+        metavar="T,WHAT",
+        help="inject a failure T s after arming through sitl's Zenoh endpoint: WHAT = engine "
+        "or a sensor (gps, airspeed, mag, baro, imu, rangefinder); repeatable",
+    )
     p.add_argument("--timeout", type=float, default=900.0, help="simulated seconds")
     p.add_argument("--workdir", help="keep the logs here (default: a temporary folder)")
     p.add_argument("--png", help="draw the flight here")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     p.set_defaults(func=main)
+
+
+def failure(what):
+    """cmd/fail arguments of a failure named ``what``: engine, or a sensor (dead)."""
+    if what == "engine":
+        return {"failure": "engine"}
+    return {"failure": "sensor", "sensor": what, "mode": "dead"}
+
+
+def _failure_arg(text):
+    t, _, what = text.partition(",")
+    try:
+        t_s = float(t)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--fail {text!r}: expected T,WHAT") from None
+    if what not in ("engine", "gps", "airspeed", "mag", "baro", "imu", "rangefinder"):
+        raise argparse.ArgumentTypeError(f"--fail {text!r}: unknown failure {what!r}")
+    return (t_s, failure(what))
 
 
 def main(args):
@@ -736,6 +821,7 @@ def main(args):
         speedup=args.speedup,
         instance=args.instance,
         vehicles=args.vehicles,
+        failures=args.fail,
         timeout_s=args.timeout,
         workdir=args.workdir,
     )

@@ -7,6 +7,7 @@ import re
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sitl import mission
@@ -95,6 +96,85 @@ def fly(tmp_path, vehicle, **kw):
 
 @pytest.mark.autopilot
 @needs_arduplane
-@pytest.mark.parametrize("vehicle", ["c172"])
+@pytest.mark.parametrize("vehicle", FLOWN)
 def test_auto_mission(tmp_path, vehicle):
     fly(tmp_path, vehicle)
+
+
+@pytest.mark.autopilot
+@needs_arduplane
+@pytest.mark.parametrize("vehicle", ["c172", "skywalker_2013"])
+def test_auto_mission_in_crosswind_and_light_turbulence(tmp_path, vehicle):
+    """5 m/s straight across runway 24 (from 326 deg true), MIL-F-8785C light turbulence."""
+    fly(
+        tmp_path,
+        vehicle,
+        wind_mps=5.0,
+        wind_from_deg=326.0,
+        turbulence_w20_mps=mission.LIGHT_TURBULENCE_W20_MPS,
+        seed=5,
+    )
+
+
+@pytest.mark.autopilot
+@needs_arduplane
+def test_three_arduplanes_fly_the_mission_at_once(tmp_path):
+    opt = mission.Options(
+        arduplane=ARDUPLANE, vehicle="skywalker_2013", vehicles=3, workdir=str(tmp_path)
+    )
+    flights, figs, runway, circuit, _ = mission.fly_all(opt)
+    mission.plot(
+        {f"airplane {k}": f for k, f in enumerate(flights)},
+        runway,
+        circuit,
+        tmp_path / "three.png",
+        "three ArduPlanes",
+    )
+    for k, fig in enumerate(figs):
+        failed = [name for name, ok in mission.verdict(fig, circuit) if not ok]
+        assert not failed, f"airplane {k}: {failed}; figures {fig}; logs in {tmp_path}"
+
+
+@pytest.mark.autopilot
+@needs_arduplane
+def test_skywalker_flies_like_arduplanes_own_plane_model(tmp_path):
+    """The anchor: the same mission on ArduPilot's built-in physics (--model plane) and on
+    vehicles/skywalker_2013.toml; the tracks agree within the bounds the README reports."""
+    ours = fly(tmp_path / "sitl", "skywalker_2013")
+    opt = mission.Options(
+        arduplane=ARDUPLANE,
+        vehicle="skywalker_2013",
+        builtin_model="plane",
+        workdir=str(tmp_path / "builtin"),
+    )
+    runway = mission.Runway(40.8543, -77.8391, 378.0, 236.0)
+    flight, fig, runway, circuit, _ = mission.fly(opt, runway=runway)
+    failed = [name for name, ok in mission.verdict(fig, circuit) if not ok]
+    assert not failed, f"--model plane: {failed}; {fig}"
+    assert abs(ours["takeoff_roll_m"] - fig["takeoff_roll_m"]) < 0.5 * fig["takeoff_roll_m"] + 10
+    assert abs(ours["touchdown_x_m"] - fig["touchdown_x_m"]) < 150.0
+
+
+@pytest.mark.autopilot
+@needs_arduplane
+@pytest.mark.parametrize(
+    "what, reaction",
+    [
+        ("airspeed", r"(?i)airspeed.*(fail|unhealthy|disabl)"),
+        ("gps", r"(?i)(gps.*(lost|no fix|unhealthy|glitch))|(ekf.*(lost|gps|fail))"),
+    ],
+)
+def test_a_failure_injected_through_zenoh_reaches_arduplane(tmp_path, what, reaction):
+    """A sensor failed through sitl's Zenoh endpoint 60 s after arming: ArduPlane says so."""
+    opt = mission.Options(
+        arduplane=ARDUPLANE,
+        vehicle="c172",
+        workdir=str(tmp_path),
+        failures=[(60.0, mission.failure(what))],
+        timeout_s=200.0,
+    )
+    flight, fig, _runway, _circuit, _ = mission.fly(opt)
+    t_fail = flight.t_s[np.flatnonzero(flight.armed)[0]] + 60.0
+    said = [text for t, text in flight.messages if t >= t_fail]
+    assert any(re.search(reaction, text) for text in said), f"after {t_fail:.0f} s: {said}"
+    assert not any(re.search(reaction, text) for t, text in flight.messages if t < t_fail)
