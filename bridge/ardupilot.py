@@ -691,7 +691,11 @@ class ArduPilotBridge:
                 self.dropped["pwm_out_of_range"] += 1
                 inst.submitted_bad += 1
                 continue
-            values[control] = pwm_to_control(v, kind)
+            value = pwm_to_control(v, kind)
+            if control == "brakes":
+                values["brake_left"] = values["brake_right"] = value
+            else:
+                values[control] = value
         if values:
             if not inst.driven:
                 inst.driven = True

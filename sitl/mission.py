@@ -307,12 +307,15 @@ def plot(flights, runway, circuit, path, title):
     a2 = fig.add_subplot(gs[1, 1])
     for label, f in flights.items():
         h0 = float(np.median(f.h_m[: max(1, min(len(f.h_m), 20))]))
-        a1.plot(f.t_s - f.t_s[0], f.h_m - h0, lw=1, label=label)
-        a2.plot(f.t_s - f.t_s[0], f.airspeed_mps, lw=1, label=label)
+        armed = np.flatnonzero(f.armed)
+        t0 = f.t_s[armed[0]] if len(armed) else f.t_s[0]
+        keep = f.t_s >= t0 - 5.0  # before that, the autopilot's boot
+        a1.plot(f.t_s[keep] - t0, f.h_m[keep] - h0, lw=1, label=label)
+        a2.plot(f.t_s[keep] - t0, f.airspeed_mps[keep], lw=1, label=label)
     a1.axhline(circuit.height_m, color="k", ls=":", lw=0.8, label="circuit height")
-    a1.set_xlabel("time (s)")
+    a1.set_xlabel("time from arming (s)")
     a1.set_ylabel("height above the runway (m)")
-    a2.set_xlabel("time (s)")
+    a2.set_xlabel("time from arming (s)")
     a2.set_ylabel("airspeed, autopilot estimate (m/s)")
     for a in (a1, a2):
         a.grid(True, lw=0.3)

@@ -63,7 +63,8 @@ the body reference point, seed 1.2.1)::
     alt_ft = 4000.0                   # and altitude MSL, ft
     [autopilot.ardupilot]             # optional: ArduPilot servo outputs (bridge/ardupilot.py)
     outputs = [[1, "roll", "centred"], ...]  # [channel 1..32, control, "centred" for
-                                      # (pwm - 1500) / 500 | "range" for (pwm - 1000) / 1000]
+                                      # (pwm - 1500) / 500 | "range" for (pwm - 1000) / 1000];
+                                      # control: roll pitch yaw throttle flaps brakes
     params = "c172.arduplane.parm"    # optional: ArduPlane parameter file beside this one
                                       # (default <stem>.arduplane.parm when it exists)
     [autopilot.px4]                   # optional: PX4 actuator mix (bridge/px4.py)
@@ -408,6 +409,10 @@ def _check_signs(sec, factors, coef, out):
 OUTPUT_KINDS = ("centred", "range")
 AUTOPILOT_CONTROLS = ("roll", "pitch", "yaw", "throttle", "flaps")
 """The controls an autopilot's outputs may drive (``sitl.controls`` names)."""
+ARDUPILOT_CONTROLS = (*AUTOPILOT_CONTROLS, "brakes")
+"""ArduPilot outputs may also drive "brakes", both wheel brakes at once (ArduPlane has
+no wheel-brake output; its airbrake output, applied fully from the flare on when THR_MIN
+< 0, serves)."""
 
 
 AUTOPILOT_PARAMS = {"arduplane": ".arduplane.parm", "px4": ".px4.params"}
@@ -445,8 +450,8 @@ def _autopilot(sec, path):
             ch, control, kind = item if ok else (None, None, None)
             if not (ok and isinstance(ch, int) and 1 <= ch <= 32) or ch in seen:
                 raise ap.error("outputs", item, "expected [channel 1..32 (each once), ...]")
-            if control not in AUTOPILOT_CONTROLS:
-                raise ap.error("outputs", item, f"control must be one of {AUTOPILOT_CONTROLS}")
+            if control not in ARDUPILOT_CONTROLS:
+                raise ap.error("outputs", item, f"control must be one of {ARDUPILOT_CONTROLS}")
             if kind not in OUTPUT_KINDS:
                 raise ap.error("outputs", item, f"kind must be one of {OUTPUT_KINDS}")
             seen.add(ch)
