@@ -88,7 +88,7 @@ CIRCUITS = {
         final_m=300.0,
         final_h_m=25.0,
         takeoff_h_m=30.0,
-        aim_m=40.0,
+        aim_m=100.0,
         altitude_tolerance_m=12.0,
         final_tolerance_m=40.0,
     ),
@@ -249,6 +249,28 @@ def figures(flight, circuit, runway, items):
     else:
         out["touchdown_x_m"] = None
     return out
+
+
+def track_distance(a, b):
+    """(largest horizontal, largest vertical) distance (m) between two flights' tracks,
+    both ways: each point's horizontal distance to the nearest point of the other track
+    flying the same mission item (so that the take-off and the landing over the same
+    runway are not compared), and the height difference to that point."""
+    worst_h = worst_v = 0.0
+    for p, q in ((a, b), (b, a)):
+        for seq in np.unique(p.seq):
+            mine, theirs = np.flatnonzero(p.seq == seq), np.flatnonzero(q.seq == seq)
+            if len(theirs) == 0:
+                continue
+            for block in np.array_split(mine, max(1, len(mine) // 256)):
+                dx = p.x_m[block, None] - q.x_m[None, theirs]
+                dy = p.y_m[block, None] - q.y_m[None, theirs]
+                d2 = dx * dx + dy * dy
+                j = np.argmin(d2, axis=1)
+                worst_h = max(worst_h, float(np.sqrt(d2[np.arange(len(j)), j].max())))
+                dh = np.abs(p.h_m[block] - q.h_m[theirs[j]])
+                worst_v = max(worst_v, float(dh.max()))
+    return worst_h, worst_v
 
 
 def verdict(fig, circuit):
@@ -750,6 +772,12 @@ def add_command(sub):
         help="fly ArduPilot's own physics (e.g. plane) instead of sitl's, for comparison",
     )
     p.add_argument(
+        "--anchor",
+        metavar="MODEL",
+        help="fly the mission on sitl's physics and on ArduPilot's MODEL (e.g. plane), and "
+        "compare: each flight's figures and the largest distances between the tracks",
+    )
+    p.add_argument(
         "--params",
         action="append",
         default=[],
@@ -804,6 +832,49 @@ def _failure_arg(text):
     return (t_s, failure(what))
 
 
+DEFAULT_HOME = (40.8543, -77.8391, 378.0, 236.0)
+"""The default scenario's start, runway 24's threshold at KUNV (lat, lon deg, m, deg)."""
+
+
+def anchor(opt, model, png=None, as_json=False):
+    """Fly the mission on sitl's physics, then on ArduPilot's built-in ``model`` from the
+    same home; print both flights' figures and the largest track distances. Returns the
+    exit status (0 when both pass their checks)."""
+    ours, fig_ours, runway, circuit, _ = fly(opt)
+    theirs_opt = Options(**{**asdict(opt), "builtin_model": model})
+    if opt.workdir:
+        theirs_opt.workdir = str(Path(opt.workdir) / model)
+    theirs, fig_theirs, _, _, _ = fly(theirs_opt, runway=runway, circuit=circuit)
+    horizontal_m, vertical_m = track_distance(ours, theirs)
+    names = (f"sitl {opt.vehicle}", f"ArduPilot --model {model}")
+    checks = [verdict(fig_ours, circuit), verdict(fig_theirs, circuit)]
+    if as_json:
+        print(
+            json.dumps(
+                {
+                    "figures": dict(zip(names, (fig_ours, fig_theirs), strict=True)),
+                    "checks": dict(zip(names, map(dict, checks), strict=True)),
+                    "track_distance_m": {"horizontal": horizontal_m, "vertical": vertical_m},
+                }
+            )
+        )
+    else:
+        print(f"{'':28s} {names[0]:>22s} {names[1]:>26s}")
+        for key in fig_ours:
+            a, b = fig_ours.get(key), fig_theirs.get(key)
+            fmt = (lambda v: f"{v:.1f}") if isinstance(a, float) else str
+            print(f"{key:28s} {fmt(a):>22s} {fmt(b) if b is not None else '-':>26s}")
+        print(f"largest horizontal distance between the tracks: {horizontal_m:.1f} m")
+        print(f"largest vertical distance between the tracks:   {vertical_m:.1f} m")
+        for name, check in zip(names, checks, strict=True):
+            failed = [c for c, ok in check if not ok]
+            print(f"{name}: {'all checks pass' if not failed else 'FAIL ' + '; '.join(failed)}")
+    if png:
+        title = f"ArduPlane AUTO mission: {names[0]} against {names[1]}"
+        plot(dict(zip(names, (ours, theirs), strict=True)), runway, circuit, png, title)
+    return 0 if all(ok for check in checks for _, ok in check) else 1
+
+
 def main(args):
     if not args.arduplane or not shutil.which(args.arduplane):
         print(
@@ -828,9 +899,11 @@ def main(args):
         timeout_s=args.timeout,
         workdir=args.workdir,
     )
+    if args.anchor:
+        return anchor(opt, args.anchor, args.png, args.json)
     runway = None
     if args.builtin:
-        runway = Runway(40.8543, -77.8391, 378.0, 236.0)
+        runway = Runway(*DEFAULT_HOME)
     flights, figs, runway, circuit, _items = fly_all(opt, runway=runway)
     checks = [verdict(fig, circuit) for fig in figs]
     if args.json:

@@ -139,20 +139,21 @@ def test_three_arduplanes_fly_the_mission_at_once(tmp_path):
 @needs_arduplane
 def test_skywalker_flies_like_arduplanes_own_plane_model(tmp_path):
     """The anchor: the same mission on ArduPilot's built-in physics (--model plane) and on
-    vehicles/skywalker_2013.toml; the tracks agree within the bounds the README reports."""
-    ours = fly(tmp_path / "sitl", "skywalker_2013")
-    opt = mission.Options(
-        arduplane=ARDUPLANE,
-        vehicle="skywalker_2013",
-        builtin_model="plane",
-        workdir=str(tmp_path / "builtin"),
-    )
-    runway = mission.Runway(40.8543, -77.8391, 378.0, 236.0)
-    flight, fig, runway, circuit, _ = mission.fly(opt, runway=runway)
-    failed = [name for name, ok in mission.verdict(fig, circuit) if not ok]
-    assert not failed, f"--model plane: {failed}; {fig}"
-    assert abs(ours["takeoff_roll_m"] - fig["takeoff_roll_m"]) < 0.5 * fig["takeoff_roll_m"] + 10
-    assert abs(ours["touchdown_x_m"] - fig["touchdown_x_m"]) < 150.0
+    vehicles/skywalker_2013.toml. Measured (README): the tracks within 35 m horizontally
+    and 12 m vertically, both at the take-off, where SIM_Plane, which has no gear, holds
+    the airplane level on the ground; the landings within 10 m."""
+    opt = mission.Options(arduplane=ARDUPLANE, vehicle="skywalker_2013", workdir=str(tmp_path))
+    ours, fig, runway, circuit, _ = mission.fly(opt)
+    builtin = mission.Options(**{**opt.__dict__, "builtin_model": "plane"})
+    builtin.workdir = str(tmp_path / "plane")
+    theirs, fig_theirs, _, _, _ = mission.fly(builtin, runway=runway, circuit=circuit)
+    for name, f in (("sitl", fig), ("--model plane", fig_theirs)):
+        failed = [c for c, ok in mission.verdict(f, circuit) if not ok]
+        assert not failed, f"{name}: {failed}; {f}"
+    horizontal_m, vertical_m = mission.track_distance(ours, theirs)
+    assert horizontal_m < 60.0 and vertical_m < 20.0, (horizontal_m, vertical_m)
+    assert abs(fig["touchdown_x_m"] - fig_theirs["touchdown_x_m"]) < 30.0
+    assert abs(fig["max_bank_deg"] - fig_theirs["max_bank_deg"]) < 10.0
 
 
 @pytest.mark.autopilot
