@@ -28,9 +28,11 @@ enters the roll moment with ``c_l_deltaa = +0.25``, the pitch moment with
 - channel 4: ``yaw = (pwm - 1500) / 500``, high = nose right.
 
 Values beyond the controls' ranges are clamped (and counted) by the control arbiter's
-``sanitize``. The autopilot is the highest-priority control source; on its first driven
-frame the bridge also releases the parking brake (ArduPlane's default outputs have no
-brake), and holds mixture, magnetos and the rest as the scenario set them.
+``sanitize``. The autopilot is the highest-priority control source. The bridge releases
+the parking brake when the autopilot first opens the throttle beyond
+:data:`BRAKE_RELEASE_THROTTLE` (ArduPlane has no parking-brake output; until it takes off
+the airplane stays where it was parked, however the wind blows), and holds mixture,
+magnetos and the rest as the scenario set them.
 
 Lockstep
 --------
@@ -123,6 +125,9 @@ ARDUPLANE_OUTPUTS = (
 RESUBMIT_S = 0.2
 """Unchanged servo outputs are submitted again this often (wall time), to keep the
 autopilot source live in the arbiter; changed ones at once."""
+
+BRAKE_RELEASE_THROTTLE = 0.05
+"""Throttle (0..1) beyond which the autopilot's first take-off releases the parking brake."""
 
 REASONS = ("bad_size", "bad_magic", "bad_rate", "other_sender", "pwm_out_of_range")
 
@@ -407,7 +412,7 @@ class _Instance:
         self.own_failed = set()  # failed sensors ArduPilot simulates itself (OWN_SENSORS)
         self.outputs = ARDUPLANE_OUTPUTS
         self.fleet_index = 0
-        self.driven = False
+        self.brake_released = False  # the parking brake, released at the first take-off power
         self.lost = False
         self.submitted_pwm = None
         self.submitted_at = -math.inf
@@ -665,7 +670,7 @@ class ArduPilotBridge:
                 f.dx_prev[i] = 0.0
                 f.u[i] = f.u0[i]
                 self.sensors.reset(inst.fleet_index, i)
-                inst.driven = False
+                inst.brake_released = False
                 inst.submitted_pwm = None
 
     def _barrier_complete(self):
@@ -697,8 +702,8 @@ class ArduPilotBridge:
             else:
                 values[control] = value
         if values:
-            if not inst.driven:
-                inst.driven = True
+            if not inst.brake_released and values.get("throttle", 0.0) > BRAKE_RELEASE_THROTTLE:
+                inst.brake_released = True
                 values["parking_brake"] = 0.0
             self.loop.arbiter.submit(SOURCE_AUTOPILOT, inst.k, values)
 

@@ -492,7 +492,7 @@ def fly_all(opt, runway=None, circuit=None, log=print):
         runway = runway or Runway(lat, lon, alt, hdg)
         params = [str(Path(p).resolve()) for p in opt.params] or [str(param_file(opt.vehicle))]
         items = mission_items(runway, circuit)
-        links = []
+        aps = []  # all started before any is connected: lockstep waits for every one
         for k, home in enumerate(homes):
             i = opt.instance + k
             cwd = work / f"arduplane{i}"  # its eeprom.bin and logs
@@ -504,7 +504,9 @@ def fly_all(opt, runway=None, circuit=None, log=print):
                 work / f"arduplane{i}.log",
                 cwd=cwd,
             )
-            links.append(_connect(mavutil, 5760 + 10 * i, ap, work / f"arduplane{i}.log"))
+            aps.append((i, ap))
+        links = [_connect(mavutil, 5760 + 10 * i, ap, work / f"arduplane{i}.log") for i, ap in aps]
+        links = [_heartbeat(m, 5760 + 10 * i) for m, (i, _) in zip(links, aps, strict=True)]
         results = [None] * len(links)
         inject = _injector(zenoh_at, f"mission{os.getpid()}", log) if zenoh_at else None
 
@@ -572,20 +574,24 @@ class _injector:
 
 
 def _connect(mavutil, port, ap, log_path):
+    """A MAVLink link to ArduPlane's SERIAL0 (TCP), once it accepts the connection."""
     end = time.monotonic() + 60.0
     while True:
         if ap.poll() is not None:
             raise RuntimeError(f"ArduPlane exited ({ap.returncode}); see {log_path}")
         try:
-            m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=250)
-            if m.wait_heartbeat(timeout=5):
-                return m
-            m.close()
+            return mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=250, retries=0)
         except OSError:
-            pass
-        if time.monotonic() > end:
-            raise TimeoutError(f"no heartbeat from ArduPlane on TCP {port}")
-        time.sleep(0.5)
+            if time.monotonic() > end:
+                raise TimeoutError(f"ArduPlane accepts no connection on TCP {port}") from None
+            time.sleep(0.5)
+
+
+def _heartbeat(m, port, timeout_s=120.0):
+    """Wait for the first heartbeat on link m (lockstep: only once every ArduPlane runs)."""
+    if m.wait_heartbeat(timeout=timeout_s) is None:
+        raise TimeoutError(f"no heartbeat from ArduPlane on TCP {port} in {timeout_s:g} s")
+    return m
 
 
 def _interval(m, mavutil, msg_id, hz):

@@ -282,6 +282,21 @@ def test_failed_sensors_reach_the_json_reply(rig):
     assert len({tuple(f["imu.accel_body"]) for f in live}) > 1  # noisy again
 
 
+def test_parking_brake_holds_until_take_off_power(rig):
+    """Parked on the runway, ArduPlane's idle frames (before arming) leave the parking
+    brake set; its first throttle beyond 5 % releases it."""
+    r = rig(start="runway")
+    c = r.client()
+    u = r.sim.fleets[0].u[0]
+    assert u[C.U_PARKING_BRAKE] == 1.0
+    for n in range(20):
+        r.exchange(c, packet(n, [1500, 1500, 1000, 1500]))
+    assert u[C.U_PARKING_BRAKE] == 1.0 and u[C.U_THROTTLE] == 0.0
+    r.exchange(c, packet(20, [1500, 1500, 1800, 1500]))
+    r.exchange(c, packet(21, [1500, 1500, 1800, 1500]))
+    assert u[C.U_PARKING_BRAKE] == 0.0 and u[C.U_THROTTLE] == pytest.approx(0.8)
+
+
 def test_ardupilot_params_are_set_over_its_mavlink_port():
     """set_ardupilot_params against a MAVLink peer on TCP (pymavlink) that answers a
     PARAM_SET with its PARAM_VALUE, as ArduPilot does."""
@@ -671,14 +686,14 @@ def test_positions_are_where_ardupilots_own_conversion_puts_them(distance_km):
 
 
 def test_the_vehicle_files_outputs_drive_the_controls(tmp_path):
-    """A vehicle file that puts the elevator on SERVO5 (reversed by swapping nothing: the
-    file says which control each channel drives): channel 5 moves the pitch, channel 2
-    does nothing."""
+    """A vehicle file that puts the elevator on SERVO6 (reversed by swapping nothing: the
+    file says which control each channel drives): channel 6 moves the pitch, channel 2
+    does nothing; channel 5 (the C172's airbrake output) drives both wheel brakes."""
     text = (ROOT / "vehicles/c172.toml").read_text()
     old = '[1, "roll", "centred"], [2, "pitch", "centred"]'
     assert old in text
-    path = tmp_path / "c172_servo5.toml"
-    path.write_text(text.replace(old, '[1, "roll", "centred"], [5, "pitch", "centred"]'))
+    path = tmp_path / "c172_servo6.toml"
+    path.write_text(text.replace(old, '[1, "roll", "centred"], [6, "pitch", "centred"]'))
     sim = Simulation(scenario.load("default", vehicle=path, start="air"))
     loop = L.Loop(sim, lockstep=True)
     bridge = AP.ArduPilotBridge(sim, loop, base_port=0, log=lambda text: None)
@@ -688,12 +703,13 @@ def test_the_vehicle_files_outputs_drive_the_controls(tmp_path):
         c.settimeout(5.0)
         c.connect(("127.0.0.1", bridge.instances[0].port))
         u = sim.fleets[0].u[0]
-        for count, pwm in enumerate(([1500, 1000, 1500, 1500, 1900],) * 2):
+        for count, pwm in enumerate(([1500, 1000, 1500, 1500, 1750, 1900],) * 2):
             c.send(packet(count, pwm))
             while not bridge.serve(0.05):
                 pass
             c.recv(65536)
-        assert u[C.U_PITCH] == pytest.approx(0.8)  # from channel 5, not channel 2's -1
+        assert u[C.U_PITCH] == pytest.approx(0.8)  # from channel 6, not channel 2's -1
+        assert u[C.U_BRAKE_LEFT] == u[C.U_BRAKE_RIGHT] == pytest.approx(0.75)
         c.close()
     finally:
         bridge.close()
