@@ -182,6 +182,7 @@ class Flight:
     vd_mps: np.ndarray
     seq: np.ndarray  # mission item being flown
     armed: np.ndarray
+    gps_fix: np.ndarray  # the autopilot's GPS fix type (GPS_RAW_INT: 0-1 none, 3 3D)
     messages: list = field(default_factory=list)  # (t_s, text) of STATUSTEXT
 
     def save(self, path):
@@ -206,7 +207,10 @@ def figures(flight, circuit, runway, items):
         return out
     out["airborne"] = True
     i_lift = airborne[0]
-    out["takeoff_roll_m"] = float(f.x_m[i_lift] - f.x_m[0])
+    i_arm = armed_at[0] if len(armed_at) else 0
+    out["takeoff_roll_m"] = float(
+        np.hypot(f.x_m[i_lift] - f.x_m[i_arm], f.y_m[i_lift] - f.y_m[i_arm])
+    )
     out["liftoff_airspeed_mps"] = float(f.airspeed_mps[i_lift])
     out["max_bank_deg"] = float(np.max(np.abs(f.roll_deg)))
     out["pitch_min_deg"] = float(np.min(f.pitch_deg))
@@ -650,11 +654,11 @@ def _upload(m, mavutil, runway, items):
 
 
 def _fly_mission(m, mavutil, runway, items, opt, log, inject=None):
-    for msg_id, hz in ((108, 20), (74, 10), (42, 5), (2, 5)):  # SIM_STATE VFR_HUD ...
+    for msg_id, hz in ((108, 20), (74, 10), (42, 5), (2, 5), (24, 2)):  # SIM_STATE VFR_HUD ...
         _interval(m, mavutil, msg_id, hz)
     rows = []
     messages = []
-    state = {"t": 0.0, "seq": 0, "armed": False, "air": 0.0}
+    state = {"t": 0.0, "seq": 0, "armed": False, "air": 0.0, "fix": 0}
     phase = "wait"
     t_next_try = 0.0
     landed_since = None
@@ -676,6 +680,8 @@ def _fly_mission(m, mavutil, runway, items, opt, log, inject=None):
             state["seq"] = msg.seq
         elif kind == "VFR_HUD":
             state["air"] = msg.airspeed
+        elif kind == "GPS_RAW_INT":
+            state["fix"] = msg.fix_type
         elif kind == "STATUSTEXT":
             messages.append((state["t"], msg.text))
             if msg.text not in said:
@@ -697,6 +703,7 @@ def _fly_mission(m, mavutil, runway, items, opt, log, inject=None):
                     msg.vd,
                     state["seq"],
                     state["armed"],
+                    state["fix"],
                 )
             )
             if state["t"] > opt.timeout_s:
@@ -760,6 +767,7 @@ def _fly_mission(m, mavutil, runway, items, opt, log, inject=None):
         vd_mps=a[:, 8],
         seq=a[:, 9].astype(int),
         armed=a[:, 10].astype(bool),
+        gps_fix=a[:, 11].astype(int),
         messages=messages,
     )
 

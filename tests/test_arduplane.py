@@ -158,24 +158,30 @@ def test_skywalker_flies_like_arduplanes_own_plane_model(tmp_path):
 
 @pytest.mark.autopilot
 @needs_arduplane
-@pytest.mark.parametrize(
-    "what, reaction",
-    [
-        ("airspeed", r"(?i)airspeed.*(fail|unhealthy|disabl)"),
-        ("gps", r"(?i)(gps.*(lost|no fix|unhealthy|glitch))|(ekf.*(lost|gps|fail))"),
-    ],
-)
-def test_a_failure_injected_through_zenoh_reaches_arduplane(tmp_path, what, reaction):
-    """A sensor failed through sitl's Zenoh endpoint 60 s after arming: ArduPlane says so."""
+@pytest.mark.parametrize("what, after_s", [("airspeed", 60.0), ("gps", 60.0), ("engine", 110.0)])
+def test_a_failure_injected_through_zenoh_reaches_arduplane(tmp_path, what, after_s):
+    """A failure injected through sitl's Zenoh endpoint after arming (in the climb, or
+    for the engine at circuit height) reaches ArduPlane, and it reacts: it disables the dead pitot; it loses
+    its GPS fix (and flies on dead reckoning); with the engine out it cannot hold the
+    circuit height and glides down."""
     opt = mission.Options(
         arduplane=ARDUPLANE,
         vehicle="c172",
         workdir=str(tmp_path),
-        failures=[(60.0, mission.failure(what))],
-        timeout_s=200.0,
+        failures=[(after_s, mission.failure(what))],
+        timeout_s=220.0,
     )
-    flight, fig, _runway, _circuit, _ = mission.fly(opt)
-    t_fail = flight.t_s[np.flatnonzero(flight.armed)[0]] + 60.0
+    flight, fig, _runway, circuit, _ = mission.fly(opt)
+    t_fail = flight.t_s[np.flatnonzero(flight.armed)[0]] + after_s
+    before, after = flight.t_s < t_fail, flight.t_s > t_fail + 15.0
     said = [text for t, text in flight.messages if t >= t_fail]
-    assert any(re.search(reaction, text) for text in said), f"after {t_fail:.0f} s: {said}"
-    assert not any(re.search(reaction, text) for t, text in flight.messages if t < t_fail)
+    if what == "airspeed":
+        assert any(re.search(r"Airspeed sensor 1 failure", text) for text in said), said
+    elif what == "gps":
+        assert (flight.gps_fix[before & flight.armed] >= 3).all()
+        assert (flight.gps_fix[after] < 2).all()
+        assert fig["airborne"] and fig["max_height_m"] > 0.8 * circuit.height_m
+    else:
+        h = flight.h_m - flight.h_m[0]
+        assert h[before].max() > 100.0
+        assert h[-1] < h[before].max() - 50.0, "the engine-out airplane did not come down"
