@@ -161,9 +161,9 @@ def test_skywalker_flies_like_arduplanes_own_plane_model(tmp_path):
 @pytest.mark.parametrize("what, after_s", [("airspeed", 60.0), ("gps", 60.0), ("engine", 110.0)])
 def test_a_failure_injected_through_zenoh_reaches_arduplane(tmp_path, what, after_s):
     """A failure injected through sitl's Zenoh endpoint after arming (in the climb, or
-    for the engine at circuit height) reaches ArduPlane, and it reacts: it disables the dead pitot; it loses
-    its GPS fix (and flies on dead reckoning); with the engine out it cannot hold the
-    circuit height and glides down."""
+    for the engine at circuit height) reaches ArduPlane, and it reacts: it disables the
+    dead pitot; it loses its GPS fix (and flies on dead reckoning); with the engine out
+    it cannot hold the circuit height and glides down."""
     opt = mission.Options(
         arduplane=ARDUPLANE,
         vehicle="c172",
