@@ -393,6 +393,14 @@ class Procs:
         self.procs.append(p)
         return p
 
+    def kill(self, p):
+        """End one process now (SIGKILL to its group), as a crash would."""
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+        p._log.close()
+        self.procs.remove(p)
+
     def close(self):
         for p in reversed(self.procs):
             if p.poll() is None:
@@ -434,6 +442,9 @@ class Options:
     speedup: float = 20.0
     instance: int = 0
     vehicles: int = 1  # airplanes flying at once (sitl run --vehicles), one ArduPlane each
+    restart_after_s: float | None = None
+    """Kill the (first) ArduPlane this long after arming and start a new one, which flies
+    the mission again from the start (sitl resets the airplane on ArduPlane's restart)."""
     failures: list = field(default_factory=list)
     """[(t_s after arming, {cmd/fail arguments})], injected through sitl's Zenoh endpoint
     into the first airplane, e.g. (60.0, {"failure": "sensor", "sensor": "gps"})."""
@@ -496,19 +507,22 @@ def fly_all(opt, runway=None, circuit=None, log=print):
         runway = runway or Runway(lat, lon, alt, hdg)
         params = [str(Path(p).resolve()) for p in opt.params] or [str(param_file(opt.vehicle))]
         items = mission_items(runway, circuit)
-        aps = []  # all started before any is connected: lockstep waits for every one
-        for k, home in enumerate(homes):
+
+        def start_arduplane(k, suffix=""):
             i = opt.instance + k
             cwd = work / f"arduplane{i}"  # its eeprom.bin and logs
             cwd.mkdir(exist_ok=True)
             ap = procs.start(
-                [opt.arduplane, "--model", model, f"-I{i}", "--home", home]
+                [opt.arduplane, "--model", model, f"-I{i}", "--home", homes[k]]
                 + ["--defaults", ",".join(params), "--speedup", f"{opt.speedup:g}", "-w"]
                 + [f"--sysid={k + 1}"],
-                work / f"arduplane{i}.log",
+                work / f"arduplane{i}{suffix}.log",
                 cwd=cwd,
             )
-            aps.append((i, ap))
+            return i, ap
+
+        # all started before any is connected: lockstep waits for every one
+        aps = [start_arduplane(k) for k in range(len(homes))]
         links = [_connect(mavutil, 5760 + 10 * i, ap, work / f"arduplane{i}.log") for i, ap in aps]
         links = [_heartbeat(m, 5760 + 10 * i) for m, (i, _) in zip(links, aps, strict=True)]
         results = [None] * len(links)
@@ -518,6 +532,17 @@ def fly_all(opt, runway=None, circuit=None, log=print):
             say = log if opt.vehicles == 1 else (lambda text: log(f"[{k}] {text}"))
             fail = inject if k == 0 else None
             try:
+                if opt.restart_after_s is not None and k == 0:
+                    # ArduPlane dies in flight: sitl puts the airplane back where it
+                    # started, and a new ArduPlane flies the whole mission from there
+                    _fly_mission(
+                        links[k], mavutil, runway, items, opt, say, fail, opt.restart_after_s
+                    )
+                    links[k].close()
+                    procs.kill(aps[k][1])
+                    i, ap = start_arduplane(k, "-restarted")
+                    say(f"  ArduPlane {i} killed and started again")
+                    links[k] = _heartbeat(_connect(mavutil, 5760 + 10 * i, ap, work), 5760 + 10 * i)
                 results[k] = _fly_mission(links[k], mavutil, runway, items, opt, say, fail)
             except Exception as exc:  # noqa: BLE001 - raised in the caller
                 results[k] = exc
@@ -653,7 +678,9 @@ def _upload(m, mavutil, runway, items):
     raise TimeoutError("mission upload: no MISSION_ACK")
 
 
-def _fly_mission(m, mavutil, runway, items, opt, log, inject=None):
+def _fly_mission(m, mavutil, runway, items, opt, log, inject=None, stop_after_s=None):
+    """Upload, arm in AUTO and record until stopped after landing (or ``stop_after_s``
+    after arming, or the timeout); returns the Flight."""
     for msg_id, hz in ((108, 20), (74, 10), (42, 5), (2, 5), (24, 2)):  # SIM_STATE VFR_HUD ...
         _interval(m, mavutil, msg_id, hz)
     rows = []
@@ -739,6 +766,9 @@ def _fly_mission(m, mavutil, runway, items, opt, log, inject=None):
             phase = "flying"
             t_armed = state["t"]
             due = sorted(opt.failures, key=lambda f: f[0]) if inject else []
+        if phase == "flying" and stop_after_s is not None and state["t"] >= t_armed + stop_after_s:
+            log(f"  {state['t']:7.1f} s  stopped recording {stop_after_s:g} s after arming")
+            break
         if phase == "flying" and due and state["t"] >= t_armed + due[0][0]:
             inject(state["t"], dict(due.pop(0)[1]))
             log(f"  {state['t']:7.1f} s  armed in AUTO")
@@ -820,6 +850,12 @@ def add_command(sub):
         metavar="T,WHAT",
         help="inject a failure T s after arming through sitl's Zenoh endpoint: WHAT = engine "
         "or a sensor (gps, airspeed, mag, baro, imu, rangefinder); repeatable",
+    )
+    p.add_argument(
+        "--restart-after",
+        type=float,
+        metavar="S",
+        help="kill ArduPlane S s after arming and start a new one, which flies it all again",
     )
     p.add_argument("--timeout", type=float, default=900.0, help="simulated seconds")
     p.add_argument("--workdir", help="keep the logs here (default: a temporary folder)")
@@ -910,6 +946,7 @@ def main(args):
         instance=args.instance,
         vehicles=args.vehicles,
         failures=args.fail,
+        restart_after_s=args.restart_after,
         timeout_s=args.timeout,
         workdir=args.workdir,
     )

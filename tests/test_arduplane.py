@@ -137,6 +137,18 @@ def test_three_arduplanes_fly_the_mission_at_once(tmp_path):
 
 @pytest.mark.autopilot
 @needs_arduplane
+def test_arduplane_killed_in_flight_and_started_again_flies_the_mission(tmp_path):
+    """ArduPlane dies 40 s after arming, in the climb; sitl sees the new ArduPlane's
+    frames (a new sender, frame counts from 0), puts the airplane back on the runway,
+    and the new ArduPlane flies the whole mission."""
+    fig = fly(tmp_path, "skywalker_2013", restart_after_s=40.0)
+    assert fig["takeoff_roll_m"] < 30.0  # it started again from the runway
+    log = (tmp_path / "sitl.log").read_text()
+    assert "restart" in log.lower(), log[-2000:]
+
+
+@pytest.mark.autopilot
+@needs_arduplane
 def test_skywalker_flies_like_arduplanes_own_plane_model(tmp_path):
     """The anchor: the same mission on ArduPilot's built-in physics (--model plane) and on
     vehicles/skywalker_2013.toml. Measured (README): the tracks within 35 m horizontally
