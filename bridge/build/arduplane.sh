@@ -14,10 +14,6 @@ set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 . "$here/common.sh"
 
-OUT=${OUT:-$HOME/.cache/sitl-autopilots}
-mkdir -p "$OUT"
-OUT=$(cd "$OUT" && pwd)
-
 if [ $# -ge 1 ] && [ -n "$1" ]; then
     src=$(cd "$1" && pwd) || die "no source folder $1"
     [ -f "$src/waf" ] && [ -d "$src/ArduPlane" ] || die "$src is not an ArduPilot source folder (no waf, no ArduPlane/)"

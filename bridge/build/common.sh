@@ -1,11 +1,17 @@
 # Shared helpers for the autopilot build scripts (sourced, not run).
 #
 # Environment:
+#   OUT         the work folder (clones, build Python environments); default
+#               ~/.cache/sitl-autopilots
 #   GIT_MIRROR  optional folder of local git mirrors; a repository github.com/OWNER/NAME
 #               is taken from GIT_MIRROR/OWNER+NAME/repo or GIT_MIRROR/OWNER/NAME.git
 #               when one exists, else cloned from GitHub.
 
 set -euo pipefail
+
+OUT=${OUT:-$HOME/.cache/sitl-autopilots}
+mkdir -p "$OUT"
+OUT=$(cd "$OUT" && pwd)
 
 log() { printf 'build: %s\n' "$*" >&2; }
 die() { printf 'build: error: %s\n' "$*" >&2; exit 1; }

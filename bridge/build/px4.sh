@@ -15,10 +15,6 @@ set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 . "$here/common.sh"
 
-OUT=${OUT:-$HOME/.cache/sitl-autopilots}
-mkdir -p "$OUT"
-OUT=$(cd "$OUT" && pwd)
-
 if [ $# -ge 1 ] && [ -n "$1" ]; then
     src=$(cd "$1" && pwd) || die "no source folder $1"
     [ -f "$src/boards/px4/sitl/default.px4board" ] || die "$src is not a PX4-Autopilot source folder"
