@@ -445,6 +445,9 @@ class Options:
     restart_after_s: float | None = None
     """Kill the (first) ArduPlane this long after arming and start a new one, which flies
     the mission again from the start (sitl resets the airplane on ArduPlane's restart)."""
+    restart_sim_after_s: float | None = None
+    """Kill sitl this long after ArduPlane's boot (before the mission) and start it
+    again under the running ArduPlane."""
     failures: list = field(default_factory=list)
     """[(t_s after arming, {cmd/fail arguments})], injected through sitl's Zenoh endpoint
     into the first airplane, e.g. (60.0, {"failure": "sensor", "sensor": "gps"})."""
@@ -525,6 +528,18 @@ def fly_all(opt, runway=None, circuit=None, log=print):
         aps = [start_arduplane(k) for k in range(len(homes))]
         links = [_connect(mavutil, 5760 + 10 * i, ap, work / f"arduplane{i}.log") for i, ap in aps]
         links = [_heartbeat(m, 5760 + 10 * i) for m, (i, _) in zip(links, aps, strict=True)]
+        if opt.restart_sim_after_s is not None and opt.builtin_model is None:
+            # sitl dies under a running ArduPlane and is started again: ArduPlane sees
+            # the physics time go back ("Detected physics reset") and flies on
+            _wait_boot(links[0], opt.restart_sim_after_s)
+            procs.kill(sim)
+            sim = procs.start(argv, work / "sitl-restarted.log")
+            _wait_for_lines(
+                work / "sitl-restarted.log", "arduplane --model JSON", sim, opt.vehicles, 180.0
+            )
+            log(
+                f"  sitl killed {opt.restart_sim_after_s:g} s after ArduPlane's boot, started again"
+            )
         results = [None] * len(links)
         inject = _injector(zenoh_at, f"mission{os.getpid()}", log) if zenoh_at else None
 
@@ -614,6 +629,16 @@ def _connect(mavutil, port, ap, log_path):
             if time.monotonic() > end:
                 raise TimeoutError(f"ArduPlane accepts no connection on TCP {port}") from None
             time.sleep(0.5)
+
+
+def _wait_boot(m, boot_s, timeout_s=300.0):
+    """Read link m until the autopilot's boot clock (SYSTEM_TIME) passes boot_s."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        msg = m.recv_match(type="SYSTEM_TIME", blocking=True, timeout=1)
+        if msg is not None and msg.time_boot_ms >= 1000.0 * boot_s:
+            return
+    raise TimeoutError(f"the autopilot's clock did not reach {boot_s:g} s")
 
 
 def _heartbeat(m, port, timeout_s=120.0):
@@ -857,6 +882,12 @@ def add_command(sub):
         metavar="S",
         help="kill ArduPlane S s after arming and start a new one, which flies it all again",
     )
+    p.add_argument(
+        "--restart-sim-after",
+        type=float,
+        metavar="S",
+        help="kill sitl S s after ArduPlane's boot and start it again under the same ArduPlane",
+    )
     p.add_argument("--timeout", type=float, default=900.0, help="simulated seconds")
     p.add_argument("--workdir", help="keep the logs here (default: a temporary folder)")
     p.add_argument("--png", help="draw the flight here")
@@ -947,6 +978,7 @@ def main(args):
         vehicles=args.vehicles,
         failures=args.fail,
         restart_after_s=args.restart_after,
+        restart_sim_after_s=args.restart_sim_after,
         timeout_s=args.timeout,
         workdir=args.workdir,
     )

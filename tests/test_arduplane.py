@@ -149,6 +149,16 @@ def test_arduplane_killed_in_flight_and_started_again_flies_the_mission(tmp_path
 
 @pytest.mark.autopilot
 @needs_arduplane
+def test_sitl_killed_and_started_again_under_a_running_arduplane(tmp_path):
+    """sitl dies 15 s after ArduPlane's boot and is started again: ArduPlane sees the
+    physics time go back, carries on, arms and flies the whole mission on the new sitl."""
+    fly(tmp_path, "skywalker_2013", restart_sim_after_s=15.0)
+    assert "Detected physics reset" in (tmp_path / "arduplane0.log").read_text()
+    assert "frames" in (tmp_path / "sitl-restarted.log").read_text()
+
+
+@pytest.mark.autopilot
+@needs_arduplane
 def test_skywalker_flies_like_arduplanes_own_plane_model(tmp_path):
     """The anchor: the same mission on ArduPilot's built-in physics (--model plane) and on
     vehicles/skywalker_2013.toml. Measured (README): the tracks within 35 m horizontally
