@@ -66,7 +66,7 @@ the body reference point, seed 1.2.1)::
                                       # (pwm - 1500) / 500 | "range" for (pwm - 1000) / 1000];
                                       # control: roll pitch yaw throttle flaps brakes
     params = "c172.arduplane.parm"    # optional: ArduPlane parameter file beside this one
-                                      # (default <stem>.arduplane.parm when it exists)
+                                      # or in vehicles/ (default <stem>.arduplane.parm)
     [autopilot.px4]                   # optional: PX4 actuator mix (bridge/px4.py)
     airframe = "1030_plane"           # the PX4 airframe the mix is for (printed)
     params = "c172.px4.params"        # optional: PX4 parameter file (default <stem>.px4.params)
@@ -420,17 +420,21 @@ AUTOPILOT_PARAMS = {"arduplane": ".arduplane.parm", "px4": ".px4.params"}
 
 
 def _params_file(sec, path, autopilot):
-    """The parameter file named by ``sec``'s ``params`` key (a file beside the vehicle
-    file), else ``<stem><suffix>`` when it exists; absolute Path or None."""
+    """The parameter file named by ``sec``'s ``params`` key (a file name, looked up beside
+    the vehicle file, then in ``vehicles/``, so that a copy of a vehicle file elsewhere
+    keeps its file), else ``<stem><suffix>`` beside it when that exists; absolute Path
+    or None."""
     name = sec.raw("params", None) if sec is not None else None
     if name is None:
         default = path.with_name(path.stem + AUTOPILOT_PARAMS[autopilot])
         return default.resolve() if default.is_file() else None
     plain = isinstance(name, str) and name.strip() and "/" not in name and "\\" not in name
-    given = path.with_name(name) if plain else None
-    if given is None or not given.is_file():
-        raise sec.error("params", name, f"expected the name of a file beside {path.name}")
-    return given.resolve()
+    for folder in (path.parent, VEHICLE_DIR) if plain else ():
+        if (folder / name).is_file():
+            return (folder / name).resolve()
+    raise sec.error(
+        "params", name, f"expected the name of a file beside {path.name} or in {VEHICLE_DIR}"
+    )
 
 
 def _autopilot(sec, path):
