@@ -32,10 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge.ardupilot import LOCATION_SCALING_M_PER_DEG
 from vehicles import loader
 
-LOCATION_SCALING_M_PER_DEG = 0.011131884502145034 * 1e7
-"""ArduPilot's LOCATION_SCALING_FACTOR: metres per degree of latitude (Location.cpp)."""
 PLANE_MODE_AUTO = 10
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_NAV_WAYPOINT = 16

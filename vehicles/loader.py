@@ -140,8 +140,8 @@ class Vehicle:
     """{"arduplane" | "px4": absolute Path of that autopilot's parameter file}."""
 
     def autopilot_params(self, autopilot="arduplane"):
-        """The autopilot's parameter file kept beside the vehicle file (absolute Path),
-        None if there is none."""
+        """The autopilot's parameter file the vehicle file names or keeps beside it
+        (absolute Path), None if there is none."""
         return self.params_files.get(autopilot)
 
 
