@@ -540,7 +540,7 @@ def fly_all(opt, runway=None, circuit=None, log=print):
                 f"  sitl killed {opt.restart_sim_after_s:g} s after ArduPlane's boot, started again"
             )
         results = [None] * len(links)
-        inject = _injector(zenoh_at, f"mission{os.getpid()}", log) if zenoh_at else None
+        inject = _Injector(zenoh_at, f"mission{os.getpid()}", log) if zenoh_at else None
 
         def one(k):
             say = log if opt.vehicles == 1 else (lambda text: log(f"[{k}] {text}"))
@@ -556,7 +556,10 @@ def fly_all(opt, runway=None, circuit=None, log=print):
                     procs.kill(aps[k][1])
                     i, ap = start_arduplane(k, "-restarted")
                     say(f"  ArduPlane {i} killed and started again")
-                    links[k] = _heartbeat(_connect(mavutil, 5760 + 10 * i, ap, work), 5760 + 10 * i)
+                    log_path = work / f"arduplane{i}-restarted.log"
+                    links[k] = _heartbeat(
+                        _connect(mavutil, 5760 + 10 * i, ap, log_path), 5760 + 10 * i
+                    )
                 results[k] = _fly_mission(links[k], mavutil, runway, items, opt, say, fail)
             except Exception as exc:  # noqa: BLE001 - raised in the caller
                 results[k] = exc
@@ -587,7 +590,7 @@ def _free_tcp_port():
         return s.getsockname()[1]
 
 
-class _injector:
+class _Injector:
     """Sends cmd/fail to sitl's first vehicle over Zenoh, off the caller's thread."""
 
     def __init__(self, endpoint, sim_name, log):
