@@ -723,9 +723,7 @@ def _fly_mission(m, mavutil, runway, items, opt, log, inject=None, stop_after_s=
         if msg is None:
             continue
         kind = msg.get_type()
-        if kind == "SYSTEM_TIME":
-            state["t"] = msg.time_boot_ms / 1000.0
-        elif hasattr(msg, "time_boot_ms"):
+        if hasattr(msg, "time_boot_ms"):  # SYSTEM_TIME and the rest
             state["t"] = msg.time_boot_ms / 1000.0
         if kind == "HEARTBEAT" and msg.get_srcSystem() == m.target_system:
             if msg.type != mavutil.mavlink.MAV_TYPE_GCS:
@@ -793,12 +791,12 @@ def _fly_mission(m, mavutil, runway, items, opt, log, inject=None, stop_after_s=
             phase = "flying"
             t_armed = state["t"]
             due = sorted(opt.failures, key=lambda f: f[0]) if inject else []
+            log(f"  {state['t']:7.1f} s  armed in AUTO")
         if phase == "flying" and stop_after_s is not None and state["t"] >= t_armed + stop_after_s:
             log(f"  {state['t']:7.1f} s  stopped recording {stop_after_s:g} s after arming")
             break
         if phase == "flying" and due and state["t"] >= t_armed + due[0][0]:
             inject(state["t"], dict(due.pop(0)[1]))
-            log(f"  {state['t']:7.1f} s  armed in AUTO")
         if phase == "flying" and rows and state["seq"] >= len(items) - 1:
             gs = rows[-1][6]
             if gs < 0.3 and not state["armed"] or gs < 0.05:
@@ -1009,10 +1007,3 @@ def main(args):
         }
         plot(tracks, runway, circuit, args.png, f"ArduPlane AUTO mission: {label}")
     return 0 if all(ok for check in checks for _, ok in check) else 1
-
-
-if __name__ == "__main__":
-    ap = argparse.ArgumentParser(prog="sitl")
-    add_command(ap.add_subparsers(dest="command", required=True))
-    a = ap.parse_args()
-    sys.exit(a.func(a))
