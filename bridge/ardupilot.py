@@ -367,12 +367,18 @@ def home_of(sim, k=0):
     )
 
 
+def home_text(home):
+    """ArduPilot's ``LAT,LON,ALT,HDG`` (--home, --custom-location) of (lat_deg, lon_deg,
+    alt_m, heading_deg)."""
+    return "{:.7f},{:.7f},{:.2f},{:.1f}".format(*home)
+
+
 def start_lines(host, instance, home, vehicle):
     """The two ways to start ArduPlane for one instance: the binary's own arguments, and
     ``sim_vehicle.py``'s equivalent. ``home`` is (lat, lon, alt, heading); the
     parameter file is the vehicle's own (complete on its own), or ArduPilot's stock
     plane.parm when the vehicle has none."""
-    loc = "{:.7f},{:.7f},{:.2f},{:.1f}".format(*home)
+    loc = home_text(home)
     params = vehicle.autopilot_params("arduplane")
     common = f"--model JSON:{host} -I{instance}"
     if params is None:
@@ -390,8 +396,7 @@ def start_lines(host, instance, home, vehicle):
 def home_argument(sim, k=0):
     """The exact ``--home lat,lon,alt,heading`` to start ArduPilot's instance for
     vehicle k with."""
-    lat, lon, alt, hdg = home_of(sim, k)
-    return f"--home {lat:.7f},{lon:.7f},{alt:.2f},{hdg:.1f}"
+    return f"--home {home_text(home_of(sim, k))}"
 
 
 class _Instance:

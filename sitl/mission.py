@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge.ardupilot import LOCATION_SCALING_M_PER_DEG
+from bridge.ardupilot import LOCATION_SCALING_M_PER_DEG, home_text
 from vehicles import loader
 
 PLANE_MODE_AUTO = 10
@@ -192,11 +192,15 @@ class Flight:
         )
 
 
+def parked_height(flight):
+    """The height (m, above the threshold) the flight starts at, parked on its gear."""
+    return float(np.median(flight.h_m[:20]))
+
+
 def figures(flight, circuit, runway, items):
     """The flight's figures (dict); see the README's "Flying ArduPlane"."""
     f = flight
-    h0 = float(np.median(f.h_m[: max(1, min(len(f.h_m), 20))]))  # parked CG height
-    agl = f.h_m - h0
+    agl = f.h_m - parked_height(f)
     out = {"samples": int(len(f.t_s))}
     armed_at = np.flatnonzero(f.armed)
     t_arm = float(f.t_s[armed_at[0]]) if len(armed_at) else float("nan")
@@ -331,7 +335,7 @@ def plot(flights, runway, circuit, path, title):
     a1 = fig.add_subplot(gs[1, 0])
     a2 = fig.add_subplot(gs[1, 1])
     for label, f in flights.items():
-        h0 = float(np.median(f.h_m[: max(1, min(len(f.h_m), 20))]))
+        h0 = parked_height(f)
         armed = np.flatnonzero(f.armed)
         t0 = f.t_s[armed[0]] if len(armed) else f.t_s[0]
         keep = f.t_s >= t0 - 5.0  # before that, the autopilot's boot
@@ -500,10 +504,8 @@ def fly_all(opt, runway=None, circuit=None, log=print):
             if opt.failures:
                 raise ValueError("failures are injected through sitl, not a built-in model")
             zenoh_at = None
-            homes = [
-                f"{runway.lat_deg:.7f},{runway.lon_deg:.7f},{runway.alt_m:.2f},"
-                f"{runway.heading_deg:.1f}"
-            ] * opt.vehicles
+            threshold = (runway.lat_deg, runway.lon_deg, runway.alt_m, runway.heading_deg)
+            homes = [home_text(threshold)] * opt.vehicles
             model = opt.builtin_model
         lat, lon, alt, hdg = (float(v) for v in homes[0].split(","))
         runway = runway or Runway(lat, lon, alt, hdg)
@@ -917,16 +919,24 @@ DEFAULT_HOME = (40.8543, -77.8391, 378.0, 236.0)
 """The default scenario's start, runway 24's threshold at KUNV (lat, lon deg, m, deg)."""
 
 
-def anchor(opt, model, png=None, as_json=False):
+def fly_anchor(opt, model):
     """Fly the mission on sitl's physics, then on ArduPilot's built-in ``model`` from the
-    same home; print both flights' figures and the largest track distances. Returns the
-    exit status (0 when both pass their checks)."""
+    same home (its logs in ``<workdir>/<model>``); returns (ours, our figures, theirs,
+    their figures, runway, circuit, (largest horizontal, vertical) track distance, m)."""
     ours, fig_ours, runway, circuit, _ = fly(opt)
     theirs_opt = Options(**{**asdict(opt), "builtin_model": model})
     if opt.workdir:
         theirs_opt.workdir = str(Path(opt.workdir) / model)
     theirs, fig_theirs, _, _, _ = fly(theirs_opt, runway=runway, circuit=circuit)
-    horizontal_m, vertical_m = track_distance(ours, theirs)
+    distances = track_distance(ours, theirs)
+    return ours, fig_ours, theirs, fig_theirs, runway, circuit, distances
+
+
+def anchor(opt, model, png=None, as_json=False):
+    """:func:`fly_anchor`, printed (both flights' figures and the largest track
+    distances) and drawn. Returns the exit status (0 when both pass their checks)."""
+    ours, fig_ours, theirs, fig_theirs, runway, circuit, distances = fly_anchor(opt, model)
+    horizontal_m, vertical_m = distances
     names = (f"sitl {opt.vehicle}", f"ArduPilot --model {model}")
     checks = [verdict(fig_ours, circuit), verdict(fig_theirs, circuit)]
     if as_json:

@@ -165,14 +165,11 @@ def test_skywalker_flies_like_arduplanes_own_plane_model(tmp_path):
     and 12 m vertically, both at the take-off, where SIM_Plane, which has no gear, holds
     the airplane level on the ground; the landings within 10 m."""
     opt = mission.Options(arduplane=ARDUPLANE, vehicle="skywalker_2013", workdir=str(tmp_path))
-    ours, fig, runway, circuit, _ = mission.fly(opt)
-    builtin = mission.Options(**{**opt.__dict__, "builtin_model": "plane"})
-    builtin.workdir = str(tmp_path / "plane")
-    theirs, fig_theirs, _, _, _ = mission.fly(builtin, runway=runway, circuit=circuit)
+    _, fig, _, fig_theirs, _, circuit, distances = mission.fly_anchor(opt, "plane")
     for name, f in (("sitl", fig), ("--model plane", fig_theirs)):
         failed = [c for c, ok in mission.verdict(f, circuit) if not ok]
         assert not failed, f"{name}: {failed}; {f}"
-    horizontal_m, vertical_m = mission.track_distance(ours, theirs)
+    horizontal_m, vertical_m = distances
     assert horizontal_m < 60.0 and vertical_m < 20.0, (horizontal_m, vertical_m)
     assert abs(fig["touchdown_x_m"] - fig_theirs["touchdown_x_m"]) < 30.0
     assert abs(fig["max_bank_deg"] - fig_theirs["max_bank_deg"]) < 10.0
