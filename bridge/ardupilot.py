@@ -332,6 +332,19 @@ def pwm_to_control(pwm, kind):
     return (pwm - 1500.0) / 500.0
 
 
+def reset_vehicle(sim, loop, sensors, fleet_index, row):
+    """Put one vehicle back to its initial condition (state, controls, sensors) while the
+    simulation clock and the other vehicles go on: an autopilot restarted under it."""
+    with loop.lock:
+        f = sim.fleets[fleet_index]
+        f.x[row] = f.x0[row]
+        f.x[row, S.TIME] = sim.t_s
+        f.x[row, S.STEP] = sim.steps
+        f.dx_prev[row] = 0.0
+        f.u[row] = f.u0[row]
+        sensors.reset(fleet_index, row)
+
+
 def set_physics_step(sim, loop, frame_s):
     """Make the physics step ``frame_s / k`` for the smallest k giving a step no longer
     than the scenario's, so that one autopilot frame is exactly k steps. Only before the
@@ -667,16 +680,9 @@ class ArduPilotBridge:
             inst.k,
         )
         if self.restart == "reset":
-            with self.loop.lock:
-                f, i = inst.fleet, inst.row
-                f.x[i] = f.x0[i]
-                f.x[i, S.TIME] = self.sim.t_s
-                f.x[i, S.STEP] = self.sim.steps
-                f.dx_prev[i] = 0.0
-                f.u[i] = f.u0[i]
-                self.sensors.reset(inst.fleet_index, i)
-                inst.brake_released = False
-                inst.submitted_pwm = None
+            reset_vehicle(self.sim, self.loop, self.sensors, inst.fleet_index, inst.row)
+            inst.brake_released = False
+            inst.submitted_pwm = None
 
     def _barrier_complete(self):
         for inst in self.instances:

@@ -47,8 +47,10 @@ rudder, CS4/CS5 flaps, PWM_MAIN_REV bit 8 = the right flap reversed):
 - throttle = c[4]; flaps = (c[3] - c[8]) / 2 (clamped to 0..1).
 
 A NaN or infinite value leaves its control as it was (counted ``nan_controls``);
-values out of range are clamped by the arbiter's ``sanitize``. The first armed message
-releases the parking brake. A message whose time_usec goes backwards is counted
+values out of range are clamped by the arbiter's ``sanitize``. "brakes" in the mix drives
+both wheel brakes. The parking brake follows PX4's arming (mode flag 128): released when
+it arms, set when it disarms (after a landing, PX4's disarmed outputs are all 0 and the
+engine idles). A message whose time_usec goes backwards is counted
 (``time_backwards``) and its controls ignored, but it still completes the lockstep step.
 
 Lockstep
@@ -68,6 +70,9 @@ Bad input: frames with a bad CRC, unknown ids or garbage are counted and skipped
 second PX4 connecting to a port that has one is refused (closed, counted
 ``second_autopilot``); a connection that closes is dropped and the instance waits for a new PX4;
 one that sends nothing for PEER_TIMEOUT_S is reported (and kept: PX4 connects only once).
+A PX4 connecting where one was before (a restarted PX4) puts that vehicle back to its
+initial condition with ``restart="reset"`` (the default; it boots on the ground as the
+first did), or leaves it as it is with ``restart="continue"``.
 """
 
 import binascii
@@ -80,9 +85,10 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from bridge.ardupilot import set_physics_step
+from bridge.ardupilot import home_text, reset_vehicle, set_physics_step
 from sitl import controls as C
 from sitl import dynamics as D
+from sitl import environment as E
 from sitl import frames
 from sitl import sensors as SN
 from sitl.loop import (
@@ -121,7 +127,7 @@ PLANE_1030_MIX = {
 }
 """PX4's 1030_plane: {control: ((controls index, PX4 torque weight), ...)}, the mix of a
 vehicle file without ``[autopilot.px4]``."""
-DEFAULT_AIRFRAME = "1030_plane"
+DEFAULT_AIRFRAME = "1030_gazebo-classic_plane"
 
 REASONS = (
     "garbage",
@@ -270,7 +276,6 @@ class _Instance:
         self.last_sent_us = 0
         self.time_offset_us = 0
         self.armed = False
-        self.released_brake = False
         self.hsq_interval_s = None  # HIL_STATE_QUATERNION interval, None: not asked
         self.next_hsq_t = 0.0
         self.framer = Framer()
@@ -294,8 +299,12 @@ class PX4Bridge:
         slow_every=5,
         clock=time.monotonic,
         log=None,
+        restart="reset",
     ):
+        if restart not in ("reset", "continue"):
+            raise ValueError(f"restart must be 'reset' or 'continue', got {restart!r}")
         self.sim, self.loop = sim, loop
+        self.restart = restart
         self.instance, self.host, self.base_port = int(instance), host, int(base_port)
         self.sensors = sensors if sensors is not None else SN.Sensors(sim)
         self.lockstep = lockstep
@@ -408,6 +417,15 @@ class PX4Bridge:
         inst.connects += 1
         self.counters["connects"] += 1
         self._report(f"{inst.name}: PX4 connected from {addr[0]}:{addr[1]}", SEV_NOTICE, inst.k)
+        if inst.connects > 1 and self.restart == "reset":
+            # a new PX4 boots on the ground, as the first did
+            reset_vehicle(self.sim, self.loop, self.sensors, inst.fleet_index, inst.row)
+            inst.armed = False
+            self._report(
+                f"{inst.name}: PX4 restarted: the vehicle is reset to its initial condition",
+                SEV_WARNING,
+                inst.k,
+            )
         self._send_heartbeat(inst)
         self.sensors.sample()
         self._send_sensors(inst, slow=True)
@@ -535,13 +553,16 @@ class PX4Bridge:
                 num += w * v
                 den += abs(w)
             if math.isfinite(num) and den > 0.0:
-                values[control] = num / den
+                if control == "brakes":
+                    values["brake_left"] = values["brake_right"] = num / den
+                else:
+                    values[control] = num / den
         if bad:
             self.dropped["nan_controls"] += 1
-        inst.armed = bool(mode & 128)
-        if inst.armed and not inst.released_brake:
-            inst.released_brake = True
-            values["parking_brake"] = 0.0
+        armed = bool(mode & 128)
+        if armed != inst.armed:  # the parking brake: off when PX4 arms, on when it disarms
+            values["parking_brake"] = 0.0 if armed else 1.0
+        inst.armed = armed
         if values:
             self.loop.arbiter.submit(SOURCE_AUTOPILOT, inst.k, values)
 
@@ -835,6 +856,12 @@ def add_arguments(parser):
         help="do not lockstep: run in real time (x --speedup) and apply actuators as they come",
     )
     g.add_argument(
+        "--px4-restart",
+        choices=("reset", "continue"),
+        default="reset",
+        help="on a PX4 restart: reset its vehicle (default) or fly on",
+    )
+    g.add_argument(
         "--px4-bind",
         default="127.0.0.1",
         metavar="HOST",
@@ -848,6 +875,45 @@ def add_arguments(parser):
             metavar="I",
             help="autopilot instance of the first vehicle (ArduPilot -I, PX4 -i)",
         )
+
+
+def airframe_of(vehicle):
+    """(SYS_AUTOSTART number, PX4_SIM_MODEL) of the vehicle's PX4 airframe, named as
+    PX4's ROMFS airframe file ``<number>_<model>`` (e.g. 1030_gazebo-classic_plane)."""
+    name = vehicle.px4_airframe or DEFAULT_AIRFRAME
+    number, _, model = name.partition("_")
+    return int(number), model
+
+
+def start_of(sim, k=0):
+    """(lat_deg, lon_deg, alt_m, heading_deg) where vehicle k starts: its position, the
+    field elevation of the scenario (E_H0_M) and its heading (call before the first
+    step)."""
+    p = sim.env.params
+    _name, fleet, i = sim.vehicles()[k]
+    out = sim.outputs()[sim.fleets.index(fleet)][1][i]
+    return (
+        float(out[D.O_LAT_DEG]),
+        float(out[D.O_LON_DEG]),
+        float(p[E.E_H0_M]),
+        float(out[D.O_YAW_DEG] % 360.0),
+    )
+
+
+def start_lines(i, vehicle, start):
+    """What to start PX4 instance i for ``vehicle`` with: the environment and its
+    parameter file (one line, ``PX4_SYS_AUTOSTART=<n> PX4_SIM_MODEL=<name>
+    params=<file>``), the command, and where the airplane starts."""
+    autostart, model = airframe_of(vehicle)
+    params = vehicle.autopilot_params("px4")
+    where = params if params is not None else f"none (no {vehicle.file.stem}.px4.params)"
+    return [
+        f"PX4_SYS_AUTOSTART={autostart} PX4_SIM_MODEL={model} params={where}",
+        f"start: PX4_SYS_AUTOSTART={autostart} PX4_SIM_MODEL={model} "
+        f"build/px4_sitl_default/bin/px4 -i {i}, then load the parameters: "
+        f"sitl px4-params {where if params is not None else '<file>'} --instance {i}",
+        f"--home {home_text(start)}",
+    ]
 
 
 def attach(args, loop, sim):
@@ -870,6 +936,7 @@ def attach(args, loop, sim):
         host=args.px4_bind,
         lockstep=not args.px4_free_run,
         free_speedup=speed,
+        restart=args.px4_restart,
     )
     made = bridge.open()
     bridge.print_stats = True
@@ -880,12 +947,6 @@ def attach(args, loop, sim):
     vehicles = {spec.name: spec.vehicle for spec in sim.scenario.vehicles}
     for inst, where in zip(bridge.instances, made, strict=True):
         i = bridge.instance + inst.k
-        airframe = vehicles[inst.name].px4_airframe or DEFAULT_AIRFRAME
-        autostart = airframe.split("_")[0]
-        print(
-            f"sitl: px4 instance {i} ({inst.name}, airframe {airframe}) on {where}: "
-            f"start PX4 with\n"
-            f"sitl:   PX4_SYS_AUTOSTART={autostart} build/px4_sitl_default/bin/px4 -i {i}",
-            flush=True,
-        )
+        for line in start_lines(i, vehicles[inst.name], start_of(sim, inst.k)):
+            print(f"sitl: px4 instance {i} ({inst.name}) on {where}: {line}", flush=True)
     return bridge

@@ -427,6 +427,9 @@ def build_parser():
 
     ardupilot_mod.add_arguments(r)
     px4_mod.add_arguments(r)
+    from bridge import px4_params
+
+    px4_params.add_command(sub)
     # --- end autopilot in the loop ---
     # --- Zenoh: sitl run --no-zenoh / --zenoh-* / --sim-name, sitl remote ---
     from bridge import zenoh_bridge, zenoh_client

@@ -41,8 +41,9 @@ MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_DO_LAND_START = 189
 FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+FRAME_MISSION = 2  # the frame of commands without a position (DO_*), as PX4 requires
 ARM_TIMEOUT_S = 180.0
-"""Simulated seconds from boot within which the autopilot must accept to arm."""
+"""Simulated seconds within which the autopilot must accept to arm, once it may."""
 LIGHT_TURBULENCE_W20_MPS = 7.7
 """MIL-F-8785C low-altitude light turbulence: 15 kt wind speed at 20 ft."""
 
@@ -150,12 +151,17 @@ class Runway:
         return lat, lon
 
 
-def mission_items(runway, circuit):
-    """The mission as [(command, x_m, y_m, h_m, param1)] in the runway frame, home first;
-    h above the threshold. DO_LAND_START comes before the approach point."""
+def mission_items(runway, circuit, autopilot="arduplane"):
+    """The mission as [(command, x_m, y_m, h_m, param1)] in the runway frame; h above
+    the threshold. ArduPlane's item 0 is its home; PX4 has none and climbs out towards
+    its take-off item's position, here the upwind end. DO_LAND_START comes before the
+    approach point."""
     corners = circuit.corners()
-    items = [(MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, 0.0, 0.0)]  # seq 0: home
-    items.append((MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, circuit.takeoff_h_m, 10.0))
+    if autopilot == "px4":
+        items = [(MAV_CMD_NAV_TAKEOFF, corners[0][0], 0.0, circuit.takeoff_h_m, 0.0)]
+    else:
+        items = [(MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, 0.0, 0.0)]  # seq 0: home
+        items.append((MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, circuit.takeoff_h_m, 10.0))
     for x, y, h in corners[:3]:
         items.append((MAV_CMD_NAV_WAYPOINT, x, y, h, 0.0))
     items.append((MAV_CMD_DO_LAND_START, 0.0, 0.0, 0.0, 0.0))
@@ -434,7 +440,8 @@ def _wait_for_lines(path, text, proc, n, timeout_s):
 
 @dataclass
 class Options:
-    arduplane: str
+    arduplane: str | None = None  # the ArduPlane binary, or
+    px4_build: str | None = None  # a PX4 px4_sitl_default build folder
     vehicle: str = "c172"
     builtin_model: str | None = None  # e.g. "plane": ArduPilot's own physics
     params: list = field(default_factory=list)  # parameter files, loaded in order
@@ -472,6 +479,8 @@ def fly_all(opt, runway=None, circuit=None, log=print):
     from pymavlink import mavutil
 
     circuit = circuit or circuit_for(opt.vehicle)
+    if opt.px4_build:
+        return _fly_all_px4(opt, circuit, log)
     work = Path(opt.workdir or tempfile.mkdtemp(prefix="sitl-mission-"))
     work.mkdir(parents=True, exist_ok=True)
     procs = Procs()
@@ -584,6 +593,200 @@ def fly_all(opt, runway=None, circuit=None, log=print):
         procs.close()
 
 
+PX4_LINE = "PX4_SYS_AUTOSTART="
+PX4_CLOCK_OFFSET_S = 1.0
+"""PX4's boot clock in lockstep is the HIL_SENSOR time_usec, T0_US (1 s) + sitl's time."""
+
+
+def px4_command(build, instance):
+    """argv of PX4 SITL instance ``instance`` from a px4_sitl_default build folder (run
+    in a working folder of its own: its parameters.bson, logs and dataman live there)."""
+    build = Path(build)
+    return [str(build / "bin" / "px4"), "-i", str(instance), "-d", str(build / "etc")]
+
+
+def px4_ready_s(params, field_elevation_m):
+    """PX4's boot time (s) from which it may take off: its TECS altitude reference starts
+    at 0 m MSL at boot, before the estimator has its origin, and slews to the airplane's
+    altitude at FW_T_CLMB_MAX (PX4 issue 25473; v1.17 does not reset it in AUTO modes).
+    Taking off before then, PX4 descends after the climb-out towards that reference."""
+    climb = next((p.value for p in params if p.name == "FW_T_CLMB_MAX"), 5.0)
+    return 5.0 + 1.2 * max(0.0, field_elevation_m) / max(climb, 0.5)
+
+
+def _px4_start(line):
+    """(SYS_AUTOSTART, SIM_MODEL, params file) of a ``sitl run --px4`` start line."""
+    fields = dict(f.split("=", 1) for f in line.split(": ", 2)[-1].split())
+    return fields["PX4_SYS_AUTOSTART"], fields["PX4_SIM_MODEL"], fields["params"]
+
+
+def _fly_all_px4(opt, circuit, log):
+    """:func:`fly_all` with PX4: sitl run --px4, one PX4 per airplane with its
+    parameter file loaded over MAVLink, the truth track from sitl's log."""
+    from pymavlink import mavutil
+
+    from bridge import px4_params
+
+    work = Path(opt.workdir or tempfile.mkdtemp(prefix="sitl-mission-"))
+    work.mkdir(parents=True, exist_ok=True)
+    procs = Procs()
+    inject = None
+    links = []
+    try:
+        scen = work / "scenario.toml"
+        scen.write_text(
+            _scenario_text(opt.wind_mps, opt.wind_from_deg, opt.turbulence_w20_mps, opt.seed)
+        )
+        argv = [sys.executable, "-m", "sitl.cli", "run", "--scenario", str(scen)]
+        argv += ["--vehicle", opt.vehicle, "--px4", "--instance", str(opt.instance)]
+        argv += ["--vehicles", str(opt.vehicles), "--no-view", "--no-progress", "--no-mavlink"]
+        argv += ["--log", str(work / "sitl.csv"), "--log-rate", "20"]
+        zenoh_at = None
+        if opt.failures:
+            zenoh_at = f"tcp/127.0.0.1:{_free_tcp_port()}"
+            argv += ["--zenoh-listen", zenoh_at, "--sim-name", f"mission{os.getpid()}"]
+        else:
+            argv += ["--no-zenoh"]
+        sim = procs.start(argv, work / "sitl.log")
+        starts = _wait_for_lines(work / "sitl.log", PX4_LINE, sim, opt.vehicles, 180.0)
+        homes = _wait_for_lines(work / "sitl.log", ": --home ", sim, opt.vehicles, 10.0)
+        names = [ln.split("(")[1].split(")")[0] for ln in starts]
+        lat, lon, alt, hdg = (float(v) for v in homes[0].split("--home ")[1].split(","))
+        runway = Runway(lat, lon, alt, hdg)
+        autostart, model, default_params = _px4_start(starts[0])
+        params = [Path(p).resolve() for p in opt.params] or [Path(default_params)]
+        entries = [e for path in params for e in px4_params.read(path)]
+        items = mission_items(runway, circuit, "px4")
+        arm_after_s = px4_ready_s(entries, runway.alt_m)
+
+        def start_px4(k, suffix=""):
+            i = opt.instance + k
+            cwd = work / f"px4_{i}"
+            cwd.mkdir(exist_ok=True)
+            env = dict(os.environ, PX4_SYS_AUTOSTART=autostart, PX4_SIM_MODEL=model)
+            return procs.start(
+                px4_command(opt.px4_build, i), work / f"px4_{i}{suffix}.log", cwd, env
+            )
+
+        def link_to(k):
+            i = opt.instance + k
+            port = px4_params.ONBOARD_PORT + i
+            link = px4_params.connect(f"udpin:127.0.0.1:{port}", timeout_s=120.0)
+            refused = px4_params.load(link, entries)
+            if refused:
+                raise RuntimeError(f"PX4 {i} refused parameters: {refused}")
+            log(f"  PX4 {i}: {len(entries)} parameters from {', '.join(map(str, params))}")
+            return link
+
+        pxs = [start_px4(k) for k in range(opt.vehicles)]
+        links = [link_to(k) for k in range(opt.vehicles)]
+        results = [None] * len(links)
+        inject = _Injector(zenoh_at, f"mission{os.getpid()}", log) if zenoh_at else None
+
+        def one(k):
+            say = log if opt.vehicles == 1 else (lambda text: log(f"[{k}] {text}"))
+            fail = inject if k == 0 else None
+            try:
+                if opt.restart_after_s is not None and k == 0:
+                    # PX4 dies in flight; a new one (the same parameters, kept in its
+                    # parameters.bson) flies the whole mission from where sitl resets
+                    _fly_mission(
+                        links[k],
+                        mavutil,
+                        runway,
+                        items,
+                        opt,
+                        say,
+                        fail,
+                        opt.restart_after_s,
+                        "px4",
+                        arm_after_s,
+                    )
+                    links[k].close()
+                    procs.kill(pxs[k])
+                    pxs[k] = start_px4(k, "-restarted")
+                    say(f"  PX4 {opt.instance + k} killed and started again")
+                    links[k] = link_to(k)
+                results[k] = _fly_mission(
+                    links[k], mavutil, runway, items, opt, say, fail, None, "px4", arm_after_s
+                )
+            except Exception as exc:  # noqa: BLE001 - raised in the caller
+                results[k] = exc
+
+        threads = [threading.Thread(target=one, args=(k,)) for k in range(len(links))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        for r in results:
+            if isinstance(r, Exception):
+                raise r
+    finally:
+        if inject is not None:
+            inject.close()
+        for link in links:
+            link.close()
+        procs.close()
+    truth = _read_log(work / "sitl.csv")
+    flights = [
+        _truth_flight(est, truth.get(name, truth.get(None)), runway)
+        for est, name in zip(results, names, strict=True)
+    ]
+    for k, (flight, est) in enumerate(zip(flights, results, strict=True)):
+        flight.save(work / f"flight{k}.npz")
+        est.save(work / f"estimate{k}.npz")  # PX4's own estimate, for comparison
+    figs = [figures(f, circuit, runway, items) for f in flights]
+    return flights, figs, runway, circuit, items
+
+
+def _read_log(path):
+    """{vehicle name (None with one vehicle): {column: array}} of a sitl CSV log."""
+    import csv
+
+    with open(path, newline="") as f:
+        rows = csv.reader(f)
+        head = next(rows)
+        data = {}
+        multi = "vehicle" in head
+        for row in rows:
+            key = row[1] if multi else None
+            data.setdefault(key, []).append(row)
+    out = {}
+    for key, rows in data.items():
+        cols = {}
+        for j, name in enumerate(head):
+            if name != "vehicle":
+                cols[name] = np.array([float(r[j]) for r in rows])
+        out[key] = cols
+    return out
+
+
+def _truth_flight(est, log, runway):
+    """The Flight of sitl's own state (``log``: the CSV columns of this airplane) at the
+    autopilot's record ``est`` times: positions, attitude and speeds from the physics,
+    airspeed, mission item, armed and GPS fix from the autopilot."""
+    t_sim = est.t_s - PX4_CLOCK_OFFSET_S
+    keep = (log["t_s"] >= t_sim[0]) & (log["t_s"] <= t_sim[-1])
+    t = log["t_s"][keep]
+    j = np.clip(np.searchsorted(t_sim, t, side="right") - 1, 0, len(t_sim) - 1)
+    x, y = runway.to_runway(log["lat_deg"][keep], log["lon_deg"][keep])
+    return Flight(
+        t_s=t + PX4_CLOCK_OFFSET_S,
+        x_m=x,
+        y_m=y,
+        h_m=log["h_msl_m"][keep] - runway.alt_m,
+        roll_deg=log["roll_deg"][keep],
+        pitch_deg=log["pitch_deg"][keep],
+        groundspeed_mps=np.hypot(log["vn_mps"][keep], log["ve_mps"][keep]),
+        airspeed_mps=est.airspeed_mps[j],
+        vd_mps=log["vd_mps"][keep],
+        seq=est.seq[j],
+        armed=est.armed[j],
+        gps_fix=est.gps_fix[j],
+        messages=est.messages,
+    )
+
+
 def _free_tcp_port():
     import socket
 
@@ -690,7 +893,7 @@ def _upload(m, mavutil, runway, items):
             m.target_system,
             m.target_component,
             msg.seq,
-            FRAME_GLOBAL_RELATIVE_ALT_INT,
+            FRAME_MISSION if cmd == MAV_CMD_DO_LAND_START else FRAME_GLOBAL_RELATIVE_ALT_INT,
             cmd,
             0,
             1,
@@ -707,27 +910,57 @@ def _upload(m, mavutil, runway, items):
     raise TimeoutError("mission upload: no MISSION_ACK")
 
 
-def _fly_mission(m, mavutil, runway, items, opt, log, inject=None, stop_after_s=None):
-    """Upload, arm in AUTO and record until stopped after landing (or ``stop_after_s``
-    after arming, or the timeout); returns the Flight."""
-    for msg_id, hz in ((108, 20), (74, 10), (42, 5), (2, 5), (24, 2)):  # SIM_STATE VFR_HUD ...
+STREAMS = {
+    # SIM_STATE (the physics as ArduPlane received it), VFR_HUD, MISSION_CURRENT,
+    # SYSTEM_TIME, GPS_RAW_INT (message id, Hz)
+    "arduplane": ((108, 20), (74, 10), (42, 5), (2, 5), (24, 2)),
+    # GLOBAL_POSITION_INT and ATTITUDE (PX4's estimate: the truth comes from sitl's log)
+    "px4": ((33, 20), (30, 20), (74, 10), (42, 5), (2, 5), (24, 2)),
+}
+PX4_AUTO_MISSION = (4 << 16) | (4 << 24)  # PX4 custom mode: main AUTO, sub MISSION
+
+
+def _fly_mission(
+    m,
+    mavutil,
+    runway,
+    items,
+    opt,
+    log,
+    inject=None,
+    stop_after_s=None,
+    autopilot="arduplane",
+    arm_after_s=5.0,
+):
+    """Upload, arm in AUTO (from the autopilot's boot time ``arm_after_s``) and record
+    until stopped after landing (or ``stop_after_s`` after arming, or the timeout);
+    returns the Flight (for PX4, of its estimate)."""
+    for msg_id, hz in STREAMS[autopilot]:
         _interval(m, mavutil, msg_id, hz)
     rows = []
     messages = []
-    state = {"t": 0.0, "seq": 0, "armed": False, "air": 0.0, "fix": 0}
+    state = {"t": 0.0, "seq": 0, "armed": False, "air": 0.0, "fix": 0, "att": (0.0, 0.0)}
     phase = "wait"
     t_next_try = 0.0
     landed_since = None
     said = set()  # messages printed once
+    beat_wall = 0.0
     end_wall = time.monotonic() + opt.timeout_s + 120.0  # at least real time
     while time.monotonic() < end_wall:
+        if autopilot == "px4" and time.monotonic() > beat_wall:
+            beat_wall = time.monotonic() + 1.0  # PX4 wants a ground station to arm
+            m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, 8, 0, 0, 0)
         msg = m.recv_match(blocking=True, timeout=1)
         if msg is None:
             continue
         kind = msg.get_type()
         if hasattr(msg, "time_boot_ms"):  # SYSTEM_TIME and the rest
             state["t"] = msg.time_boot_ms / 1000.0
-        if kind == "HEARTBEAT" and msg.get_srcSystem() == m.target_system:
+        if (
+            kind == "HEARTBEAT"
+            and msg.get_srcSystem() == m.target_system
+            and msg.get_srcComponent() == m.target_component
+        ):
             if msg.type != mavutil.mavlink.MAV_TYPE_GCS:
                 state["armed"] = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         elif kind == "MISSION_CURRENT":
@@ -760,10 +993,28 @@ def _fly_mission(m, mavutil, runway, items, opt, log, inject=None, stop_after_s=
                     state["fix"],
                 )
             )
-            if state["t"] > opt.timeout_s:
-                log("  timeout")
-                break
-        if phase == "wait" and state["t"] >= t_next_try and state["t"] > 5.0:
+        elif kind == "ATTITUDE":
+            state["att"] = (math.degrees(msg.roll), math.degrees(msg.pitch))
+        elif kind == "GLOBAL_POSITION_INT":
+            rows.append(
+                (
+                    state["t"],
+                    msg.lat / 1e7,
+                    msg.lon / 1e7,
+                    msg.alt / 1000.0,
+                    *state["att"],
+                    math.hypot(msg.vx, msg.vy) / 100.0,
+                    state["air"],
+                    msg.vz / 100.0,
+                    state["seq"],
+                    state["armed"],
+                    state["fix"],
+                )
+            )
+        if kind in ("SIM_STATE", "GLOBAL_POSITION_INT") and state["t"] > opt.timeout_s:
+            log("  timeout")
+            break
+        if phase == "wait" and state["t"] >= t_next_try and state["t"] > arm_after_s:
             # until the autopilot accepts: upload, AUTO, arm (pre-arm checks as they are)
             t_next_try = state["t"] + 5.0
             if state["seq"] == 0 and not getattr(m, "_uploaded", False):
@@ -771,7 +1022,9 @@ def _fly_mission(m, mavutil, runway, items, opt, log, inject=None, stop_after_s=
                 m._uploaded = True
                 log(f"  {state['t']:7.1f} s  mission of {len(items)} items uploaded")
             m.mav.set_mode_send(
-                m.target_system, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PLANE_MODE_AUTO
+                m.target_system,
+                mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                PX4_AUTO_MISSION if autopilot == "px4" else PLANE_MODE_AUTO,
             )
             m.mav.command_long_send(
                 m.target_system,
@@ -786,8 +1039,9 @@ def _fly_mission(m, mavutil, runway, items, opt, log, inject=None, stop_after_s=
                 0,
                 0,
             )
-        if phase == "wait" and state["t"] > ARM_TIMEOUT_S:
-            refusals = [t for _, t in messages if t.startswith(("PreArm", "Arm"))][-3:]
+        if phase == "wait" and state["t"] > arm_after_s + ARM_TIMEOUT_S:
+            refusals = [t for _, t in messages if t.startswith(("PreArm", "Arm", "Preflight"))]
+            refusals = refusals[-3:]
             raise RuntimeError(f"not armed after {ARM_TIMEOUT_S:g} s: {refusals}")
         if phase == "wait" and state["armed"]:
             phase = "flying"
@@ -809,7 +1063,7 @@ def _fly_mission(m, mavutil, runway, items, opt, log, inject=None, stop_after_s=
             else:
                 landed_since = None
     if not rows:
-        raise RuntimeError("no SIM_STATE received from the autopilot")
+        raise RuntimeError(f"no position received from the autopilot ({autopilot})")
     a = np.array(rows, dtype=float)
     x, y = runway.to_runway(a[:, 1], a[:, 2])
     return Flight(
@@ -833,9 +1087,16 @@ def _fly_mission(m, mavutil, runway, items, opt, log, inject=None, stop_after_s=
 def add_command(sub):
     p = sub.add_parser(
         "mission",
-        help="fly an ArduPlane AUTO mission (take-off, circuit, landing) and measure it",
+        help="fly an ArduPlane or PX4 AUTO mission (take-off, circuit, landing) and measure it",
     )
     p.add_argument("--arduplane", default=os.environ.get("ARDUPLANE"), help="binary ($ARDUPLANE)")
+    p.add_argument(
+        "--px4",
+        metavar="BUILD",
+        nargs="?",
+        const=os.environ.get("PX4_BUILD") or "",
+        help="fly PX4 instead: its px4_sitl_default build folder (default $PX4_BUILD)",
+    )
     p.add_argument("--vehicle", default="c172", help="vehicle file or name (default c172)")
     p.add_argument(
         "--builtin",
@@ -967,7 +1228,18 @@ def anchor(opt, model, png=None, as_json=False):
 
 
 def main(args):
-    if not args.arduplane or not shutil.which(args.arduplane):
+    if args.px4 is not None:
+        if not args.px4 or not (Path(args.px4) / "bin" / "px4").is_file():
+            print(
+                f"sitl: error: no PX4 build at {args.px4!r}: build one with `make px4` and "
+                "pass --px4 BUILD or set PX4_BUILD",
+                file=sys.stderr,
+            )
+            return 2
+        if args.builtin or args.anchor:
+            print("sitl: error: --builtin and --anchor are ArduPlane's", file=sys.stderr)
+            return 2
+    elif not args.arduplane or not shutil.which(args.arduplane):
         print(
             "sitl: error: no ArduPlane binary: build one with `make arduplane` and pass "
             "--arduplane or set ARDUPLANE",
@@ -975,7 +1247,8 @@ def main(args):
         )
         return 2
     opt = Options(
-        arduplane=args.arduplane,
+        arduplane=None if args.px4 is not None else args.arduplane,
+        px4_build=args.px4,
         vehicle=args.vehicle,
         builtin_model=args.builtin,
         params=args.params,
@@ -999,13 +1272,14 @@ def main(args):
         runway = Runway(*DEFAULT_HOME)
     flights, figs, runway, circuit, _items = fly_all(opt, runway=runway)
     checks = [verdict(fig, circuit) for fig in figs]
+    who = "PX4" if args.px4 is not None else "ArduPlane"
     if args.json:
         out = [{"figures": f, "checks": dict(c)} for f, c in zip(figs, checks, strict=True)]
         print(json.dumps(out[0] if len(out) == 1 else out))
     else:
         for k, (fig, check) in enumerate(zip(figs, checks, strict=True)):
             if len(figs) > 1:
-                print(f"--- airplane {k} (ArduPlane instance {args.instance + k})")
+                print(f"--- airplane {k} ({who} instance {args.instance + k})")
             for key, v in fig.items():
                 print(f"{key:28s} {v}")
             for name, ok in check:
@@ -1015,5 +1289,5 @@ def main(args):
         tracks = {
             label if len(flights) == 1 else f"{label} [{k}]": f for k, f in enumerate(flights)
         }
-        plot(tracks, runway, circuit, args.png, f"ArduPlane AUTO mission: {label}")
+        plot(tracks, runway, circuit, args.png, f"{who} AUTO mission: {label}")
     return 0 if all(ok for check in checks for _, ok in check) else 1

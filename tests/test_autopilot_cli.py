@@ -7,6 +7,7 @@ MAVLink over TCP 4560 + I + k), in lockstep; the airplanes are N distinct vehicl
 import json
 import math
 import socket
+from pathlib import Path
 
 import pytest
 from test_ardupilot import packet
@@ -76,17 +77,19 @@ def test_ardupilot_two_vehicles_two_instances_from_the_command_line(sitl_process
 def test_px4_two_vehicles_two_instances_from_the_command_line(sitl_process):
     s = sitl_process("--px4", "--instance", INSTANCE, *COMMON, "--no-mavlink")
     found = s.wait_for(
-        r"px4 instance (\d+) \((\S+), airframe (\S+)\) on tcp 127\.0\.0\.1:(\d+)",
+        r"px4 instance (\d+) \((\S+)\) on tcp 127\.0\.0\.1:(\d+): "
+        r"PX4_SYS_AUTOSTART=(\d+) PX4_SIM_MODEL=(\S+) params=(\S+)",
         2,
         timeout=WAIT_S,
     )
-    got = [(int(m.group(1)), m.group(2), m.group(3), int(m.group(4))) for m in found]
+    got = [(int(m.group(1)), m.group(2), int(m.group(3)), *m.group(4, 5, 6)) for m in found]
     first = PX.DEFAULT_PORT + INSTANCE
+    params = str(Path(__file__).resolve().parents[1] / "vehicles" / "c172.px4.params")
     assert got == [
-        (INSTANCE, "c172_0", "1030_plane", first),
-        (INSTANCE + 1, "c172_1", "1030_plane", first + 1),
+        (INSTANCE, "c172_0", first, "1030", "gazebo-classic_plane", params),
+        (INSTANCE + 1, "c172_1", first + 1, "1030", "gazebo-classic_plane", params),
     ]
-    peers = [Px4Peer(port, sysid=1 + k) for k, (_, _, _, port) in enumerate(got)]
+    peers = [Px4Peer(port, sysid=1 + k) for k, (_, _, port, *_) in enumerate(got)]
     for p in peers:
         assert p.recv("HEARTBEAT", timeout=30.0)
     t_us = [0, 0]

@@ -424,7 +424,7 @@ def test_thrust(sky, env, pwm3, v_mps):
 
 def test_default_servo_outputs(sky):
     assert sky.ardupilot_outputs == ardupilot.ARDUPLANE_OUTPUTS
-    assert sky.px4_airframe == "1030_plane"
+    assert sky.px4_airframe == "1030_gazebo-classic_plane"
 
 
 # ------------------------------------------------------------------------- trim

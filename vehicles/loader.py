@@ -68,7 +68,7 @@ the body reference point, seed 1.2.1)::
     params = "c172.arduplane.parm"    # optional: ArduPlane parameter file beside this one
                                       # or in vehicles/ (default <stem>.arduplane.parm)
     [autopilot.px4]                   # optional: PX4 actuator mix (bridge/px4.py)
-    airframe = "1030_plane"           # the PX4 airframe the mix is for (printed)
+    airframe = "1030_gazebo-classic_plane"  # the PX4 airframe the mix is for (printed)
     params = "c172.px4.params"        # optional: PX4 parameter file (default <stem>.px4.params)
     mix = { roll = [[5, -0.5], [6, 0.5]], ... }  # control = sum(w c[i]) / sum(|w|) over
                                       # [HIL_ACTUATOR_CONTROLS index 0..15, weight w]
@@ -407,12 +407,11 @@ def _check_signs(sec, factors, coef, out):
 
 
 OUTPUT_KINDS = ("centred", "range")
-AUTOPILOT_CONTROLS = ("roll", "pitch", "yaw", "throttle", "flaps")
-"""The controls an autopilot's outputs may drive (``sitl.controls`` names)."""
-ARDUPILOT_CONTROLS = (*AUTOPILOT_CONTROLS, "brakes")
-"""ArduPilot outputs may also drive "brakes", both wheel brakes at once (ArduPlane has
-no wheel-brake output; its airbrake output, applied fully from the flare on when THR_MIN
-< 0, serves)."""
+AUTOPILOT_CONTROLS = ("roll", "pitch", "yaw", "throttle", "flaps", "brakes")
+"""The controls an autopilot's outputs may drive: ``sitl.controls`` names, and "brakes",
+both wheel brakes at once (neither autopilot has a wheel-brake output: ArduPlane's
+airbrake output, applied fully from the flare on when THR_MIN < 0, and PX4's spoilers,
+FW_SPOILERS_LND during the landing, serve)."""
 
 
 AUTOPILOT_PARAMS = {"arduplane": ".arduplane.parm", "px4": ".px4.params"}
@@ -454,8 +453,8 @@ def _autopilot(sec, path):
             ch, control, kind = item if ok else (None, None, None)
             if not (ok and isinstance(ch, int) and 1 <= ch <= 32) or ch in seen:
                 raise ap.error("outputs", item, "expected [channel 1..32 (each once), ...]")
-            if control not in ARDUPILOT_CONTROLS:
-                raise ap.error("outputs", item, f"control must be one of {ARDUPILOT_CONTROLS}")
+            if control not in AUTOPILOT_CONTROLS:
+                raise ap.error("outputs", item, f"control must be one of {AUTOPILOT_CONTROLS}")
             if kind not in OUTPUT_KINDS:
                 raise ap.error("outputs", item, f"kind must be one of {OUTPUT_KINDS}")
             seen.add(ch)
