@@ -30,6 +30,9 @@ each connection, kept so across a simulation reset)
   ``1500 - 500 x``: stick back low, as a Mode 2 transmitter), throttle
   ``1000 + 1000 x``.
 
+Sensor failures (``sim.failures``, set through Zenoh's ``cmd/fail``) reach these
+messages: see :meth:`PX4Bridge._fail`.
+
 From PX4: HIL_ACTUATOR_CONTROLS (93)
 ------------------------------------
 ``controls[i]`` is PX4's output ``i + 1`` (PWM_MAIN_FUNC(i+1)), all 0 while disarmed;
@@ -110,6 +113,16 @@ WAIT_REPORT_S = 2.0
 SERVE_WINDOW_S = 0.05
 SYSTEM_ID = 1
 COMPONENT_ID = 51  # MAV_COMP_ID_... a simulator component (jMAVSim uses 51)
+
+PX4_FAILABLE = {
+    "imu": (*range(SN.Y_ACC, SN.Y_ACC + 3), *range(SN.Y_GYRO, SN.Y_GYRO + 3)),
+    "mag": tuple(range(SN.Y_MAG, SN.Y_MAG + 3)),
+    "baro": (SN.Y_BARO_PA, SN.Y_BARO_T_K, SN.Y_BARO_ALT_M),
+    "airspeed": (SN.Y_DIFF_PA,),
+    "rangefinder": (SN.Y_RNG_M,),
+    "gps": tuple(range(SN.Y_GPS_LAT_DEG, SN.Y_GPS_VDOP + 1)),
+}
+"""The sensors a failure reaches: name -> indices into the readings (``sitl.sensors``)."""
 
 # fields_updated bits of HIL_SENSOR
 ACCEL_BITS = 0x007
@@ -276,6 +289,7 @@ class _Instance:
         self.last_sent_us = 0
         self.time_offset_us = 0
         self.armed = False
+        self.frozen = {}  # sensor name -> its readings when it froze
         self.hsq_interval_s = None  # HIL_STATE_QUATERNION interval, None: not asked
         self.next_hsq_t = 0.0
         self.framer = Framer()
@@ -620,6 +634,9 @@ class PX4Bridge:
         fields = ACCEL_BITS | GYRO_BITS
         if slow:
             fields |= MAG_BITS | BARO_BITS | DIFF_PRESS_BIT
+        failed = self.sim.failures[inst.k].get("sensor")
+        if failed or inst.frozen:
+            fields = self._fail(inst, y, fields, failed or {})
         payload = HIL_SENSOR.pack(
             t_us,
             y[SN.Y_ACC],
@@ -664,6 +681,30 @@ class PX4Bridge:
             )
             self._send_heartbeat(inst, out)
         self._write(inst, b"".join(out))
+
+    def _fail(self, inst, y, fields, failed):
+        """Apply the sensor failures (``sim.failures``, shared with Zenoh's cmd/fail) to
+        the readings ``y`` (a list, changed in place); returns the HIL_SENSOR fields that
+        still carry news. Dead: the IMU reads zeros, the pitot zero (blocked), the
+        rangefinder no return, the GPS no fix (0 satellites), and the magnetometer and
+        barometer stop updating (their fields_updated bits cleared). Frozen: a sensor
+        repeats its readings from when it froze."""
+        for name, index in PX4_FAILABLE.items():
+            mode = failed.get(name)
+            if mode is None:
+                inst.frozen.pop(name, None)
+            elif mode == "frozen":
+                held = inst.frozen.setdefault(name, [y[j] for j in index])
+                for j, v in zip(index, held, strict=True):
+                    y[j] = v
+            elif name in ("mag", "baro"):
+                fields &= ~(MAG_BITS if name == "mag" else BARO_BITS)
+            elif name == "gps":
+                y[SN.Y_GPS_FIX] = y[SN.Y_GPS_SATS] = 0.0
+            else:
+                for j in index:
+                    y[j] = -1.0 if name == "rangefinder" else 0.0
+        return fields
 
     def _gps(self, y, t):
         vn, ve, vd = y[SN.Y_GPS_VN], y[SN.Y_GPS_VE], y[SN.Y_GPS_VD]

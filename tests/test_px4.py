@@ -399,3 +399,83 @@ def test_rc_channels_carry_a_live_pilot_source_and_stop_without_one(rig):
     while time.monotonic() < end:
         frames(1)
     assert frames(60) == []
+
+
+def _step(p, seconds, r, controls=None, armed=True):
+    """Answer every HIL_SENSOR for ``seconds`` of simulated time; returns the messages."""
+    got = []
+    end = r.sim.t_s + seconds
+    while r.sim.t_s < end:
+        m = p.recv()
+        got.append(m)
+        if m.get_type() == "HIL_SENSOR":
+            p.actuators(controls or controls_1030(), m.time_usec, armed=armed)
+    return got
+
+
+def test_sensor_failures_reach_the_hil_messages(rig):
+    """Dead: the pitot reads zero, the GPS has no fix, the magnetometer and the barometer
+    stop updating, the rangefinder has no return, the IMU reads zeros; frozen: repeats."""
+    r = rig(start="runway")
+    p = Px4Peer(r.port)
+    p.actuators(controls_1030(), p.recv("HIL_SENSOR").time_usec)
+    _step(p, 1.5, r)
+    fail = r.sim.failures[0]
+    fail["sensor"] = {"gps": "dead", "airspeed": "dead", "mag": "dead", "rangefinder": "dead"}
+    got = _step(p, 1.0, r)
+    sensors = [m for m in got if m.get_type() == "HIL_SENSOR"]
+    assert all(m.fields_updated & PX.MAG_BITS == 0 for m in sensors)
+    assert any(m.fields_updated & PX.BARO_BITS for m in sensors)
+    slow = [m for m in sensors if m.fields_updated & PX.DIFF_PRESS_BIT]
+    assert slow and all(m.diff_pressure == 0.0 for m in slow)
+    gps = [m for m in got if m.get_type() == "HIL_GPS"]
+    assert gps and all(m.fix_type == 0 and m.satellites_visible == 0 for m in gps)
+    rng = [m for m in got if m.get_type() == "DISTANCE_SENSOR"]
+    assert rng and all(m.current_distance == m.max_distance + 1 for m in rng)
+    fail["sensor"] = {"imu": "frozen", "baro": "dead"}
+    got = [m for m in _step(p, 0.5, r) if m.get_type() == "HIL_SENSOR"]
+    assert len({(m.xacc, m.ygyro) for m in got}) == 1
+    assert all(m.fields_updated & PX.BARO_BITS == 0 for m in got)
+    fail.clear()
+    got = _step(p, 1.0, r)
+    assert any(m.fields_updated & PX.MAG_BITS for m in got if m.get_type() == "HIL_SENSOR")
+    assert all(m.fix_type == 3 for m in got if m.get_type() == "HIL_GPS")
+    p.close()
+
+
+def test_brakes_from_the_mix_and_the_parking_brake_follows_arming(rig):
+    r = rig(start="runway")
+    p = Px4Peer(r.port)
+    p.actuators(controls_1030(), p.recv("HIL_SENSOR").time_usec, armed=False)
+    u = lambda: r.sim.fleets[0].u[0]  # noqa: E731
+    _step(p, 0.5, r, armed=False)
+    assert u()[C.U_PARKING_BRAKE] == 1.0  # as the scenario parks it
+    braking = controls_1030(throttle=0.2)
+    braking[9] = 0.6  # the spoiler output of the vehicle's PX4 file: the wheel brakes
+    _step(p, 0.5, r, braking)
+    assert u()[C.U_PARKING_BRAKE] == 0.0
+    assert u()[C.U_BRAKE_LEFT] == pytest.approx(0.6) and u()[C.U_BRAKE_RIGHT] == pytest.approx(0.6)
+    _step(p, 0.5, r, armed=False)  # PX4 disarmed (after its landing)
+    assert u()[C.U_PARKING_BRAKE] == 1.0
+    p.close()
+
+
+def test_a_restarted_px4_gets_its_airplane_back_at_the_start(rig):
+    r = rig(start="runway")
+    p = Px4Peer(r.port)
+    p.actuators(controls_1030(), p.recv("HIL_SENSOR").time_usec)
+    _step(p, 8.0, r, controls_1030(throttle=1.0))
+    x0 = r.sim.fleets[0].x0[0]
+    moved = np.linalg.norm(r.sim.fleets[0].x[0, :3] - x0[:3])
+    assert moved > 10.0
+    p.close()
+    end = time.monotonic() + 10.0
+    while r.bridge.instances[0].conn is not None and time.monotonic() < end:
+        time.sleep(0.05)  # the bridge sees the first one gone
+    q = Px4Peer(r.port)
+    last = q.recv("HIL_SENSOR")
+    q.actuators(controls_1030(), last.time_usec)
+    _step(q, 0.2, r)
+    assert np.linalg.norm(r.sim.fleets[0].x[0, :3] - x0[:3]) < 1.0
+    assert any("PX4 restarted" in e for e in r.events)
+    q.close()
