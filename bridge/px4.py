@@ -950,9 +950,10 @@ def start_lines(i, vehicle, start):
     where = params if params is not None else f"none (no {vehicle.file.stem}.px4.params)"
     return [
         f"PX4_SYS_AUTOSTART={autostart} PX4_SIM_MODEL={model} params={where}",
-        f"start: PX4_SYS_AUTOSTART={autostart} PX4_SIM_MODEL={model} "
-        f"build/px4_sitl_default/bin/px4 -i {i}, then load the parameters: "
-        f"sitl px4-params {where if params is not None else '<file>'} --instance {i}",
+        f"start PX4 with that environment in a working folder of its own: "
+        f"build/px4_sitl_default/bin/px4 -i {i} -d build/px4_sitl_default/etc; then load "
+        f"the parameters: sitl px4-params {where if params is not None else '<file>'} "
+        f"--instance {i}",
         f"--home {home_text(start)}",
     ]
 

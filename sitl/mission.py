@@ -1,18 +1,20 @@
 """Fly a real autopilot's AUTO mission on our physics and measure it.
 
 ``sitl mission`` starts ``sitl run --ardupilot`` and an ArduPlane SITL binary (or
-ArduPlane alone on its built-in physics, ``--model plane``), uploads a mission over
-MAVLink (take-off, a left-hand rectangular circuit, approach on the extended centre
-line, landing), arms in AUTO and records the flight until the airplane has stopped on
-the runway. It prints the figures and draws the flight as a PNG.
+ArduPlane alone on its built-in physics, ``--model plane``), or with ``--px4`` ``sitl
+run --px4`` and a PX4 SITL build, uploads a mission over MAVLink (take-off, a left-hand
+rectangular circuit, approach on the extended centre line, landing), arms in AUTO and
+records the flight until the airplane has stopped on the runway. It prints the figures
+and draws the flight as a PNG.
 
 Frames and units
 ----------------
 Runway frame: origin at the threshold the scenario starts on, x (m) along the runway
 heading, y (m) to the right of it, h (m) up from the threshold's height. Positions come
-from the autopilot's SIM_STATE message (the physics' own position and attitude, as
-ArduPilot received it; lat/lon in deg, alt m MSL), converted with ArduPilot's own
-flat-Earth scaling about the home, so both physics are measured the same way.
+from ArduPlane's SIM_STATE message (the physics' own position and attitude, as
+ArduPilot received it; lat/lon in deg, alt m MSL), or for PX4 (which has no such
+message) from sitl's own CSV log at PX4's times, converted with ArduPilot's own
+flat-Earth scaling about the home, so all physics are measured the same way.
 Attitude deg, speeds m/s, times s of simulated time (the autopilot's boot clock).
 """
 
@@ -1143,7 +1145,7 @@ def add_command(sub):
         "--restart-after",
         type=float,
         metavar="S",
-        help="kill ArduPlane S s after arming and start a new one, which flies it all again",
+        help="kill the autopilot S s after arming and start a new one, which flies it all again",
     )
     p.add_argument(
         "--restart-sim-after",
@@ -1236,8 +1238,11 @@ def main(args):
                 file=sys.stderr,
             )
             return 2
-        if args.builtin or args.anchor:
-            print("sitl: error: --builtin and --anchor are ArduPlane's", file=sys.stderr)
+        if args.builtin or args.anchor or args.restart_sim_after is not None:
+            print(
+                "sitl: error: --builtin, --anchor and --restart-sim-after are ArduPlane's",
+                file=sys.stderr,
+            )
             return 2
     elif not args.arduplane or not shutil.which(args.arduplane):
         print(

@@ -170,22 +170,31 @@ def _private_namespace():
         return False
 
 
-def fly(tmp_path, vehicle, *args, expect_pass=True):
-    """``sitl mission --px4`` in its own network and /tmp; returns (the JSON figures and
-    checks, the Flight of the first airplane, the list of (t, STATUSTEXT))."""
-    argv = [sys.executable, "-m", "sitl.cli", "mission", "--px4", PX4_BUILD, "--json"]
-    argv += ["--vehicle", vehicle, "--workdir", str(tmp_path), *map(str, args)]
+def run_private(argv, tmp_path, timeout_s=2400):
+    """Run ``argv`` from the repository in a network and /tmp of its own when the
+    machine allows it (PX4's /tmp/px4-sock-N and /tmp/px4_lock-N: a tmpfs on /tmp, with
+    the work folder, when under /tmp, bound back into it from the old /tmp kept on
+    /mnt); returns the CompletedProcess."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     if _private_namespace():
-        # PX4's /tmp/px4-sock-N and /tmp/px4_lock-N: a tmpfs on /tmp, with the work
-        # folder (under /tmp) bound back into it
         script = (
-            'ip link set lo up && cd "$W" && mount -t tmpfs tmpfs /tmp && mkdir -p "$W" '
-            '&& mount --bind . "$W" && cd "$W" && exec "$@"'
+            "ip link set lo up && mount --bind /tmp /mnt && mount -t tmpfs tmpfs /tmp && "
+            'case "$W" in /tmp/*) mkdir -p "$W" && mount --bind "/mnt${W#/tmp}" "$W";; esac '
+            '&& exec "$@"'
         )
         argv = ["unshare", "-n", "-m", "sh", "-c", script, "sh", *argv]
         env["W"] = str(tmp_path)
-    out = subprocess.run(argv, capture_output=True, text=True, timeout=2400, cwd=ROOT, env=env)
+    return subprocess.run(
+        argv, capture_output=True, text=True, timeout=timeout_s, cwd=ROOT, env=env
+    )
+
+
+def fly(tmp_path, vehicle, *args, expect_pass=True):
+    """``sitl mission --px4`` in its own network and /tmp; returns (the JSON figures and
+    checks of each airplane, the first's Flight record, its (t, STATUSTEXT) list)."""
+    argv = [sys.executable, "-m", "sitl.cli", "mission", "--px4", PX4_BUILD, "--json"]
+    argv += ["--vehicle", vehicle, "--workdir", str(tmp_path), *map(str, args)]
+    out = run_private(argv, tmp_path)
     (tmp_path / "mission.out").write_text(out.stdout + out.stderr)
     assert out.stdout.strip(), f"no result: {out.stderr[-3000:]}"
     result = json.loads(out.stdout.strip().splitlines()[-1])
@@ -207,8 +216,9 @@ def test_auto_mission(tmp_path, vehicle):
     armed without forcing; PX4's estimate agrees with the truth (GPS, magnetometer and
     barometer consistent), and no sensor was reported stale or inconsistent."""
     _, flight, said = fly(tmp_path, vehicle)
-    texts = " | ".join(t for _, t in said)
-    for bad in ("timeout", "stale", "inconsistent", "Preflight Fail", "failure"):
+    t_armed = flight["t_s"][np.flatnonzero(flight["armed"])[0]]
+    texts = " | ".join(t for when, t in said if when >= t_armed)
+    for bad in ("timeout", "stale", "inconsistent", "Preflight Fail", "failure", "lost"):
         assert bad.lower() not in texts.lower(), texts
     est = np.load(tmp_path / "estimate0.npz")
     runway = mission.Runway(*mission.DEFAULT_HOME)
@@ -252,7 +262,8 @@ def test_px4_killed_in_flight_and_started_again_flies_the_mission(tmp_path):
 def test_a_failure_injected_through_zenoh_reaches_px4(tmp_path, what, after_s):
     """A failure injected through sitl's Zenoh endpoint after arming reaches PX4, and its
     failsafe reacts: it reports the dead airspeed sensor and flies on without it; it loses
-    its GPS fix; with the engine out the airplane cannot hold the circuit height."""
+    its GPS fix, dead-reckons, and its failsafe acts once its position is too uncertain;
+    with the engine out the airplane cannot hold the circuit height."""
     results, flight, said = fly(
         tmp_path,
         "c172",
@@ -271,8 +282,30 @@ def test_a_failure_injected_through_zenoh_reaches_px4(tmp_path, what, after_s):
     elif what == "gps":
         assert (flight["gps_fix"][before & flight["armed"].astype(bool)] >= 3).all()
         assert (flight["gps_fix"][after] < 2).all()
-        assert any("gnss" in text.lower() or "gps" in text.lower() for text in late), late
+        # PX4 dead-reckons on airspeed and wind until its position is too uncertain
+        # (COM_POS_LOW_EPH), then its failsafe acts
+        assert any("Failsafe activated" in text for text in late), late
+        assert any("Position estimate has low accuracy" in text for text in late), late
     else:
         h = flight["h_m"] - flight["h_m"][0]
         assert h[before].max() > 100.0
         assert h[-1] < h[before].max() - 50.0, "the engine-out airplane did not come down"
+
+
+@pytest.mark.autopilot
+@needs_px4
+def test_rc_channels_reach_px4_the_right_way_round(tmp_path):
+    """A pilot's controls over Zenoh become sitl's RC_CHANNELS to PX4 (with RC enabled:
+    COM_RC_IN_MODE 0, RC_MAP_ROLL/PITCH/THROTTLE/YAW 1..4, PX4's default calibration);
+    PX4's MANUAL_CONTROL shows them: pitch up is the stick back (x < 0), roll left is
+    y < 0, yaw right r > 0, throttle 0.4 of its travel on a centred-trim channel."""
+    probe = Path(__file__).resolve().parent / "px4_rc_probe.py"
+    out = run_private([sys.executable, str(probe), PX4_BUILD, str(tmp_path)], tmp_path, 600)
+    (tmp_path / "probe.out").write_text(out.stdout + out.stderr)
+    assert out.returncode == 0, out.stderr[-3000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])["manual_control"]
+    assert got is not None, "no MANUAL_CONTROL from PX4"
+    assert got["x"] == pytest.approx(-500, abs=20)
+    assert got["y"] == pytest.approx(-300, abs=20)
+    assert got["r"] == pytest.approx(200, abs=20)
+    assert got["z"] == pytest.approx(400, abs=20)
