@@ -223,12 +223,22 @@ def figures(flight, circuit, runway, items):
         np.hypot(f.x_m[i_lift] - f.x_m[i_arm], f.y_m[i_lift] - f.y_m[i_arm])
     )
     out["liftoff_airspeed_mps"] = float(f.airspeed_mps[i_lift])
-    out["max_bank_deg"] = float(np.max(np.abs(f.roll_deg)))
-    out["pitch_min_deg"] = float(np.min(f.pitch_deg))
-    out["pitch_max_deg"] = float(np.max(f.pitch_deg))
+    flown = slice(i_arm, None)  # attitude from arming on (parked, gusts rock a light one)
+    out["max_bank_deg"] = float(np.max(np.abs(f.roll_deg[flown])))
+    out["pitch_min_deg"] = float(np.min(f.pitch_deg[flown]))
+    out["pitch_max_deg"] = float(np.max(f.pitch_deg[flown]))
     out["max_height_m"] = float(np.max(agl))
     seq_land_start = next(i for i, it in enumerate(items) if it[0] == MAV_CMD_DO_LAND_START)
     seq_land = len(items) - 1
+    # back on the ground between the climb-out (5 m up) and the landing leg: a scrape
+    up = np.flatnonzero(agl > 5.0)
+    between = np.zeros_like(f.armed)
+    if len(up):
+        between[up[0] :] = True
+    between &= f.seq < seq_land
+    low = between & (agl < 0.5)
+    dt = np.diff(f.t_s, prepend=f.t_s[0])
+    out["ground_contact_in_flight_s"] = float(np.sum(dt[low]))
     # circuit legs at height: from the first time within 3 m of it until the approach
     legs = f.seq < seq_land_start
     reached = np.flatnonzero(legs & (np.abs(agl - circuit.height_m) < 3.0))
@@ -289,10 +299,14 @@ def track_distance(a, b):
 
 
 def verdict(fig, circuit):
-    """[(criterion, passed)] of issue 14's mission criteria."""
+    """[(criterion, passed)] of the mission criteria (issues 14 and 15)."""
     legs = fig.get("legs_altitude_error_m")
     return [
         ("airborne", bool(fig.get("airborne"))),
+        (
+            "no ground contact from the climb-out to the landing",
+            fig.get("ground_contact_in_flight_s", 99.0) == 0.0,
+        ),
         ("bank within 65 deg", fig.get("max_bank_deg", 99.0) <= 65.0),
         (
             "pitch within -30..+35 deg",
@@ -595,6 +609,9 @@ def fly_all(opt, runway=None, circuit=None, log=print):
         procs.close()
 
 
+PX4_TECS_SLEW_MPS = 3.0
+"""The rate PX4 v1.17's TECS altitude reference was seen to slew at from boot, with the
+c172 and skywalker_2013 parameter files (FW_T_CLMB_MAX 3 and 5, FW_T_CLMB_R_SP 2.5 and 3)."""
 PX4_LINE = "PX4_SYS_AUTOSTART="
 PX4_CLOCK_OFFSET_S = 1.0
 """PX4's boot clock in lockstep is the HIL_SENSOR time_usec, T0_US (1 s) + sitl's time."""
@@ -610,10 +627,12 @@ def px4_command(build, instance):
 def px4_ready_s(params, field_elevation_m):
     """PX4's boot time (s) from which it may take off: its TECS altitude reference starts
     at 0 m MSL at boot, before the estimator has its origin, and slews to the airplane's
-    altitude at FW_T_CLMB_MAX (PX4 issue 25473; v1.17 does not reset it in AUTO modes).
-    Taking off before then, PX4 descends after the climb-out towards that reference."""
-    climb = next((p.value for p in params if p.name == "FW_T_CLMB_MAX"), 5.0)
-    return 5.0 + 1.2 * max(0.0, field_elevation_m) / max(climb, 0.5)
+    altitude (PX4 issue 25473; v1.17 does not reset it in AUTO modes), at no more than
+    FW_T_CLMB_MAX, FW_T_CLMB_R_SP and :data:`PX4_TECS_SLEW_MPS`. Taking off before then,
+    PX4 dives after the climb-out towards that reference."""
+    v = {p.name: p.value for p in params}
+    rate = min(v.get("FW_T_CLMB_MAX", 5.0), v.get("FW_T_CLMB_R_SP", 3.0), PX4_TECS_SLEW_MPS)
+    return 5.0 + 1.2 * max(0.0, field_elevation_m) / max(rate, 0.5)
 
 
 def _px4_start(line):

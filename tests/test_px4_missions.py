@@ -146,9 +146,14 @@ def test_the_px4_mission_has_no_home_item_and_climbs_out_along_the_runway():
 
 
 def test_px4_waits_for_its_altitude_reference():
-    params = px4_params.read(loader.load("c172").autopilot_params("px4"))
-    assert mission.px4_ready_s(params, 378.0) == pytest.approx(5.0 + 1.2 * 378.0 / 3.0)
-    assert mission.px4_ready_s(params, -20.0) == 5.0
+    """At the slowest of FW_T_CLMB_MAX, FW_T_CLMB_R_SP and the 3 m/s seen, plus 20 %."""
+    c172 = px4_params.read(loader.load("c172").autopilot_params("px4"))
+    assert mission.px4_ready_s(c172, 378.0) == pytest.approx(5.0 + 1.2 * 378.0 / 2.5)
+    assert mission.px4_ready_s(c172, -20.0) == 5.0
+    fast = [
+        px4_params.Param(n, 10.0, px4_params.REAL32) for n in ("FW_T_CLMB_MAX", "FW_T_CLMB_R_SP")
+    ]
+    assert mission.px4_ready_s(fast, 378.0) == pytest.approx(5.0 + 1.2 * 378.0 / 3.0)
 
 
 # ------------------------------------------------------------------ the real PX4
@@ -309,3 +314,35 @@ def test_rc_channels_reach_px4_the_right_way_round(tmp_path):
     assert got["y"] == pytest.approx(-300, abs=20)
     assert got["r"] == pytest.approx(200, abs=20)
     assert got["z"] == pytest.approx(400, abs=20)
+
+
+def test_the_checks_catch_a_scrape_between_climb_out_and_landing():
+    """The failure issue 15 began with: after the climb-out, back down on the runway."""
+    runway = mission.Runway(*mission.DEFAULT_HOME)
+    circuit = mission.CIRCUITS["skywalker_2013"]
+    items = mission.mission_items(runway, circuit, "px4")
+    t = np.arange(0.0, 200.0, 0.1)
+    h = np.clip(np.minimum(3.0 * (t - 10.0), 60.0), 0.0, None)
+    h[(t > 40.0) & (t < 50.0)] = 0.2  # the scrape
+    n = len(t)
+    flight = mission.Flight(
+        t_s=t,
+        x_m=20.0 * t,
+        y_m=np.zeros(n),
+        h_m=h,
+        roll_deg=np.zeros(n),
+        pitch_deg=np.zeros(n),
+        groundspeed_mps=np.full(n, 20.0),
+        airspeed_mps=np.full(n, 20.0),
+        vd_mps=np.zeros(n),
+        seq=np.where(t < 150.0, 1, len(items) - 1),
+        armed=np.ones(n, bool),
+        gps_fix=np.full(n, 3),
+    )
+    fig = mission.figures(flight, circuit, runway, items)
+    assert fig["ground_contact_in_flight_s"] == pytest.approx(10.0, abs=0.2)
+    checks = dict(mission.verdict(fig, circuit))
+    assert not checks["no ground contact from the climb-out to the landing"]
+    flight.h_m[(t > 40.0) & (t < 50.0)] = 60.0
+    fig = mission.figures(flight, circuit, runway, items)
+    assert fig["ground_contact_in_flight_s"] == 0.0
