@@ -48,7 +48,8 @@ arduplane:
 px4:
 	bridge/build/px4.sh $(SRC)
 
-# Only the tests that fly the real autopilots (ARDUPLANE=<binary>; they skip without it).
+# Only the tests that fly the real autopilots (ARDUPLANE=<binary>, PX4_BUILD=<build folder>;
+# each skips without its own).
 test-autopilots: $(STAMP)
 	$(BIN)/python -m pytest -m autopilot $(PYTEST_ARGS)
 

@@ -332,9 +332,11 @@ def pwm_to_control(pwm, kind):
     return (pwm - 1500.0) / 500.0
 
 
-def reset_vehicle(sim, loop, sensors, fleet_index, row):
-    """Put one vehicle back to its initial condition (state, controls, sensors) while the
-    simulation clock and the other vehicles go on: an autopilot restarted under it."""
+def reset_vehicle(sim, loop, sensors, k, fleet_index, row):
+    """Put vehicle k (row ``row`` of fleet ``fleet_index``) back to its initial condition
+    (state, controls, sensors) while the simulation clock and the other vehicles go on:
+    an autopilot restarted under it. The dead autopilot's last controls are forgotten."""
+    loop.arbiter.forget(SOURCE_AUTOPILOT, k)
     with loop.lock:
         f = sim.fleets[fleet_index]
         f.x[row] = f.x0[row]
@@ -680,7 +682,7 @@ class ArduPilotBridge:
             inst.k,
         )
         if self.restart == "reset":
-            reset_vehicle(self.sim, self.loop, self.sensors, inst.fleet_index, inst.row)
+            reset_vehicle(self.sim, self.loop, self.sensors, inst.k, inst.fleet_index, inst.row)
             inst.brake_released = False
             inst.submitted_pwm = None
 

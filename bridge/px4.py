@@ -433,7 +433,7 @@ class PX4Bridge:
         self._report(f"{inst.name}: PX4 connected from {addr[0]}:{addr[1]}", SEV_NOTICE, inst.k)
         if inst.connects > 1 and self.restart == "reset":
             # a new PX4 boots on the ground, as the first did
-            reset_vehicle(self.sim, self.loop, self.sensors, inst.fleet_index, inst.row)
+            reset_vehicle(self.sim, self.loop, self.sensors, inst.k, inst.fleet_index, inst.row)
             inst.armed = False
             self._report(
                 f"{inst.name}: PX4 restarted: the vehicle is reset to its initial condition",

@@ -179,6 +179,12 @@ class ControlArbiter:
             controls.sanitize(row, values, self.counters[source])
             self._seen[(source, k)] = self.clock()
 
+    def forget(self, source, k):
+        """Drop what ``source`` last submitted for vehicle k, as if it had timed out."""
+        with self._lock:
+            self._rows.pop((source, k), None)
+            self._seen.pop((source, k), None)
+
     def live(self, source, k):
         """A copy of the controls (NU) ``source`` last submitted for vehicle k, or None
         when it has submitted none since it last timed out (or the last reset)."""

@@ -980,7 +980,7 @@ def _fly_mission(
         if (
             kind == "HEARTBEAT"
             and msg.get_srcSystem() == m.target_system
-            and msg.get_srcComponent() == m.target_component
+            and msg.get_srcComponent() == 1  # MAV_COMP_ID_AUTOPILOT1, not a camera etc.
         ):
             if msg.type != mavutil.mavlink.MAV_TYPE_GCS:
                 state["armed"] = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)

@@ -422,6 +422,7 @@ def test_sensor_failures_reach_the_hil_messages(rig):
     _step(p, 1.5, r)
     fail = r.sim.failures[0]
     fail["sensor"] = {"gps": "dead", "airspeed": "dead", "mag": "dead", "rangefinder": "dead"}
+    _step(p, 0.2, r)  # what was on its way when the failure came
     got = _step(p, 1.0, r)
     sensors = [m for m in got if m.get_type() == "HIL_SENSOR"]
     assert all(m.fields_updated & PX.MAG_BITS == 0 for m in sensors)
@@ -433,10 +434,12 @@ def test_sensor_failures_reach_the_hil_messages(rig):
     rng = [m for m in got if m.get_type() == "DISTANCE_SENSOR"]
     assert rng and all(m.current_distance == m.max_distance + 1 for m in rng)
     fail["sensor"] = {"imu": "frozen", "baro": "dead"}
+    _step(p, 0.2, r)
     got = [m for m in _step(p, 0.5, r) if m.get_type() == "HIL_SENSOR"]
     assert len({(m.xacc, m.ygyro) for m in got}) == 1
     assert all(m.fields_updated & PX.BARO_BITS == 0 for m in got)
     fail.clear()
+    _step(p, 0.2, r)
     got = _step(p, 1.0, r)
     assert any(m.fields_updated & PX.MAG_BITS for m in got if m.get_type() == "HIL_SENSOR")
     assert all(m.fix_type == 3 for m in got if m.get_type() == "HIL_GPS")
@@ -473,7 +476,11 @@ def test_a_restarted_px4_gets_its_airplane_back_at_the_start(rig):
     while r.bridge.instances[0].conn is not None and time.monotonic() < end:
         time.sleep(0.05)  # the bridge sees the first one gone
     q = Px4Peer(r.port)
-    last = q.recv("HIL_SENSOR")
+    end = time.monotonic() + 1.5
+    while time.monotonic() < end:  # booting: time runs, no actuators from the new PX4
+        last = q.recv("HIL_SENSOR")
+    assert r.sim.fleets[0].u[0, C.U_THROTTLE] == 0.0  # the dead PX4's full throttle is gone
+    assert r.sim.fleets[0].u[0, C.U_PARKING_BRAKE] == 1.0
     q.actuators(controls_1030(), last.time_usec)
     _step(q, 0.2, r)
     assert np.linalg.norm(r.sim.fleets[0].x[0, :3] - x0[:3]) < 1.0
