@@ -88,40 +88,48 @@ def _same(p, got):
     return struct.pack("<f", got) == struct.pack("<f", p.value)
 
 
-def load(link, params, timeout_s=30.0, log=None):
+BATCH = 8
+"""PARAM_SETs in flight at once: a burst of a hundred overflows a busy PX4's receiver."""
+RESEND_S = 3.0
+
+
+def load(link, params, timeout_s=120.0, log=None):
     """Set ``params`` on the autopilot behind the pymavlink connection ``link`` (its
-    target system/component), each confirmed by a PARAM_VALUE holding the new value;
-    resent up to 3 times. Returns [(name, wanted, got or None)] of those not confirmed
-    (an empty list when all took)."""
+    target system/component), each confirmed by a PARAM_VALUE holding the new value:
+    at most :data:`BATCH` unconfirmed at a time, each sent again after
+    :data:`RESEND_S`. Returns [(name, wanted, got or None)] of those not confirmed
+    within ``timeout_s`` (an empty list when all took)."""
     pending = {p.name: p for p in params}
-    got = {}
-    for _attempt in range(3):
-        for p in pending.values():
+    got, sent_at = {}, {}
+    resends = 0
+    end = time.monotonic() + timeout_s
+    while pending and time.monotonic() < end:
+        now = time.monotonic()
+        flying = [n for n in pending if now - sent_at.get(n, -math.inf) < RESEND_S]
+        for p in list(pending.values()):
+            if len(flying) >= BATCH:
+                break
+            if p.name in flying:
+                continue
+            resends += p.name in sent_at
             link.mav.param_set_send(
-                link.target_system,
-                link.target_component,
-                p.name.encode(),
-                wire_value(p),
-                p.type,
+                link.target_system, link.target_component, p.name.encode(), wire_value(p), p.type
             )
-        end = time.monotonic() + timeout_s / 3.0
-        while pending and time.monotonic() < end:
-            msg = link.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
-            if msg is None:
-                continue
-            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-            name = name.rstrip("\x00")
-            p = pending.get(name)
-            if p is None:
-                continue
-            value = from_wire(msg.param_value, msg.param_type)
-            got[name] = value
-            if _same(p, value):
-                del pending[name]
-        if not pending:
-            break
-        if log:
-            log(f"{len(pending)} parameter(s) not confirmed yet, sending them again")
+            sent_at[p.name] = now
+            flying.append(p.name)
+        msg = link.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+        if msg is None:
+            continue
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+        p = pending.get(name.rstrip("\x00"))
+        if p is None:
+            continue
+        value = from_wire(msg.param_value, msg.param_type)
+        got[p.name] = value
+        if _same(p, value):
+            del pending[p.name]
+    if resends and log:
+        log(f"{resends} PARAM_SET(s) sent again")
     return [(p.name, p.value, got.get(p.name)) for p in pending.values()]
 
 
