@@ -892,11 +892,16 @@ def _interval(m, mavutil, msg_id, hz):
     )
 
 
-def _upload(m, mavutil, runway, items):
-    m.mav.mission_count_send(m.target_system, m.target_component, len(items), 0)
+def _upload(m, mavutil, runway, items, timeout_s=120.0):
+    """Upload the mission (MISSION_COUNT, then each item the autopilot asks for); the
+    count is sent again while the autopilot asks for nothing (a busy one may miss it)."""
     sent = set()
-    end = time.monotonic() + 30.0
+    end = time.monotonic() + timeout_s
+    quiet_since = -math.inf
     while time.monotonic() < end:
+        if not sent and time.monotonic() - quiet_since > 5.0:
+            m.mav.mission_count_send(m.target_system, m.target_component, len(items), 0)
+            quiet_since = time.monotonic()
         msg = m.recv_match(
             type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], timeout=1
         )
