@@ -894,10 +894,13 @@ def _interval(m, mavutil, msg_id, hz):
 
 def _upload(m, mavutil, runway, items, timeout_s=120.0):
     """Upload the mission (MISSION_COUNT, then each item the autopilot asks for); the
-    count is sent again while the autopilot asks for nothing (a busy one may miss it)."""
+    count is sent again while the autopilot asks for nothing (a busy one may miss it),
+    and the upload starts again when the autopilot gives up on one (an error ACK before
+    the last item), up to 3 times."""
     sent = set()
     end = time.monotonic() + timeout_s
     quiet_since = -math.inf
+    errors = 0
     while time.monotonic() < end:
         if not sent and time.monotonic() - quiet_since > 5.0:
             m.mav.mission_count_send(m.target_system, m.target_component, len(items), 0)
@@ -908,10 +911,14 @@ def _upload(m, mavutil, runway, items, timeout_s=120.0):
         if msg is None:
             continue
         if msg.get_type() == "MISSION_ACK":
-            if msg.type != 0:
-                raise RuntimeError(f"mission upload refused: MISSION_ACK type {msg.type}")
-            if len(sent) == len(items):
+            if msg.type == 0 and len(sent) == len(items):
                 return
+            if msg.type != 0:
+                errors += 1
+                if errors > 3:
+                    raise RuntimeError(f"mission upload refused: MISSION_ACK type {msg.type}")
+                sent.clear()
+                quiet_since = -math.inf  # start again
             continue
         cmd, x, y, h, p1 = items[msg.seq]
         lat, lon = runway.to_latlon(x, y)
