@@ -503,20 +503,7 @@ def fly_all(opt, runway=None, circuit=None, log=print):
     inject = None
     try:
         if opt.builtin_model is None:
-            scen = work / "scenario.toml"
-            scen.write_text(
-                _scenario_text(opt.wind_mps, opt.wind_from_deg, opt.turbulence_w20_mps, opt.seed)
-            )
-            argv = [sys.executable, "-m", "sitl.cli", "run", "--scenario", str(scen)]
-            argv += ["--vehicle", opt.vehicle, "--ardupilot", "--instance", str(opt.instance)]
-            argv += ["--vehicles", str(opt.vehicles), "--no-view", "--no-progress"]
-            argv += ["--log", str(work / "sitl.csv")]
-            zenoh_at = None
-            if opt.failures:
-                zenoh_at = f"tcp/127.0.0.1:{_free_tcp_port()}"
-                argv += ["--zenoh-listen", zenoh_at, "--sim-name", f"mission{os.getpid()}"]
-            else:
-                argv += ["--no-zenoh"]
+            argv, zenoh_at = _sitl_argv(opt, work, ["--ardupilot"])
             sim = procs.start(argv, work / "sitl.log")
             lines = _wait_for_lines(
                 work / "sitl.log", "arduplane --model JSON", sim, opt.vehicles, 180.0
@@ -566,39 +553,24 @@ def fly_all(opt, runway=None, circuit=None, log=print):
             log(
                 f"  sitl killed {opt.restart_sim_after_s:g} s after ArduPlane's boot, started again"
             )
-        results = [None] * len(links)
         inject = _Injector(zenoh_at, f"mission{os.getpid()}", log) if zenoh_at else None
 
         def one(k):
             say = log if opt.vehicles == 1 else (lambda text: log(f"[{k}] {text}"))
             fail = inject if k == 0 else None
-            try:
-                if opt.restart_after_s is not None and k == 0:
-                    # ArduPlane dies in flight: sitl puts the airplane back where it
-                    # started, and a new ArduPlane flies the whole mission from there
-                    _fly_mission(
-                        links[k], mavutil, runway, items, opt, say, fail, opt.restart_after_s
-                    )
-                    links[k].close()
-                    procs.kill(aps[k][1])
-                    i, ap = start_arduplane(k, "-restarted")
-                    say(f"  ArduPlane {i} killed and started again")
-                    log_path = work / f"arduplane{i}-restarted.log"
-                    links[k] = _heartbeat(
-                        _connect(mavutil, 5760 + 10 * i, ap, log_path), 5760 + 10 * i
-                    )
-                results[k] = _fly_mission(links[k], mavutil, runway, items, opt, say, fail)
-            except Exception as exc:  # noqa: BLE001 - raised in the caller
-                results[k] = exc
+            if opt.restart_after_s is not None and k == 0:
+                # ArduPlane dies in flight: sitl puts the airplane back where it
+                # started, and a new ArduPlane flies the whole mission from there
+                _fly_mission(links[k], mavutil, runway, items, opt, say, fail, opt.restart_after_s)
+                links[k].close()
+                procs.kill(aps[k][1])
+                i, ap = start_arduplane(k, "-restarted")
+                say(f"  ArduPlane {i} killed and started again")
+                log_path = work / f"arduplane{i}-restarted.log"
+                links[k] = _heartbeat(_connect(mavutil, 5760 + 10 * i, ap, log_path), 5760 + 10 * i)
+            return _fly_mission(links[k], mavutil, runway, items, opt, say, fail)
 
-        threads = [threading.Thread(target=one, args=(k,)) for k in range(len(links))]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-        for r in results:
-            if isinstance(r, Exception):
-                raise r
+        results = _each(len(links), one)
         for k, flight in enumerate(results):
             flight.save(work / f"flight{k}.npz")
         figs = [figures(f, circuit, runway, items) for f in results]
@@ -654,20 +626,7 @@ def _fly_all_px4(opt, circuit, log):
     inject = None
     links = []
     try:
-        scen = work / "scenario.toml"
-        scen.write_text(
-            _scenario_text(opt.wind_mps, opt.wind_from_deg, opt.turbulence_w20_mps, opt.seed)
-        )
-        argv = [sys.executable, "-m", "sitl.cli", "run", "--scenario", str(scen)]
-        argv += ["--vehicle", opt.vehicle, "--px4", "--instance", str(opt.instance)]
-        argv += ["--vehicles", str(opt.vehicles), "--no-view", "--no-progress", "--no-mavlink"]
-        argv += ["--log", str(work / "sitl.csv"), "--log-rate", "20"]
-        zenoh_at = None
-        if opt.failures:
-            zenoh_at = f"tcp/127.0.0.1:{_free_tcp_port()}"
-            argv += ["--zenoh-listen", zenoh_at, "--sim-name", f"mission{os.getpid()}"]
-        else:
-            argv += ["--no-zenoh"]
+        argv, zenoh_at = _sitl_argv(opt, work, ["--px4", "--no-mavlink", "--log-rate", "20"])
         sim = procs.start(argv, work / "sitl.log")
         starts = _wait_for_lines(work / "sitl.log", PX4_LINE, sim, opt.vehicles, 180.0)
         homes = _wait_for_lines(work / "sitl.log", ": --home ", sim, opt.vehicles, 10.0)
@@ -701,47 +660,36 @@ def _fly_all_px4(opt, circuit, log):
 
         pxs = [start_px4(k) for k in range(opt.vehicles)]
         links = [link_to(k) for k in range(opt.vehicles)]
-        results = [None] * len(links)
         inject = _Injector(zenoh_at, f"mission{os.getpid()}", log) if zenoh_at else None
 
         def one(k):
             say = log if opt.vehicles == 1 else (lambda text: log(f"[{k}] {text}"))
             fail = inject if k == 0 else None
-            try:
-                if opt.restart_after_s is not None and k == 0:
-                    # PX4 dies in flight; a new one (the same parameters, kept in its
-                    # parameters.bson) flies the whole mission from where sitl resets
-                    _fly_mission(
-                        links[k],
-                        mavutil,
-                        runway,
-                        items,
-                        opt,
-                        say,
-                        fail,
-                        opt.restart_after_s,
-                        "px4",
-                        arm_after_s,
-                    )
-                    links[k].close()
-                    procs.kill(pxs[k])
-                    pxs[k] = start_px4(k, "-restarted")
-                    say(f"  PX4 {opt.instance + k} killed and started again")
-                    links[k] = link_to(k)
-                results[k] = _fly_mission(
-                    links[k], mavutil, runway, items, opt, say, fail, None, "px4", arm_after_s
+            if opt.restart_after_s is not None and k == 0:
+                # PX4 dies in flight; a new one (the same parameters, kept in its
+                # parameters.bson) flies the whole mission from where sitl resets
+                _fly_mission(
+                    links[k],
+                    mavutil,
+                    runway,
+                    items,
+                    opt,
+                    say,
+                    fail,
+                    opt.restart_after_s,
+                    "px4",
+                    arm_after_s,
                 )
-            except Exception as exc:  # noqa: BLE001 - raised in the caller
-                results[k] = exc
+                links[k].close()
+                procs.kill(pxs[k])
+                pxs[k] = start_px4(k, "-restarted")
+                say(f"  PX4 {opt.instance + k} killed and started again")
+                links[k] = link_to(k)
+            return _fly_mission(
+                links[k], mavutil, runway, items, opt, say, fail, None, "px4", arm_after_s
+            )
 
-        threads = [threading.Thread(target=one, args=(k,)) for k in range(len(links))]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-        for r in results:
-            if isinstance(r, Exception):
-                raise r
+        results = _each(len(links), one)
     finally:
         if inject is not None:
             inject.close()
@@ -806,6 +754,46 @@ def _truth_flight(est, log, runway):
         gps_fix=est.gps_fix[j],
         messages=est.messages,
     )
+
+
+def _sitl_argv(opt, work, autopilot_args):
+    """(argv of ``sitl run`` for the mission, its Zenoh endpoint or None): the scenario
+    written to ``work`` with the options' wind, the vehicles, the CSV log, Zenoh only
+    when failures are to be injected, plus ``autopilot_args`` (e.g. ["--px4"])."""
+    scen = work / "scenario.toml"
+    scen.write_text(
+        _scenario_text(opt.wind_mps, opt.wind_from_deg, opt.turbulence_w20_mps, opt.seed)
+    )
+    argv = [sys.executable, "-m", "sitl.cli", "run", "--scenario", str(scen), *autopilot_args]
+    argv += ["--vehicle", opt.vehicle, "--instance", str(opt.instance)]
+    argv += ["--vehicles", str(opt.vehicles), "--no-view", "--no-progress"]
+    argv += ["--log", str(work / "sitl.csv")]
+    if not opt.failures:
+        return argv + ["--no-zenoh"], None
+    zenoh_at = f"tcp/127.0.0.1:{_free_tcp_port()}"
+    return argv + ["--zenoh-listen", zenoh_at, "--sim-name", f"mission{os.getpid()}"], zenoh_at
+
+
+def _each(n, fly_one):
+    """[fly_one(k) for k = 0..n-1], each run in a thread of its own, all at once; raises
+    the first exception (in k order) any of them raised."""
+    results = [None] * n
+
+    def run(k):
+        try:
+            results[k] = fly_one(k)
+        except Exception as exc:  # noqa: BLE001 - raised below, in the caller's thread
+            results[k] = exc
+
+    threads = [threading.Thread(target=run, args=(k,)) for k in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for r in results:
+        if isinstance(r, Exception):
+            raise r
+    return results
 
 
 def _free_tcp_port():
