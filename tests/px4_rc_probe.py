@@ -1,7 +1,8 @@
 """Run by tests/test_px4_missions.py (in a network and /tmp of its own): a real PX4 on
-``sitl run --px4``, RC from sitl's RC_CHANNELS enabled (COM_RC_IN_MODE 0, RC_MAP_* 1..4,
-PX4's default RC calibration), a pilot's controls sent over Zenoh; prints, as one JSON
-object, the controls sent and PX4's MANUAL_CONTROL (x pitch, y roll, z throttle, r yaw,
+``sitl run --px4``, RC from sitl's RC_CHANNELS enabled (COM_RC_IN_MODE 0, RC_CHAN_CNT 4,
+without which PX4 counts its RC as uncalibrated, RC_MAP_* 1..4, PX4's default
+calibration), a pilot's controls sent over Zenoh; prints, as one JSON object, the
+controls sent and PX4's MANUAL_CONTROL (x pitch, y roll, z throttle, r yaw,
 -1000..1000, throttle 0..1000) once they have settled.
 
 Usage: python tests/px4_rc_probe.py PX4_BUILD WORKDIR"""
@@ -20,7 +21,7 @@ from sitl import mission  # noqa: E402
 from vehicles import loader  # noqa: E402
 
 SENT = {"pitch": 0.5, "roll": -0.3, "yaw": 0.2, "throttle": 0.4}
-RC = [("COM_RC_IN_MODE", 0), ("RC_MAP_ROLL", 1), ("RC_MAP_PITCH", 2)]
+RC = [("COM_RC_IN_MODE", 0), ("RC_CHAN_CNT", 4), ("RC_MAP_ROLL", 1), ("RC_MAP_PITCH", 2)]
 RC += [("RC_MAP_THROTTLE", 3), ("RC_MAP_YAW", 4)]
 
 

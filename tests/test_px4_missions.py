@@ -305,9 +305,10 @@ def test_a_failure_injected_through_zenoh_reaches_px4(tmp_path, what, after_s):
 @needs_px4
 def test_rc_channels_reach_px4_the_right_way_round(tmp_path):
     """A pilot's controls over Zenoh become sitl's RC_CHANNELS to PX4 (with RC enabled:
-    COM_RC_IN_MODE 0, RC_MAP_ROLL/PITCH/THROTTLE/YAW 1..4, PX4's default calibration);
-    PX4's MANUAL_CONTROL shows them: pitch up is the stick back (x < 0), roll left is
-    y < 0, yaw right r > 0, throttle 0.4 of its travel on a centred-trim channel."""
+    COM_RC_IN_MODE 0, RC_CHAN_CNT 4, RC_MAP_ROLL/PITCH/THROTTLE/YAW 1..4, PX4's default
+    calibration); PX4's MANUAL_CONTROL shows them: pitch up is the stick back (x < 0),
+    roll left is y < 0, yaw right r > 0, throttle 0.4 of its travel on a centred-trim
+    channel."""
     probe = Path(__file__).resolve().parent / "px4_rc_probe.py"
     out = run_private([sys.executable, str(probe), PX4_BUILD, str(tmp_path)], tmp_path, 600)
     (tmp_path / "probe.out").write_text(out.stdout + out.stderr)
