@@ -4,7 +4,7 @@ loopback (one process each: they answer every frame at once, doing no flying).
 
     .venv/bin/python bench/bench_lockstep.py [--seconds 5] [--instances 1,10]
 
-The measurement is ``sitl.bench.lockstep_rate`` (``sitl bench`` prints the one-instance
+The measurement is ``sitl.tools.bench.lockstep_rate`` (``sitl bench`` prints the one-instance
 figures). The simulator side (bridge, physics, sensors) runs in this process, as
 ``sitl run`` does; each instance is a C172 in trimmed flight. A frame is one ArduPilot servo packet
 and its JSON reply (1200 Hz frames, one physics step each), or one HIL_SENSOR and its
@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from bridge import px4 as PX  # noqa: E402
-from sitl import bench  # noqa: E402
+from sitl.tools import bench  # noqa: E402
 
 
 def run(kind, n, seconds, folder):

@@ -34,18 +34,18 @@ sys.path.insert(0, str(ROOT))
 from pymavlink import mavutil  # noqa: E402
 
 from bridge.mavlink import MavlinkBridge  # noqa: E402
-from sitl import controls as C  # noqa: E402
-from sitl import environment, scenario, trim  # noqa: E402
-from sitl import state as S  # noqa: E402
-from sitl.loop import ControlArbiter, Loop  # noqa: E402
-from sitl.sim import Simulation  # noqa: E402
-from vehicles import loader  # noqa: E402
+from sitl.physics import controls as C  # noqa: E402
+from sitl.physics import environment  # noqa: E402
+from sitl.physics import state as S  # noqa: E402
+from sitl.runtime import scenario, trim, vehicle_file  # noqa: E402
+from sitl.runtime.loop import ControlArbiter, Loop  # noqa: E402
+from sitl.runtime.sim import Simulation  # noqa: E402
 
 
 def trimmed_scenario(directory):
     """The C172 trimmed at 1000 m and 50 m/s: (scenario path, {control: value})."""
     try:
-        t = trim.trim(loader.load("c172").model, environment.standard_env(), 50.0, 1000.0)
+        t = trim.trim(vehicle_file.load("c172").model, environment.standard_env(), 50.0, 1000.0)
         theta, (u, v, w) = t.theta_rad, (float(c) for c in t.x[S.VEL : S.VEL + 3])
         stick = {n: float(t.u[C.NAMES[n]]) for n in ("pitch", "roll", "yaw", "throttle")}
     except RuntimeError:  # the model of the day does not trim: trimmed-ish will do

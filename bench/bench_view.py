@@ -23,9 +23,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bridge import view as V  # noqa: E402
-from sitl import scenario  # noqa: E402
-from sitl.loop import Loop  # noqa: E402
-from sitl.sim import Simulation  # noqa: E402
+from sitl.runtime import scenario  # noqa: E402
+from sitl.runtime.loop import Loop  # noqa: E402
+from sitl.runtime.sim import Simulation  # noqa: E402
 
 
 class Client:

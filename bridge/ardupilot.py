@@ -60,7 +60,7 @@ Reply (one line, preceded and followed by "\\n", no spaces, the keys in this ord
 ArduPilot's ``strstr`` finds each at its first occurrence)
 -------------------------------------------------------------------------------------
 ``timestamp`` (s, simulated time), ``imu.gyro`` (rad/s, body) and ``imu.accel_body``
-(m/s^2, body, specific force) from ``sitl.sensors`` (noise, bias, drift; IMU at its mount
+(m/s^2, body, specific force) from ``sitl.physics.sensors`` (noise, bias, drift; IMU at its mount
 point), ``position`` (m, "NED" from the scenario origin, which is ArduPilot's ``--home``: the
 offsets that ArduPilot's own flat-Earth conversion, ``Location::offset`` about the home,
 turns back into the vehicle's geodetic latitude, longitude and height, so that its GPS
@@ -86,13 +86,13 @@ import time
 
 import numpy as np
 
-from sitl import dynamics as D
-from sitl import environment as E
-from sitl import frames, jit
-from sitl import sensors as SN
-from sitl import state as S
-from sitl.jit import kernel
-from sitl.loop import SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_AUTOPILOT, LockstepWait
+from sitl.physics import dynamics as D
+from sitl.physics import environment as E
+from sitl.physics import frames, jit
+from sitl.physics import sensors as SN
+from sitl.physics import state as S
+from sitl.physics.jit import kernel
+from sitl.runtime.loop import SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_AUTOPILOT, LockstepWait
 
 DEFAULT_PORT = 9002
 PORT_STRIDE = 10
@@ -220,8 +220,8 @@ def ardupilot_offsets(lat_deg, lon_deg, h_m, home):
 def write_reply(buf, t_s, y, o, q, home):
     """The JSON reply for one vehicle into buf (uint8); returns its length in bytes.
 
-    t_s simulated time (s); y the vehicle's ``sitl.sensors`` readings (N_Y); o its
-    ``sitl.dynamics`` outputs (N_OUT); q its attitude quaternion body -> NED (w x y z);
+    t_s simulated time (s); y the vehicle's ``sitl.physics.sensors`` readings (N_Y); o its
+    ``sitl.physics.dynamics`` outputs (N_OUT); q its attitude quaternion body -> NED (w x y z);
     home ArduPilot's home (lat0_deg, lon0_deg, h0_m), the scenario origin.
     """
     n_m, e_m, d_m = ardupilot_offsets(o[D.O_LAT_DEG], o[D.O_LON_DEG], o[D.O_H_MSL_M], home)
@@ -441,7 +441,7 @@ class _Instance:
 
 class ArduPilotBridge:
     """Serves the JSON backend for every vehicle of ``sim`` through ``loop`` (a
-    :class:`sitl.loop.Loop`, in lockstep)."""
+    :class:`sitl.runtime.loop.Loop`, in lockstep)."""
 
     def __init__(
         self,

@@ -57,7 +57,7 @@ items are refused with MAV_MISSION_NO_SPACE. REQUEST_MESSAGE of STATUSTEXT (253)
 with the receive counters. MAVFTP requests get a NAK (no file system), so ground stations
 fall back to the parameter protocol at once. TIMESYNC and PING requests are answered.
 
-Piloting (source ``mavlink`` of the control arbiter, see ``sitl.loop``)
+Piloting (source ``mavlink`` of the control arbiter, see ``sitl.runtime.loop``)
 --------------------------------------------------------------------
 - MANUAL_CONTROL: ``x`` is the stick forward (+1000) / back (-1000), so
   ``pitch = -x / 1000`` (stick forward = nose down; our +1 is stick back, nose up);
@@ -68,7 +68,7 @@ Piloting (source ``mavlink`` of the control arbiter, see ``sitl.loop``)
   ``(pwm - 1500) / 500``, 2 pitch ``(pwm - 1500) / 500`` (high = stick back, nose up, as
   ArduPilot's pitch input), 3 throttle ``(pwm - 1000) / 1000``, 4 yaw
   ``(pwm - 1500) / 500``; 0 and 65535 leave a channel unchanged.
-Values out of range are clamped by ``sitl.controls.sanitize`` and counted there.
+Values out of range are clamped by ``sitl.physics.controls.sanitize`` and counted there.
 
 Bad input and the counters
 --------------------------
@@ -102,12 +102,12 @@ import traceback
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import environment as E
-from sitl import frames
-from sitl import wind as W
-from sitl.loop import SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_MAVLINK
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.physics import environment as E
+from sitl.physics import frames
+from sitl.physics.environment import wind as W
+from sitl.runtime.loop import SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_MAVLINK
 
 DEFAULT_GCS = ("127.0.0.1", 14550)
 DEFAULT_UDP_LISTEN = 5763
@@ -545,9 +545,9 @@ def _f(value):
 
 
 class MavlinkBridge:
-    """The MAVLink endpoint of a :class:`sitl.sim.Simulation`; a loop input and output.
+    """The MAVLink endpoint of a :class:`sitl.runtime.sim.Simulation`; a loop input and output.
 
-    ``loop`` (a :class:`sitl.loop.Loop`) receives pause, resume, reset and speedup
+    ``loop`` (a :class:`sitl.runtime.loop.Loop`) receives pause, resume, reset and speedup
     commands and gives the load; ``arbiter`` receives the pilot's controls. ``gcs`` is a
     list of (host, port) to send to; ``udp_listen`` / ``tcp_listen`` are ports (0: any
     free port) or None; ``host`` is where the listeners bind. ``tlog`` is an object with

@@ -12,7 +12,7 @@ Sent to PX4 (times are simulated time; ``time_usec = T0_US + t``, strictly incre
 each connection, kept so across a simulation reset)
 -----------------------------------------------------------------------------------
 - HIL_SENSOR (107) every physics step of 4 ms (250 Hz): accel m/s^2 and gyro rad/s (body,
-  from ``sitl.sensors``), with fields_updated bits 0-5 every time; magnetometer (gauss,
+  from ``sitl.physics.sensors``), with fields_updated bits 0-5 every time; magnetometer (gauss,
   bits 6-8), barometer (abs_pressure hPa, pressure_alt m, temperature degC: bits 9, 11
   and 12 together) and differential pressure (hPa, bit 10) every ``slow_every`` steps
   (50 Hz); ``id`` 0, the sensor PX4 locks its clock to.
@@ -89,12 +89,12 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.ardupilot import home_text, reset_vehicle, set_physics_step
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import environment as E
-from sitl import frames
-from sitl import sensors as SN
-from sitl.loop import (
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.physics import environment as E
+from sitl.physics import frames
+from sitl.physics import sensors as SN
+from sitl.runtime.loop import (
     SEV_INFO,
     SEV_NOTICE,
     SEV_WARNING,
@@ -122,7 +122,7 @@ PX4_FAILABLE = {
     "rangefinder": (SN.Y_RNG_M,),
     "gps": tuple(range(SN.Y_GPS_LAT_DEG, SN.Y_GPS_VDOP + 1)),
 }
-"""The sensors a failure reaches: name -> indices into the readings (``sitl.sensors``)."""
+"""The sensors a failure reaches: name -> indices into the readings (``sitl.physics.sensors``)."""
 
 # fields_updated bits of HIL_SENSOR
 ACCEL_BITS = 0x007

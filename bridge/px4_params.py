@@ -177,9 +177,9 @@ def main(args):
     if args.file:
         path = Path(args.file)
     else:
-        from vehicles import loader
+        from sitl.runtime import vehicle_file
 
-        path = loader.load(args.vehicle).autopilot_params("px4")
+        path = vehicle_file.load(args.vehicle).autopilot_params("px4")
         if path is None:
             print(f"sitl: error: {args.vehicle}: no PX4 parameter file beside it", file=sys.stderr)
             return 2

@@ -51,7 +51,7 @@ body axes) and ``free`` (Meshcat's mouse orbit about the origin).
 Head-up panel: an HTML overlay on the 3-D view (Meshcat has no text): airspeed,
 altitude MSL and above the scenery's ground, heading, vertical speed, throttle, RPM,
 surfaces, simulated time, speedup and the running / PAUSED / LOCKSTEP state. Beside the
-3-D view, the seed's renderer (``scenery.render``) draws the selected vehicle's pilot's
+3-D view, the seed's renderer (``sitl.runtime.render``) draws the selected vehicle's pilot's
 eye view at ``panel_hz`` (4) as a PNG, in the view process.
 
 Vehicles from other processes (Zenoh)
@@ -67,12 +67,12 @@ liveliness tokens and draws every vehicle whose ``<sim>`` is not its own simulat
 (those come from the snapshot): at the published ECEF position (or, without it, the
 geodetic latitude, longitude and height) in this scene's NED metres about the
 scenario's origin, ``n = C_e2n(origin) (r_ecef - r_ecef(origin))`` (the frame both
-Earth models of ``sitl.dynamics`` use for ``n_m, e_m, d_m``), and with its attitude
+Earth models of ``sitl.physics.dynamics`` use for ``n_m, e_m, d_m``), and with its attitude
 (Euler angles, deg) and velocity (m/s) turned from the NED at its own latitude and
 longitude into this scene's NED (a flat-Earth simulator's angles are about its origin's
 NED: 0.009 deg per km between the two, not corrected). Its outline is the
 vehicle file its ``info`` queryable names (``vehicle_file``, else ``model``; loaded by
-``vehicles.loader``), else a generic airplane, tinted with a colour of
+``sitl.runtime.vehicle_file``), else a generic airplane, tinted with a colour of
 ``REMOTE_COLORS`` that also marks it (a dot of fixed size on screen), its trail and its
 name in the side panel. Paths: ``/sitl/remote/<sim>/<vehicle>`` (pose and parts, as
 ``/sitl/vehicles/<k>``) and ``/sitl/remote_trails/<sim>/<vehicle>``. A vehicle goes
@@ -159,7 +159,7 @@ FIELDS = (
     "alpha_deg",
     "wow",
 )
-"""Per-vehicle snapshot fields (``sitl.dynamics.O_*`` outputs of the same names)."""
+"""Per-vehicle snapshot fields (``sitl.physics.dynamics.O_*`` outputs of the same names)."""
 HEADER = ("seq", "t_s", "paused", "lockstep", "speedup", "n_vehicles", "wall_s", "resets")
 HEADER_LEN = 16
 STATS = ("ticks", "frames_sent", "frames_dropped", "clients", "connections", "panel_frames")
@@ -225,9 +225,9 @@ class Snapshot:
 
 # ================================================================ simulation side
 def _vehicle_specs_from(vehicle, name=None):
-    """The view's description of a ``vehicles.loader.Vehicle``: name, outline parts
+    """The view's description of a ``sitl.runtime.vehicle_file.Vehicle``: name, outline parts
     (JSON-able) and CG in body axes."""
-    from sitl import dynamics
+    from sitl.physics import dynamics
 
     parts = []
     for p in vehicle.geometry if vehicle is not None else []:
@@ -259,14 +259,14 @@ def _vehicle_specs(sim):
 def scenery_for(sim, names=None):
     """Scenery files for a simulation: ``names`` (names or paths), else every shipped
     scene within SCENERY_RADIUS_M of the scenario's origin."""
-    from scenery import loader
-    from sitl import environment as E
+    from sitl.physics import environment as E
+    from sitl.runtime import scenery_file
 
     p = sim.env.params
     if names is None:
         lat, lon = math.degrees(p[E.E_LAT0_RAD]), math.degrees(p[E.E_LON0_RAD])
-        names = loader.near(lat, lon, SCENERY_RADIUS_M)
-    return [str(loader.resolve(n)) for n in names]
+        names = scenery_file.near(lat, lon, SCENERY_RADIUS_M)
+    return [str(scenery_file.resolve(n)) for n in names]
 
 
 class View:
@@ -293,8 +293,8 @@ class View:
         remote=True,
         start=True,
     ):
-        from sitl import dynamics as D
-        from sitl import environment as E
+        from sitl.physics import dynamics as D
+        from sitl.physics import environment as E
 
         self.sim = sim
         self.loop = loop
@@ -592,7 +592,7 @@ def attach(args, loop, sim):
     and print its URL; returns the View or None. Raises ViewError."""
     if getattr(args, "no_view", False):
         return None
-    from sitl.config import ConfigError
+    from sitl.runtime.config import ConfigError
 
     try:
         view = View(
@@ -620,7 +620,8 @@ def attach(args, loop, sim):
 def add_snapshot_command(subparsers):
     """``sitl snapshot``: one out-the-window PNG by the seed's renderer."""
     s = subparsers.add_parser(
-        "snapshot", help="write the pilot's view (the seed's renderer, scenery/render.py) to a PNG"
+        "snapshot",
+        help="write the pilot's view (the seed's renderer, sitl/runtime/render.py) to a PNG",
     )
     s.add_argument("--scenario", default="default", help="scenario file or name")
     s.add_argument("--vehicle", help="fly this vehicle (name or file) in the scenario")
@@ -641,10 +642,10 @@ def add_snapshot_command(subparsers):
 
 
 def cmd_snapshot(args):
-    from scenery import loader, render
-    from sitl import dynamics as D
-    from sitl import scenario as scenario_mod
-    from sitl.sim import Simulation
+    from sitl.physics import dynamics as D
+    from sitl.runtime import render, scenery_file
+    from sitl.runtime import scenario as scenario_mod
+    from sitl.runtime.sim import Simulation
 
     sc = scenario_mod.load(args.scenario, vehicle=args.vehicle, start=args.start)
     sim = Simulation(sc)
@@ -653,7 +654,7 @@ def cmd_snapshot(args):
     spec = {"vehicles": _vehicle_specs(sim)}
     names = scenery_for(sim, _scenery_arg(args.scenery))
     lat0, lon0, h0, round_earth, a, f = _origin(sim)
-    scenes = [loader.load(n).place(lat0, lon0, h0, round_earth, a, f) for n in names]
+    scenes = [scenery_file.load(n).place(lat0, lon0, h0, round_earth, a, f) for n in names]
     rows = _rows(sim, [getattr(D, f"O_{n.upper()}") for n in FIELDS])
     if not 0 <= args.index < len(rows):
         print(f"sitl: error: --index {args.index}: {len(rows)} vehicle(s)", file=sys.stderr)
@@ -678,7 +679,7 @@ def cmd_snapshot(args):
 
 
 def _origin(sim):
-    from sitl import environment as E
+    from sitl.physics import environment as E
 
     p = sim.env.params
     return (
@@ -707,7 +708,7 @@ def _field(row, name):
 
 def c_b2n(row):
     """Body -> NED rotation of a snapshot row."""
-    from scenery.render import dcm_ned_to_body
+    from sitl.runtime.render import dcm_ned_to_body
 
     return dcm_ned_to_body(
         math.radians(_field(row, "roll_deg")),
@@ -724,7 +725,7 @@ def reference_point(row, vehicle):
 
 def pilot_eye(row, vehicle, eye_b=None):
     """(eye NED, C_n2e) of the pilot: body axes, at eye_b about the reference point."""
-    from scenery.render import DEFAULT_EYE_B_M
+    from sitl.runtime.render import DEFAULT_EYE_B_M
 
     c = c_b2n(row)
     eye_b = np.asarray(DEFAULT_EYE_B_M if eye_b is None else eye_b, dtype=float)
@@ -781,7 +782,7 @@ def hinge_transform(part, row):
 
 
 def _vehicle_world_polygons(row, vehicle, name):
-    from scenery.loader import Polygon
+    from sitl.runtime.scenery_file import Polygon
 
     c = c_b2n(row)
     ref = reference_point(row, vehicle)
@@ -798,14 +799,14 @@ def _vehicle_world_polygons(row, vehicle, name):
 
 # ============================================================ remote vehicles
 def _py(f):
-    """The plain Python function of a ``sitl.jit.kernel`` (no compilation here)."""
+    """The plain Python function of a ``sitl.physics.jit.kernel`` (no compilation here)."""
     return getattr(f, "py_func", f)
 
 
 def scene_frame(origin, a_m, f):
     """This scene's frame for :func:`remote_row`: (ECEF of the origin (m), C_e2n at the
     origin (3 x 3), a_m, f); ``origin`` is (lat deg, lon deg, h m above the ellipsoid)."""
-    from sitl import geodesy
+    from sitl.physics.environment import geodesy
 
     lat0, lon0 = math.radians(origin[0]), math.radians(origin[1])
     r0 = np.array(_py(geodesy.geodetic_to_ecef)(lat0, lon0, float(origin[2]), a_m, f))
@@ -832,8 +833,9 @@ def remote_row(msg, frame):
     latitude and longitude, turned into the origin's NED by ``C_e2n(origin)
     C_e2n(vehicle)^T``. Surfaces, throttle, RPM, air data: as published (NaN / null
     surfaces as 0). Raises ValueError naming the field that is missing or not finite."""
-    from scenery.render import dcm_ned_to_body
-    from sitl import frames, geodesy
+    from sitl.physics import frames
+    from sitl.physics.environment import geodesy
+    from sitl.runtime.render import dcm_ned_to_body
 
     r0, c0, a_m, f = frame
     lat, lon, h = _num(msg, "lat_deg"), _num(msg, "lon_deg"), _num(msg, "h_msl_m")
@@ -910,7 +912,7 @@ def _shipped_vehicle_names():
     if not _VEHICLE_NAMES:
         import tomllib
 
-        from vehicles import loader as vl
+        from sitl.runtime import vehicle_file as vl
 
         for stem in vl.available():
             try:
@@ -925,7 +927,7 @@ def remote_vehicle_file(info):
     """The shipped vehicle file (stem) a vehicle's ``info`` reply names: its
     ``vehicle_file``, else its ``model`` as a file stem or a file's ``name``; None when
     it names none known here."""
-    from vehicles import loader as vl
+    from sitl.runtime import vehicle_file as vl
 
     if not isinstance(info, dict):
         return None
@@ -1082,7 +1084,7 @@ def _png_data_url(image):
 
 def scenery_commands(scenes, ground_d_m, far_m=30000.0):
     """Meshcat commands drawing placed scenes (and the endless ground plane)."""
-    from scenery.loader import triangulate
+    from sitl.runtime.scenery_file import triangulate
 
     cmds = []
     tex_urls = {}
@@ -1221,7 +1223,7 @@ def vehicle_commands(k, vehicle, base=None, marker=None):
     """Meshcat commands drawing one vehicle's outline parts under /sitl/vehicles/k (or
     the path ``base``); ``marker`` (#rrggbb): also a dot of that colour, 9 px whatever
     the distance, at the reference point."""
-    from scenery.loader import triangulate
+    from sitl.runtime.scenery_file import triangulate
 
     base = f"/sitl/vehicles/{k}" if base is None else base
     cmds = []
@@ -1555,7 +1557,7 @@ class RemoteFeed:
         if stem is None:
             return dict(GENERIC_AIRPLANE, outline="generic", model=(info or {}).get("model"))
         if stem not in self._vehicle_cache:
-            from vehicles import loader as vl
+            from sitl.runtime import vehicle_file as vl
 
             try:
                 self._vehicle_cache[stem] = _vehicle_specs_from(vl.load(stem))
@@ -1629,14 +1631,14 @@ class Server:
     """The view process: serves the page and pushes frames (see the module docstring)."""
 
     def __init__(self, spec):
-        from scenery import loader, render
+        from sitl.runtime import render, scenery_file
 
         self.spec = spec
         self.vehicles = spec["vehicles"]
         lat0, lon0, h0 = spec["origin"]
         self.h0 = h0
         self.scenes = [
-            loader.load(p).place(lat0, lon0, h0, spec["round_earth"], spec["a_m"], spec["f"])
+            scenery_file.load(p).place(lat0, lon0, h0, spec["round_earth"], spec["a_m"], spec["f"])
             for p in spec["scenery"]
         ]
         self.ground_h_m = self.scenes[0].ground_h_m if self.scenes else spec["ground_h_m"]
@@ -1853,7 +1855,7 @@ class Server:
         return [m for r in self.remote_list for m in r.objects]
 
     def hud_message(self, header, rows):
-        from scenery.loader import ground_height_m
+        from sitl.runtime.scenery_file import ground_height_m
 
         now = time.monotonic()
         vs = []

@@ -41,32 +41,33 @@ unit in the name (NaN is sent as ``null``).
 
 - ``state``: ``sim``, ``vehicle`` and ``STATE_FIELDS``: ``t_s`` (simulated time),
   ``step`` (physics steps), ``frame`` (loop frames run), ``wall_time_s`` (Unix time of
-  the publication), then ``sitl.dynamics.OUTPUT_COLUMNS`` (geodetic, ECEF and local
+  the publication), then ``sitl.physics.dynamics.OUTPUT_COLUMNS`` (geodetic, ECEF and local
   position, NED velocity, Euler angles, body rates, air data, wind, forces, surfaces,
   engine, fuel, mass, weight on wheels) and ``q0..q3`` (quaternion body to NED, scalar
   first).
 - ``sensors/<name>``: ``t_s`` and ``SENSOR_FIELDS[name]``: the readings of
-  ``sitl.sensors`` (noise, bias, lag, GPS latency) when that module is there, else the
+  ``sitl.physics.sensors`` (noise, bias, lag, GPS latency) when that module is there, else the
   true values.
 - ``controls``: ``t_s``, ``source`` (the arbiter's winning source or null), ``seq``,
   ``applied_step``, ``applied_wall_s`` (the last ``cmd/controls`` taken for this
   vehicle: its sequence number, the physics step that first used it and the Unix time
   just before that step; -1 / null before any), ``controls`` ({name: value} of every
-  ``sitl.controls.NAMES``), ``failures`` (JSON only).
-- ``cmd/controls``: ``{"schema": 1, "seq": N, "time": UNIX_S, "controls": {name:
-  value}, "client": "id"}`` (``time`` and ``client`` optional). Names are those of
-  ``sitl.controls.NAMES``, values in ``sitl.controls.RANGES`` (sign convention there:
-  pitch +1 stick back). Controls not given keep their value. The controls go to the
-  arbiter as source ``zenoh`` (priority 20, below autopilot and MAVLink): a client that
-  stops sending for ``--control-timeout`` (1 s) loses control (stick neutral, throttle
-  held), so send at least a few times a second. A ``seq`` not above the last one taken
-  from the same ``client`` is stale and dropped, except 0 (a client that restarted).
-- Binary (little-endian): ``HEADER`` (``MAGIC``, schema version u16, kind u16), then
-  for ``state``, ``sensors/<name>`` and ``controls`` the float64 values of
+  ``sitl.physics.controls.NAMES``), ``failures`` (JSON only).
+- ``cmd/controls``: ``{"schema": 1, "seq": N, "time": UNIX_S, "controls": {name: value},
+  "client": "id"}`` (``time`` and ``client`` optional). Names are those of
+  ``sitl.physics.controls.NAMES``, values in ``sitl.physics.controls.RANGES`` (sign
+  convention there: pitch +1 stick back). Controls not given keep their value. The
+  controls go to the arbiter as source ``zenoh`` (priority 20, below autopilot and
+  MAVLink): a client that stops sending for ``--control-timeout`` (1 s) loses control
+  (stick neutral, throttle held), so send at least a few times a second. A ``seq`` not
+  above the last one taken from the same ``client`` is stale and dropped, except 0 (a
+  client that restarted).
+- Binary (little-endian): ``HEADER`` (``MAGIC``, schema version u16, kind u16), then for
+  ``state``, ``sensors/<name>`` and ``controls`` the float64 values of
   ``info["fields"][key]`` in that order (``controls``: ``source`` is the source's
-  priority, 0 for none, then ``sitl.controls`` values by index); for ``cmd/controls``
-  ``CMD_CONTROLS`` (seq i64, time f64 (NaN: none), mask u64 (bit i: control index i
-  given)) and NU float64 values.
+  priority, 0 for none, then ``sitl.physics.controls`` values by index); for
+  ``cmd/controls`` ``CMD_CONTROLS`` (seq i64, time f64 (NaN: none), mask u64 (bit i:
+  control index i given)) and NU float64 values.
 - ``status``, ``info``, ``params`` and command replies are JSON whatever the encoding.
 
 Queries
@@ -76,7 +77,7 @@ payload object (with ``"schema": 1``); a reply is JSON, an error reply
 (``reply_err``) a JSON ``{"schema": 1, "error": "..."}`` naming the problem.
 
 - ``info``: ``vehicle``, ``sim``, ``model``, ``vehicle_file`` (the vehicle file's name
-  without ``.toml``, as ``vehicles.loader.resolve`` takes it; null when unknown),
+  without ``.toml``, as ``sitl.runtime.vehicle_file.resolve`` takes it; null when unknown),
   ``schema``, ``encodings``, ``keys``, ``fields`` (per key), ``units`` (per field),
   ``controls`` (name: [min, max]), ``rates_hz``, ``dt_s``, ``commands``, ``failures``,
   ``params``.
@@ -142,11 +143,11 @@ import traceback
 import numpy as np
 import zenoh
 
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import environment as E
-from sitl import state as S
-from sitl.loop import PRIORITIES, SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_ZENOH
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.physics import environment as E
+from sitl.physics import state as S
+from sitl.runtime.loop import PRIORITIES, SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_ZENOH
 
 try:
     import msgspec
@@ -267,7 +268,7 @@ _UNITS = {
     "mach": "1",
     "throttle": "1 (0..1)",
     "rpm": "rev/min",
-    "engine_mode": "sitl.propulsion mode",
+    "engine_mode": "sitl.physics.propulsion mode",
     "wow": "bit mask (bit k: contact k on the ground)",
     "fix": "0 none yet, 1 no fix, 3 3D fix",
     "sats": "satellites",
@@ -419,7 +420,7 @@ def decode_cmd_controls(data, encoding):
     """A ``cmd/controls`` payload -> (values {name: float}, seq, time or None, client).
 
     BadInput names the problem: malformed, schema, unknown_control, bad_value,
-    out_of_range. Every value must be finite and inside ``sitl.controls.RANGES``."""
+    out_of_range. Every value must be finite and inside ``sitl.physics.controls.RANGES``."""
     data = bytes(data)
     kind = encoding_kind(encoding)
     if kind == "sniff":
@@ -575,7 +576,7 @@ def _quaternions(out):
 
 
 class _TruthSensors:
-    """Sensor messages from the true state when ``sitl.sensors`` is not available."""
+    """Sensor messages from the true state when ``sitl.physics.sensors`` is not available."""
 
     def __init__(self, sim, gps_rate_hz=5.0):
         self.sim = sim
@@ -633,10 +634,10 @@ class _TruthSensors:
 
 
 class _ModelSensors:
-    """Sensor messages from ``sitl.sensors.Sensors`` (noise, lags, GPS latency)."""
+    """Sensor messages from ``sitl.physics.sensors.Sensors`` (noise, lags, GPS latency)."""
 
     def __init__(self, sim, rows):
-        from sitl import sensors as SN
+        from sitl.physics import sensors as SN
 
         self.SN = SN
         self.sensors = SN.Sensors(sim)
@@ -680,9 +681,9 @@ class _ModelSensors:
 
 
 class ZenohBridge:
-    """The Zenoh endpoint of a :class:`sitl.sim.Simulation`; a loop input and output.
+    """The Zenoh endpoint of a :class:`sitl.runtime.sim.Simulation`; a loop input and output.
 
-    ``loop`` (a :class:`sitl.loop.Loop`) carries out reset, pause, resume and step and
+    ``loop`` (a :class:`sitl.runtime.loop.Loop`) carries out reset, pause, resume and step and
     gives its arbiter for the controls; ``config`` a ``zenoh.Config`` (default
     :func:`make_config`); ``rates_hz`` {key: Hz} over ``DEFAULT_RATES_HZ``; ``encoding``
     'json' or 'binary' for state, sensors and controls. Call :meth:`open` before use
@@ -882,7 +883,7 @@ class ZenohBridge:
             if self._sensor_mode in ("auto", "model"):
                 try:
                     self._sensors = _ModelSensors(self.sim, self._rows)
-                except Exception as e:  # sitl.sensors missing or broken: the truth
+                except Exception as e:  # sitl.physics.sensors missing or broken: the truth
                     if self._sensor_mode == "model":
                         raise
                     self._log(f"sensor models unavailable ({e}); sensors are the truth")
@@ -1242,7 +1243,7 @@ class ZenohBridge:
             vehicle_file = os.path.splitext(os.path.basename(file))[0] if file else None
         table = self._param_table()
         src = self._sensor_source()
-        sensor_kind = "sitl.sensors" if isinstance(src, _ModelSensors) else "truth"
+        sensor_kind = "sitl.physics.sensors" if isinstance(src, _ModelSensors) else "truth"
         return {
             "sim": self.name,
             "vehicle": self.names[k],

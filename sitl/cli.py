@@ -4,11 +4,11 @@ import argparse
 import sys
 import time
 
-from sitl import scenario as scenario_mod
-from sitl.config import ConfigError
-from sitl.log import CsvLog
-from sitl.sim import Simulation
-from vehicles import loader
+from sitl.runtime import scenario as scenario_mod
+from sitl.runtime import vehicle_file
+from sitl.runtime.config import ConfigError
+from sitl.runtime.log import CsvLog
+from sitl.runtime.sim import Simulation
 
 DEFAULT_SCENARIO = "default"
 
@@ -34,8 +34,8 @@ def cmd_run(args):
     import math
     import signal
 
-    from sitl import loop as loop_mod
-    from sitl.log import Progress
+    from sitl.runtime import loop as loop_mod
+    from sitl.runtime.log import Progress
 
     sc = scenario_mod.load(
         args.scenario, vehicle=args.vehicle, start=args.start, vehicles=args.vehicles
@@ -80,8 +80,8 @@ def cmd_run(args):
         return 2
     dt = sim.dt_s
     # --- end autopilot in the loop ---
-    # --- flight-test manoeuvres (sitl/manoeuvre.py): trim controls plus doublets / 3-2-1-1 ---
-    from sitl import manoeuvre as manoeuvre_mod
+    # --- flight-test manoeuvres (sitl/tools/manoeuvre.py): trim plus doublets / 3-2-1-1 ---
+    from sitl.tools import manoeuvre as manoeuvre_mod
 
     manoeuvre_mod.attach(args, loop, sim)
     # --- end flight-test manoeuvres ---
@@ -185,21 +185,21 @@ def cmd_run(args):
 
 
 def cmd_vehicles(_args):
-    for name in loader.available():
-        v = loader.load(name)
+    for name in vehicle_file.available():
+        v = vehicle_file.load(name)
         print(f"{name:24s} {v.name}")
     return 0
 
 
 def cmd_check(args):
-    from sitl.config import load_toml
+    from sitl.runtime.config import load_toml
 
     data = load_toml(args.file)
     if "vehicle" in data or "simulation" in data:
         sc = scenario_mod.load(args.file)
         print(f"{args.file}: scenario {sc.name!r} with {len(sc.vehicles)} vehicle(s): OK")
     else:
-        v = loader.load(args.file)
+        v = vehicle_file.load(args.file)
         print(f"{args.file}: vehicle {v.name!r}: OK")
     return 0
 
@@ -208,9 +208,10 @@ def cmd_trim(args):
     import json
     import math
 
-    from sitl import environment, trim
+    from sitl.physics import environment
+    from sitl.runtime import trim
 
-    vehicle = loader.load(args.vehicle)
+    vehicle = vehicle_file.load(args.vehicle)
     env = environment.standard_env()
     h_m = args.alt_ft * trim.FT_M
     t = trim.trim_kcas(
@@ -222,8 +223,8 @@ def cmd_trim(args):
         turn_rate_radps=math.radians(args.turn_rate_dps),
     )
     _, out = trim._evaluate(t.x, t.u, vehicle.model, env)
-    from sitl import controls as C
-    from sitl import dynamics as D
+    from sitl.physics import controls as C
+    from sitl.physics import dynamics as D
 
     result = {
         "vehicle": vehicle.name,
@@ -263,7 +264,7 @@ def cmd_trim(args):
 
 
 def _cmd_bench(args):
-    from sitl import bench
+    from sitl.tools import bench
 
     return bench.main(args)
 
@@ -314,7 +315,7 @@ def build_parser():
     )
 
     def control(text):
-        from sitl.loop import parse_control
+        from sitl.runtime.loop import parse_control
 
         try:
             return parse_control(text)
@@ -347,7 +348,7 @@ def build_parser():
         action="append",
         type=control,
         metavar="NAME=VALUE",
-        help="initial control (sitl.controls names, e.g. throttle=0.6, pitch_trim=-0.2); "
+        help="initial control (sitl.physics.controls names, e.g. throttle=0.6, pitch_trim=-0.2); "
         "repeatable; also the controls after a reset",
     )
     r.add_argument(
@@ -437,14 +438,14 @@ def build_parser():
     zenoh_bridge.add_arguments(r)
     zenoh_client.add_remote_command(sub)
     # --- end Zenoh ---
-    # --- model identification: sitl run --manoeuvre (sitl/manoeuvre.py), sitl fit (sitl/fit.py) ---
-    from sitl import fit as fit_mod
-    from sitl import manoeuvre as manoeuvre_mod
+    # --- model identification: sitl run --manoeuvre, sitl fit (sitl/tools/) ---
+    from sitl.tools import fit as fit_mod
+    from sitl.tools import manoeuvre as manoeuvre_mod
 
     manoeuvre_mod.add_arguments(r)
     fit_mod.add_command(sub)
     # --- end model identification ---
-    from sitl import mission as mission_mod
+    from sitl.tools import mission as mission_mod
 
     mission_mod.add_command(sub)
     return p

@@ -17,8 +17,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bridge import px4_params, zenoh_client  # noqa: E402
-from sitl import mission  # noqa: E402
-from vehicles import loader  # noqa: E402
+from sitl.runtime import vehicle_file  # noqa: E402
+from sitl.tools import mission  # noqa: E402
 
 SENT = {"pitch": 0.5, "roll": -0.3, "yaw": 0.2, "throttle": 0.4}
 RC = [("COM_RC_IN_MODE", 0), ("RC_CHAN_CNT", 4), ("RC_MAP_ROLL", 1), ("RC_MAP_PITCH", 2)]
@@ -38,7 +38,7 @@ def main(build, workdir):
         env = dict(os.environ, PX4_SYS_AUTOSTART="1030", PX4_SIM_MODEL="gazebo-classic_plane")
         procs.start(mission.px4_command(build, 0), work / "px4_0.log", work / "px4_0", env)
         link = px4_params.connect(f"udpin:127.0.0.1:{px4_params.ONBOARD_PORT}", 120.0)
-        params = px4_params.read(loader.load("c172").autopilot_params("px4"))
+        params = px4_params.read(vehicle_file.load("c172").autopilot_params("px4"))
         params += [px4_params.Param(n, v, px4_params.INT32) for n, v in RC]
         refused = px4_params.load(link, params)
         assert not refused, refused

@@ -8,12 +8,12 @@ import shutil
 import numpy as np
 import pytest
 
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import environment, frames, scenario, sim
-from sitl import state as S
-from sitl.config import ConfigError
-from vehicles import loader
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.physics import environment, frames
+from sitl.physics import state as S
+from sitl.runtime import scenario, sim, vehicle_file
+from sitl.runtime.config import ConfigError
 
 KT = 1852.0 / 3600.0
 
@@ -46,7 +46,7 @@ def _with_policy(policy):
 
 
 def test_domain_policies_inside_and_outside():
-    c172 = loader.load("c172").model
+    c172 = vehicle_file.load("c172").model
     inside = None
     for policy in environment.DOMAIN_POLICIES:
         env = _with_policy(policy)
@@ -140,8 +140,8 @@ def test_breeze_reported_once_by_sitl_run(tmp_path, sitl):
 
 
 def test_prandtl_glauert_scales_coefficients(tmp_path):
-    src = loader.VEHICLE_DIR / "c172.toml"
-    plain = loader.load(src).model
+    src = vehicle_file.VEHICLE_DIR / "c172.toml"
+    plain = vehicle_file.load(src).model
     pg_file = tmp_path / "c172_pg.toml"
     text = src.read_text().replace(
         'rate_convention = "b/2V"',
@@ -151,9 +151,9 @@ def test_prandtl_glauert_scales_coefficients(tmp_path):
     text = text.replace("mach = [0.0, 0.3]", "mach = [0.0, 0.9]")
     pg_file.write_text(text)
     shutil.copy(src, tmp_path / "c172_plain.toml")
-    plain = loader.load(tmp_path / "c172_plain.toml").model
+    plain = vehicle_file.load(tmp_path / "c172_plain.toml").model
     plain.aero_domain[2] = (0.0, 0.9)
-    pg = loader.load(pg_file).model
+    pg = vehicle_file.load(pg_file).model
     env = environment.standard_env()
     for mach in (0.3, 0.6, 0.8):
         v = mach * 340.294
@@ -165,7 +165,7 @@ def test_prandtl_glauert_scales_coefficients(tmp_path):
 
 
 def test_ground_effect_factors():
-    c172 = loader.load("c172").model
+    c172 = vehicle_file.load("c172").model
     env = environment.standard_env()
     b = 10.91184
     lifts = {}
@@ -187,12 +187,12 @@ def test_ground_effect_factors():
     ],
 )
 def test_implausible_signs_rejected_unless_declared(tmp_path, needle, replacement, name):
-    text = (loader.VEHICLE_DIR / "c172.toml").read_text()
+    text = (vehicle_file.VEHICLE_DIR / "c172.toml").read_text()
     assert needle in text
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace(needle, replacement, 1))
     with pytest.raises(ConfigError) as err:
-        loader.load(bad)
+        vehicle_file.load(bad)
     assert str(bad) in str(err.value) and name in str(err.value)
     meant = tmp_path / "meant.toml"
     meant.write_text(
@@ -200,4 +200,4 @@ def test_implausible_signs_rejected_unless_declared(tmp_path, needle, replacemen
             'rate_convention = "b/2V"', f'rate_convention = "b/2V"\nunusual_signs = ["{name}"]', 1
         )
     )
-    loader.load(meant)
+    vehicle_file.load(meant)

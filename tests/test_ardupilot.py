@@ -21,13 +21,13 @@ import numpy as np
 import pytest
 
 from bridge import ardupilot as AP
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import loop as L
-from sitl import scenario
-from sitl import sensors as SN
-from sitl import state as S
-from sitl.sim import Simulation
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.physics import sensors as SN
+from sitl.physics import state as S
+from sitl.runtime import loop as L
+from sitl.runtime import scenario
+from sitl.runtime.sim import Simulation
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -665,7 +665,7 @@ def test_positions_are_where_ardupilots_own_conversion_puts_them(distance_km):
     assert worst_m < 0.03, f"ArduPilot would put the vehicle {worst_m:.3f} m away"
     # the tangent-plane offsets are not what ArduPilot expects: it fails on those
     if distance_km >= 10.0:
-        from sitl import geodesy
+        from sitl.physics.environment import geodesy
 
         lat, lon = home[0] + distance_km / 111.0, home[1]
         x0 = geodesy.geodetic_to_ecef(

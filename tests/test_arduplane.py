@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl import mission
-from vehicles import loader
+from sitl.runtime import vehicle_file
+from sitl.tools import mission
 
 DATA = Path(__file__).resolve().parent / "data" / "arduplane"
 FLOWN = ("c172", "c172_multipoint", "skywalker_2013")
@@ -34,7 +34,7 @@ def read_parm(path):
 
 @pytest.mark.parametrize("name", FLOWN)
 def test_parameter_file_is_complete_without_plane_parm(name):
-    params = loader.load(name).autopilot_params("arduplane")
+    params = vehicle_file.load(name).autopilot_params("arduplane")
     assert params is not None, f"no {name}.arduplane.parm beside vehicles/{name}.toml"
     values = read_parm(params)
     stock = (DATA / "plane_parm_keys.txt").read_text().split()
@@ -47,18 +47,18 @@ def test_parameter_file_is_complete_without_plane_parm(name):
 
 
 def test_multipoint_c172_shares_the_c172_file():
-    assert loader.load("c172_multipoint").autopilot_params("arduplane") == (
-        loader.load("c172").autopilot_params("arduplane")
+    assert vehicle_file.load("c172_multipoint").autopilot_params("arduplane") == (
+        vehicle_file.load("c172").autopilot_params("arduplane")
     )
 
 
 @pytest.mark.parametrize("value", ["no_such.parm", "../c172.arduplane.parm", 7, ""])
 def test_a_bad_params_key_names_file_key_and_value(tmp_path, value):
-    src = loader.resolve("c172_multipoint")
+    src = vehicle_file.resolve("c172_multipoint")
     text = src.read_text().replace('params = "c172.arduplane.parm"', f"params = {value!r}")
     (tmp_path / src.name).write_text(text)
     with pytest.raises(ValueError) as err:
-        loader.load(tmp_path / src.name)
+        vehicle_file.load(tmp_path / src.name)
     msg = str(err.value)
     assert src.name in msg and "autopilot.ardupilot.params" in msg and str(value) in msg
 
@@ -66,7 +66,7 @@ def test_a_bad_params_key_names_file_key_and_value(tmp_path, value):
 def test_run_prints_the_arduplane_arguments(sitl_process):
     proc = sitl_process("--ardupilot", "--instance", "37", "--no-view", "--no-zenoh")
     line = proc.wait_for(r"arduplane --model.*", timeout=120).group(0)
-    want = loader.load("c172").autopilot_params("arduplane")
+    want = vehicle_file.load("c172").autopilot_params("arduplane")
     assert want.is_absolute()
     assert (
         f"arduplane --model JSON:127.0.0.1 -I37 --home 40.8543000,-77.8391000,378.00,236.0 "

@@ -1,4 +1,5 @@
-"""Tests for sitl.atmosphere: US1976 against the reference table, offsets, clamping, seed fit."""
+"""Tests for sitl.physics.environment.atmosphere: US1976 against the reference table, offsets,
+clamping, seed fit."""
 
 import csv
 import math
@@ -7,7 +8,7 @@ from pathlib import Path
 import numba
 import pytest
 
-from sitl.atmosphere import (
+from sitl.physics.environment.atmosphere import (
     ATMOSPHERE_MODELS,
     R0_M,
     atmosphere,

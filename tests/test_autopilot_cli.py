@@ -15,7 +15,7 @@ from test_px4 import Px4Peer
 
 from bridge import ardupilot as AP
 from bridge import px4 as PX
-from sitl import scenario
+from sitl.runtime import scenario
 
 INSTANCE = 41
 COMMON = ("--no-view", "--no-zenoh", "--no-progress", "--vehicles", "2")

@@ -5,7 +5,7 @@ themselves depend on the machine and are not asserted."""
 import json
 import math
 
-from sitl import bench
+from sitl.tools import bench
 
 
 def test_bench_json_prints_every_figure(sitl):

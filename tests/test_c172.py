@@ -4,7 +4,7 @@
   printed, not asserted (JSBSim's Cmde sees the propeller slipstream, ours free stream);
 - hands-off flight: 60 s from the 100 KCAS trim with the controls fixed;
 - linear modes at 100 KCAS against JSBSim's own numerical linearisation;
-- the pilot sign convention of sitl.controls on this airplane.
+- the pilot sign convention of sitl.physics.controls on this airplane.
 
 Run with ``pytest -s tests/test_c172.py`` to see the comparison tables.
 """
@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 from conftest import jsbsim_trim
 
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import environment, scenario, trim
-from sitl import state as S
-from sitl.sim import Simulation
-from vehicles import loader
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.physics import environment
+from sitl.physics import state as S
+from sitl.runtime import scenario, trim, vehicle_file
+from sitl.runtime.sim import Simulation
 
 FT_M = 0.3048
 KT_MPS = 1852.0 / 3600.0
@@ -53,7 +53,7 @@ def jsbsim_modes(kcas):
 # ------------------------------------------------------------------------- our side
 @pytest.fixture(scope="module")
 def c172():
-    return loader.load("c172")
+    return vehicle_file.load("c172")
 
 
 def our_trim(vehicle, kcas, env=None):

@@ -20,12 +20,12 @@ import math
 
 import numpy as np
 
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import scenario
-from sitl import state as S
-from sitl.log import CsvLog
-from sitl.sim import Simulation
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.physics import state as S
+from sitl.runtime import scenario
+from sitl.runtime.log import CsvLog
+from sitl.runtime.sim import Simulation
 
 DT_S = 1.0 / 120.0
 FT_M = 0.3048

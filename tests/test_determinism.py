@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from conftest import run_interpreted
 
-from sitl import scenario, sim, wind
-from sitl import state as S
+from sitl.physics import state as S
+from sitl.physics.environment import wind
+from sitl.runtime import scenario, sim
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = ROOT / "tests" / "data" / "scenarios"
@@ -113,7 +114,8 @@ def test_turbulence_changes_the_trajectory(batch, tmp_path):
 INTERPRETED = """
 import sys
 import numpy as np
-from sitl import dynamics, scenario, sim
+from sitl.physics import dynamics
+from sitl.runtime import scenario, sim
 assert not hasattr(dynamics.evaluate, "py_func"), "JIT is not disabled"
 result = {}
 for i, path in enumerate(sys.argv[3:]):

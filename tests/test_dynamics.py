@@ -14,12 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl import dynamics as D
-from sitl import frames, integrators, scenario, sim
-from sitl import state as S
+from sitl.physics import dynamics as D
+from sitl.physics import frames, integrators
+from sitl.physics import state as S
+from sitl.runtime import scenario, sim
 
 DATA = Path(__file__).resolve().parent / "data" / "scenarios"
-SCENARIOS = Path(scenario.__file__).resolve().parent / "scenarios"
+SCENARIOS = scenario.SCENARIO_DIR
 
 
 def variant(src, tmp_path, subs, name=None):

@@ -1,5 +1,5 @@
-"""Aerodynamic model identification (sitl/fit.py) and flight-test manoeuvres
-(sitl/manoeuvre.py).
+"""Aerodynamic model identification (sitl/tools/fit.py) and flight-test manoeuvres
+(sitl/tools/manoeuvre.py).
 
 - synthetic data from a known polynomial plus white noise, through the CSV path: the
   selected terms are the true ones and the coefficients within 3 standard errors;
@@ -22,8 +22,10 @@ import jsbsim
 import numpy as np
 import pytest
 
-from sitl import cli, environment, fit, manoeuvre, trim
-from vehicles import loader
+from sitl import cli
+from sitl.physics import environment
+from sitl.runtime import trim, vehicle_file
+from sitl.tools import fit, manoeuvre
 
 FT_M = 0.3048
 ALT_FT = 4000.0
@@ -209,7 +211,7 @@ def test_report_plots_and_vehicle_file(tmp_path):
         px = np.asarray(img.convert("RGB")).reshape(-1, 3)
         assert np.any(np.all(px == (200, 30, 30), axis=1))
         assert np.any(np.all(px == (140, 140, 140), axis=1))
-    v = loader.load(out)
+    v = vehicle_file.load(out)
     assert v.name == "Cessna 172P (identified)"
     text = out.read_text()
     assert text.count("[[aerodynamics.terms]]") == sum(
@@ -331,7 +333,7 @@ def test_jsbsim_held_out_r2_and_derivatives(jsbsim_fit):
 def test_fitted_c172_trims_within_1_deg_of_jsbsim(jsbsim_fit, tmp_path):
     result, _ = jsbsim_fit
     out = fit.write_vehicle(result, "c172", tmp_path / "c172_fit.toml")
-    v = loader.load(out)
+    v = vehicle_file.load(out)
     t = trim.trim_kcas(v.model, environment.standard_env(), 100.0, ALT_FT * FT_M)
     ours = math.degrees(t.alpha_rad)
     theirs = jsbsim_trim_alpha_deg(100.0)
@@ -424,9 +426,9 @@ def test_multipoint_strip_coefficients_from_flight(tmp_path):
         assert np.max(np.abs(got - want)) < 0.01, g
         assert strip.coef[g][1] == pytest.approx(strip.prior[g][1], rel=0.02)
     out = fit.write_multipoint(strip, "c172_multipoint", tmp_path / "mp_fit.toml")
-    v = loader.load(out)
+    v = vehicle_file.load(out)
     t = trim.trim_kcas(v.model, environment.standard_env(), 100.0, ALT_FT * FT_M)
     t0 = trim.trim_kcas(
-        loader.load("c172_multipoint").model, environment.standard_env(), 100.0, ALT_FT * FT_M
+        vehicle_file.load("c172_multipoint").model, environment.standard_env(), 100.0, ALT_FT * FT_M
     )
     assert abs(t.alpha_rad - t0.alpha_rad) < math.radians(0.1)

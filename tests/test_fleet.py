@@ -8,15 +8,15 @@ import sys
 
 import numpy as np
 
-from sitl import environment, integrators, trim
-from sitl import state as S
-from vehicles import loader
+from sitl.physics import environment, integrators
+from sitl.physics import state as S
+from sitl.runtime import trim, vehicle_file
 
 DT = 1.0 / 120.0
 
 
 def _trimmed():
-    v = loader.load("c172")
+    v = vehicle_file.load("c172")
     env = environment.standard_env()
     h = 4000 * trim.FT_M
     _T, p_pa, rho, *_ = environment.air(h, env.params)
@@ -47,11 +47,12 @@ def test_vehicle_alone_equals_vehicle_in_a_parallel_batch_of_1000():
 _INTERPRETED = """
 import json, sys
 import numpy as np
-from sitl import environment, integrators, trim
-from vehicles import loader
+from sitl.physics import environment, integrators
+from sitl.runtime import trim
+from sitl.runtime import vehicle_file
 x = np.array(json.loads(sys.argv[1]))[None, :]
 u = np.array(json.loads(sys.argv[2]))[None, :]
-v = loader.load("c172")
+v = vehicle_file.load("c172")
 env = environment.standard_env()
 integrators.advance(x, u, np.zeros_like(x), v.model, env, 1 / 120, 20, integrators.AB2, 1)
 print(json.dumps(x[0].tolist()))

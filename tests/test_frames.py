@@ -1,4 +1,4 @@
-"""Rotations of sitl.frames against independent constructions (seed 1.3, 2.2).
+"""Rotations of sitl.physics.frames against independent constructions (seed 1.3, 2.2).
 
 The references are built here from first principles with NumPy: elementary rotation
 matrices for the 3-2-1 Euler sequence, Rodrigues' formula for a quaternion's axis and
@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from sitl import frames as F
+from sitl.physics import frames as F
 
 ROLLS = (-180.0, -135.0, -90.0, -30.0, 0.0, 10.0, 45.0, 90.0, 150.0, 180.0)
 PITCHES = (-90.0, -89.9, -60.0, -30.0, -1.0, 0.0, 1.0, 30.0, 60.0, 89.9, 90.0)
@@ -329,7 +329,7 @@ def _sample_calls():
 
 
 def test_compiled_equals_interpreted():
-    """Every kernel of sitl.frames gives the same numbers compiled and as plain Python
+    """Every kernel of sitl.physics.frames gives the same numbers compiled and as plain Python
     (relative to max(1, |value|), 1e-14: a few roundings apart at most)."""
     checked = set()
     for f, args in _sample_calls():

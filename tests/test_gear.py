@@ -1,4 +1,4 @@
-"""Landing gear (sitl/gear.py): geometry, friction, and a C172 on its wheels.
+"""Landing gear (sitl/physics/gear.py): geometry, friction, and a C172 on its wheels.
 
 The whole-airplane tests integrate a rigid body of their own (RK4 at dt = 1/120 s, flat
 non-rotating Earth, gravity 9.80665 m/s^2, the C172's mass 852.75 kg and principal
@@ -14,9 +14,8 @@ import numpy as np
 import pytest
 from conftest import run_interpreted
 
-from sitl import gear as G
-from sitl.config import ConfigError, Section, load_toml
-from sitl.frames import (
+from sitl.physics import gear as G
+from sitl.physics.frames import (
     cross,
     dcm_to_euler,
     euler_to_quat,
@@ -26,7 +25,8 @@ from sitl.frames import (
     quat_normalize,
     quat_to_dcm,
 )
-from sitl.jit import kernel
+from sitl.physics.jit import kernel
+from sitl.runtime.config import ConfigError, Section, load_toml
 
 DT = 1.0 / 120.0
 MASS_KG = 852.75

@@ -1,13 +1,14 @@
-"""Tests for sitl.geodesy: published vectors, round trips, frames, gravitation, JIT parity."""
+"""Tests for sitl.physics.environment.geodesy: published vectors, round trips, frames,
+gravitation, JIT parity."""
 
 import math
 
 import numpy as np
 import pytest
 
-from sitl import frames
-from sitl import geodesy as g
-from sitl.geodesy import (
+from sitl.physics import frames
+from sitl.physics.environment import geodesy as g
+from sitl.physics.environment.geodesy import (
     WGS84_A_M,
     WGS84_F,
     WGS84_J2,

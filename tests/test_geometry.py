@@ -2,13 +2,13 @@
 
 import pytest
 
-from sitl.config import ConfigError
-from vehicles import loader
+from sitl.runtime import vehicle_file
+from sitl.runtime.config import ConfigError
 
 
 def test_airplanes_have_outlines_and_moving_surfaces():
     for name in ("c172", "c172_multipoint", "pa28"):
-        parts = loader.load(name).geometry
+        parts = vehicle_file.load(name).geometry
         moving = {p.moves for p in parts if p.moves}
         assert {"elevator", "aileron", "aileron_right", "rudder", "flap"} <= moving, name
         for p in parts:
@@ -25,11 +25,11 @@ def test_airplanes_have_outlines_and_moving_surfaces():
     ],
 )
 def test_bad_parts_fail_naming_the_part(tmp_path, points, color, key):
-    text = (loader.VEHICLE_DIR / "c172.toml").read_text()
+    text = (vehicle_file.VEHICLE_DIR / "c172.toml").read_text()
     bad = tmp_path / "bad.toml"
     bad.write_text(
         text + f'\n[[geometry.parts]]\nname = "broken"\ncolor = "{color}"\npoints_m = {points}\n'
     )
     with pytest.raises(ConfigError) as err:
-        loader.load(bad)
+        vehicle_file.load(bad)
     assert str(bad) in str(err.value) and f"geometry.parts[11].{key}" in str(err.value)

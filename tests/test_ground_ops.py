@@ -14,14 +14,14 @@ import jsbsim
 import numpy as np
 import pytest
 
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import environment, scenario
-from sitl import gear as G
-from sitl import mass as M
-from sitl import state as S
-from sitl.sim import Simulation
-from vehicles import loader
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.physics import environment
+from sitl.physics import gear as G
+from sitl.physics import mass as M
+from sitl.physics import state as S
+from sitl.runtime import scenario, vehicle_file
+from sitl.runtime.sim import Simulation
 
 DT_S = 1.0 / 120.0
 FT_M = 0.3048
@@ -79,7 +79,7 @@ def fleet(sim):
 
 def contact_diagnostics(sim):
     """Per-contact (compression m, rate m/s, normal force N, rolling N, side N, u, v) of
-    the current state, shape (n_contacts, gear.N_GEAR_OUT), from sitl.gear itself."""
+    the current state, shape (n_contacts, gear.N_GEAR_OUT), from sitl.physics.gear itself."""
     fl = fleet(sim)
     x, u, model, env = fl.x[0], fl.u[0], fl.model, sim.env
     p = model.params
@@ -210,7 +210,7 @@ def _touchdown_sim(tmp_path, vd0):
     sinking at vd0, idle."""
     th = math.radians(LANDING_PITCH_DEG)
     # contacts are about the loaded CG (the body reference point): lowest main wheel
-    contacts = loader.load("c172").model.contacts
+    contacts = vehicle_file.load("c172").model.contacts
     below = max(
         -contacts[k, 0] * math.sin(th) + contacts[k, 2] * math.cos(th) for k in (LEFT, RIGHT)
     )
@@ -407,7 +407,7 @@ CG_IN = (42.11702127659574, -1.3404255319148937, 37.73936170212766)
 
 
 class TakeoffPilot:
-    """The scripted technique, on either airplane, in the sitl.controls convention
+    """The scripted technique, on either airplane, in the sitl.physics.controls convention
     (pitch +1 stick back, roll +1 stick right, yaw +1 right pedal): elevator neutral
     (the nose wheel stays on) until ROTATE_KIAS, then a PI+D hold of the pitch attitude
     at ROTATE_PITCH_DEG; wings level on the ailerons; the brake-release heading on the
@@ -596,10 +596,9 @@ def test_takeoff_ground_roll_matches_jsbsim(tmp_path):
 
 def test_carb_heat_costs_power():
     """Carburettor heat (warm intake air) lowers the engine's power at full throttle."""
-    from sitl import trim
-    from vehicles import loader
+    from sitl.runtime import trim, vehicle_file
 
-    c172 = loader.load("c172")
+    c172 = vehicle_file.load("c172")
     env = environment.standard_env()
     h = 4000 * trim.FT_M
     _T, p_pa, rho, *_ = environment.air(h, env.params)

@@ -1,4 +1,4 @@
-"""The real-time loop (sitl/loop.py): adaptive steps per frame, the schedule on absolute
+"""The real-time loop (sitl/runtime/loop.py): adaptive steps per frame, the schedule on absolute
 deadlines, dropped outputs when behind, commands, lockstep; and the control arbiter.
 
 Most tests drive the loop with a simulated clock (``FakeClock``): the time a hook
@@ -15,9 +15,9 @@ import time
 import numpy as np
 import pytest
 
-from sitl import controls as C
-from sitl import scenario
-from sitl.loop import (
+from sitl.physics import controls as C
+from sitl.runtime import scenario
+from sitl.runtime.loop import (
     PRIORITIES,
     SOURCE_AUTOPILOT,
     SOURCE_MAVLINK,
@@ -28,7 +28,7 @@ from sitl.loop import (
     finite_state,
     parse_control,
 )
-from sitl.sim import Simulation
+from sitl.runtime.sim import Simulation
 
 SCENARIO = "nesc_01"  # a dropped sphere: cheap physics
 
@@ -383,7 +383,7 @@ def test_progress_line_without_tqdm(sim, monkeypatch):
     import io
     import sys
 
-    from sitl.log import Progress
+    from sitl.runtime.log import Progress
 
     monkeypatch.setitem(sys.modules, "tqdm", None)  # import tqdm -> ImportError
     stream = io.StringIO()

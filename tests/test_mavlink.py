@@ -35,13 +35,13 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from bridge import mavlink as bm
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import environment, scenario, trim
-from sitl import state as S
-from sitl.loop import SOURCE_MAVLINK, ControlArbiter, Loop
-from sitl.sim import Simulation
-from vehicles import loader
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.physics import environment
+from sitl.physics import state as S
+from sitl.runtime import scenario, trim, vehicle_file
+from sitl.runtime.loop import SOURCE_MAVLINK, ControlArbiter, Loop
+from sitl.runtime.sim import Simulation
 
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 V_TRIM_MPS = 50.0
@@ -50,7 +50,7 @@ H_TRIM_M = 1000.0
 
 # ------------------------------------------------------------------------ fixtures
 class _Trim:
-    """The C172 (thrust stand-in) trimmed at 1000 m, 50 m/s, as sitl.trim found it."""
+    """The C172 (thrust stand-in) trimmed at 1000 m, 50 m/s, as sitl.runtime.trim found it."""
 
     phi_rad = 0.0
     theta_rad = math.radians(1.0176048921445304)
@@ -61,7 +61,7 @@ class _Trim:
 
 
 FALLBACK_TRIM = _Trim()
-"""Used when ``sitl.trim`` does not converge for the model of the day: trimmed-ish."""
+"""Used when ``sitl.runtime.trim`` does not converge for the model of the day: trimmed-ish."""
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +71,7 @@ def trimmed(tmp_path_factory):
     The trim's stick, pedal and throttle go into the trims and the throttle (``--control``)
     so that neutral stick flies straight and level; the scenario starts in the trimmed
     state (flat Earth, standard day, still air)."""
-    vehicle = loader.load("c172")
+    vehicle = vehicle_file.load("c172")
     try:
         t = trim.trim(vehicle.model, environment.standard_env(), V_TRIM_MPS, H_TRIM_M)
         ok = t.residual < 1e-6

@@ -1,4 +1,4 @@
-"""Multipoint (strip) aerodynamics, sitl.multipoint (seed 3.2, eq. 61-62).
+"""Multipoint (strip) aerodynamics, sitl.physics.aero.multipoint (seed 3.2, eq. 61-62).
 
 - basic strip theory: a uniform wing's lift slope and roll damping (-a/6);
 - frames and the deflection sign conventions on the C172 set;
@@ -27,8 +27,8 @@ import numpy as np
 import pytest
 from conftest import run_interpreted
 
-from sitl import multipoint as mp
-from sitl.config import ConfigError, Section
+from sitl.physics.aero import multipoint as mp
+from sitl.runtime.config import ConfigError, Section
 
 ROOT = Path(__file__).resolve().parent.parent
 NO_DEFLECTION = (0.0, 0.0, 0.0, 0.0)
@@ -37,8 +37,8 @@ RHO = 1.1
 C172_SURFACES_TOML = r"""
 # Cessna 172P multipoint surface set (seed 3.2), built from the single-point
 # polynomial model vehicles/c172.toml. Paste under [aerodynamics] of a vehicle file
-# (vehicles/c172_multipoint.toml) once vehicles/loader.py reads it through
-# sitl.multipoint.load_multipoint; keys are documented there.
+# (vehicles/c172_multipoint.toml) once vehicles/vehicle_file.py reads it through
+# sitl.physics.aero.multipoint.load_multipoint; keys are documented there.
 #
 # Positions: body FRD metres from the body reference point, which in c172.toml is
 # JSBSim's loaded CG; the airplane's centre line is at y = +0.0340 m (the CG is 1.34 in
@@ -76,7 +76,7 @@ C172_SURFACES_TOML = r"""
 #   a^2 alpha^2 / (pi 0.8 A).
 #
 # Calibration: the 17 numbers below were solved together (Newton's method on the
-# kernel sitl.multipoint.multipoint_forces itself, finite differences, V = 50 m/s)
+# kernel sitl.physics.aero.multipoint.multipoint_forces itself, finite differences, V = 50 m/s)
 # so that the multipoint model reproduces these single-point values
 # (moments about AERORP, rates b/2V and c/2V, zero rates and controls unless stated):
 #
@@ -744,8 +744,8 @@ def test_alpha_90_and_180_are_sensible(c172):
 # ---------------------------------------------------------------- compiled/interpreted
 _INTERPRETED_SCRIPT = """
 import json, sys, tomllib
-from sitl import multipoint as mp
-from sitl.config import Section
+from sitl.physics.aero import multipoint as mp
+from sitl.runtime.config import Section
 text = sys.stdin.read()
 sec = Section(tomllib.loads("[aerodynamics]\\n" + text), "x").section("aerodynamics")
 surf, names = mp.load_multipoint(sec)
@@ -854,11 +854,11 @@ def test_loader_rejects_span_along_body_x_and_duplicates():
 def test_vehicle_file_roll_damping_matches_single_point():
     """The shipped vehicles/c172_multipoint.toml, through the equations of motion: the
     roll-damping moment of a steady roll is within 10 % of the single-point C172's."""
-    from sitl import controls as C
-    from sitl import dynamics as D
-    from sitl import environment, frames
-    from sitl import state as S
-    from vehicles import loader
+    from sitl.physics import controls as C
+    from sitl.physics import dynamics as D
+    from sitl.physics import environment, frames
+    from sitl.physics import state as S
+    from sitl.runtime import vehicle_file
 
     env = environment.standard_env()
 
@@ -874,8 +874,8 @@ def test_vehicle_file_roll_damping_matches_single_point():
         return out[D.O_L_B_NM]
 
     p = 0.05 * 2.0 * 50.0 / 10.91184  # p b / 2V = 0.05
-    single = loader.load("c172").model
-    multi = loader.load("c172_multipoint").model
+    single = vehicle_file.load("c172").model
+    multi = vehicle_file.load("c172_multipoint").model
     assert multi.surfaces.shape[0] > 0 and single.surfaces.shape[0] == 0
     d_single = roll_moment(single, p) - roll_moment(single, 0.0)
     d_multi = roll_moment(multi, p) - roll_moment(multi, 0.0)

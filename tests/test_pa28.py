@@ -19,11 +19,13 @@ import numpy as np
 import pytest
 from conftest import jsbsim_trim
 
-from sitl import aero, environment, integrators, tables, trim
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import state as S
-from vehicles import loader
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.physics import environment, integrators
+from sitl.physics import state as S
+from sitl.physics.aero import polynomial as aero
+from sitl.physics.aero import tables
+from sitl.runtime import trim, vehicle_file
 
 FT_M = 0.3048
 KT_MPS = 1852.0 / 3600.0
@@ -35,7 +37,7 @@ SEED_ROLL_HALF_TIME_S = 0.13  # seed paper: roll-mode half-time of a Cherokee 18
 
 @pytest.fixture(scope="module")
 def pa28():
-    return loader.load("pa28")
+    return vehicle_file.load("pa28")
 
 
 def our_trim(vehicle, kcas, alt_ft=ALT_FT, env=None):
@@ -56,7 +58,7 @@ def forces(model, env, x, u):
 def test_loads(pa28):
     m = pa28.model
     assert pa28.name == "Piper PA-28-180"
-    assert pa28.initial == loader.InitialTrim(kcas=90.0, alt_ft=4000.0)
+    assert pa28.initial == vehicle_file.InitialTrim(kcas=90.0, alt_ft=4000.0)
     assert m.params[D.VP_MASS_KG] == pytest.approx(1980.0 * 0.45359237)
     # Every JSBSim table: CLwbh, CLDf (and their ground-effect increments), CLadot, CLq,
     # CDDf, CDi, CmDf, plus |elevator| and |beta| as tables.

@@ -1,4 +1,4 @@
-"""Piston engine + propeller (sitl/propulsion.py, seed 4.1) against its own equations,
+"""Piston engine + propeller (sitl/physics/propulsion.py, seed 4.1) against its own equations,
 the seed's misprints and JSBSim 1.3.3's c172p (IO-320, 75 in fixed-pitch propeller),
 measured here with JSBSim itself.
 
@@ -16,8 +16,8 @@ import jsbsim
 import numpy as np
 import pytest
 
-from sitl import propulsion as P
-from sitl.config import ConfigError, Section
+from sitl.physics import propulsion as P
+from sitl.runtime.config import ConfigError, Section
 
 FT_M = 0.3048
 LB_KG = 0.45359237
@@ -869,8 +869,8 @@ _CASES_SCRIPT = r"""
 import json, sys, tomllib
 import numpy as np
 sys.path.insert(0, sys.argv[1])
-from sitl import propulsion as P
-from sitl.config import Section
+from sitl.physics import propulsion as P
+from sitl.runtime.config import Section
 src = json.loads(sys.argv[2])
 out = []
 for name, text in (("fixed", src["fixed"]), ("cs", src["cs"])):

@@ -12,11 +12,11 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge import px4 as PX
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import loop as L
-from sitl import scenario
-from sitl.sim import Simulation
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.runtime import loop as L
+from sitl.runtime import scenario
+from sitl.runtime.sim import Simulation
 
 
 class Px4Peer:

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from bridge import px4_params
-from sitl import mission
-from vehicles import loader
+from sitl.runtime import vehicle_file
+from sitl.tools import mission
 
 ROOT = Path(__file__).resolve().parents[1]
 FLOWN = ("c172", "c172_multipoint", "skywalker_2013")
@@ -23,7 +23,7 @@ FLOWN = ("c172", "c172_multipoint", "skywalker_2013")
 
 
 def params_of(name):
-    path = loader.load(name).autopilot_params("px4")
+    path = vehicle_file.load(name).autopilot_params("px4")
     assert path is not None, f"no PX4 parameter file for vehicles/{name}.toml"
     return {p.name: p.value for p in px4_params.read(path)}
 
@@ -59,7 +59,7 @@ def test_the_mix_is_what_the_parameter_file_allocates(name):
     motor for throttle, else a control surface whose torque (roll, pitch, yaw), spoiler
     (brakes) or flap scale is the weight, its sign flipped when PWM_MAIN_REV reverses it."""
     v = params_of(name)
-    mix = loader.load(name).px4_mix
+    mix = vehicle_file.load(name).px4_mix
     outputs = outputs_of(v)
     assert v["CA_AIRFRAME"] == 1 and int(v["CA_SV_CS_COUNT"]) >= 6
     axis = {"roll": "TRQ_R", "pitch": "TRQ_P", "yaw": "TRQ_Y"}
@@ -83,8 +83,8 @@ def test_the_mix_is_what_the_parameter_file_allocates(name):
 
 
 def test_multipoint_c172_shares_the_c172_file():
-    assert loader.load("c172_multipoint").autopilot_params("px4") == (
-        loader.load("c172").autopilot_params("px4")
+    assert vehicle_file.load("c172_multipoint").autopilot_params("px4") == (
+        vehicle_file.load("c172").autopilot_params("px4")
     )
 
 
@@ -147,7 +147,7 @@ def test_the_px4_mission_has_no_home_item_and_climbs_out_along_the_runway():
 
 def test_px4_waits_for_its_altitude_reference():
     """At the slowest of FW_T_CLMB_MAX, FW_T_CLMB_R_SP and the 3 m/s seen, plus 20 %."""
-    c172 = px4_params.read(loader.load("c172").autopilot_params("px4"))
+    c172 = px4_params.read(vehicle_file.load("c172").autopilot_params("px4"))
     assert mission.px4_ready_s(c172, 378.0) == pytest.approx(5.0 + 1.2 * 378.0 / 2.5)
     assert mission.px4_ready_s(c172, -20.0) == 5.0
     fast = [

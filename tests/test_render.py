@@ -1,4 +1,4 @@
-"""The seed's renderer (scenery/render.py, seed 5.2): eye coordinates, the projection of
+"""The seed's renderer (sitl/runtime/render.py, seed 5.2): eye coordinates, the projection of
 eq. 97-98, clipping (near plane, screen edges), the painter's order, and an image of a
 small hand-built scene checked pixel by pixel against the projection worked by hand."""
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from scenery import loader, render
+from sitl.runtime import render, scenery_file
 
 ROOT = Path(__file__).resolve().parent.parent
 # A 640 x 480 screen, 0.64 m x 0.48 m at 0.6 m from the eye: 1000 pixels per metre of
@@ -139,7 +139,7 @@ size_m = 2.0
 {body}
 """
     )
-    return loader.load(f)
+    return scenery_file.load(f)
 
 
 SQUARES = {
@@ -284,7 +284,7 @@ def test_scenery_behind_and_beside_the_eye_is_not_drawn(tmp_path):
 
 
 def test_renders_the_shipped_airport_quickly_enough():
-    scenes = [loader.load(n).place(40.8543, -77.8391, 378.0) for n in ("kunv", "town")]
+    scenes = [scenery_file.load(n).place(40.8543, -77.8391, 378.0) for n in ("kunv", "town")]
     r = render.Renderer(scenes, render.Screen.from_fov(320, 240, 70.0))
     c = render.dcm_ned_to_body(0.0, math.radians(-2.0), math.radians(236.0))
     import time
@@ -294,7 +294,7 @@ def test_renders_the_shipped_airport_quickly_enough():
     dt = time.perf_counter() - t0
     print(f"\nrender: KUNV + town, 320 x 240: {1000 * dt:.0f} ms")
     assert dt < 2.0
-    asphalt = np.array(loader._hex_rgb(loader.COLORS["asphalt"]))
+    asphalt = np.array(scenery_file._hex_rgb(scenery_file.COLORS["asphalt"]))
     bottom = img[200:, 100:220]
     assert np.mean(np.all(bottom == asphalt, axis=-1)) > 0.4
 
@@ -327,8 +327,8 @@ def test_sitl_snapshot_writes_the_pilots_view(tmp_path):
     (ROOT / "artifacts" / "render" / "snapshot_default.png").write_bytes(out.read_bytes())
     # on the threshold of runway 24, looking along it: asphalt and its markings below
     # the horizon, sky above
-    asphalt = np.array(loader._hex_rgb(loader.COLORS["asphalt"]))
-    marking = np.array(loader._hex_rgb(loader.COLORS["marking"]))
+    asphalt = np.array(scenery_file._hex_rgb(scenery_file.COLORS["asphalt"]))
+    marking = np.array(scenery_file._hex_rgb(scenery_file.COLORS["marking"]))
     lower = img[200:, 100:300]
     on_runway = np.all(lower == asphalt, axis=-1) | np.all(lower == marking, axis=-1)
     assert on_runway.mean() > 0.9

@@ -3,15 +3,14 @@
 import numpy as np
 import pytest
 
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import scenario, sim
-from sitl import state as S
-from vehicles import loader
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.physics import state as S
+from sitl.runtime import scenario, sim, vehicle_file
 
 
 def _retractable_c172(tmp_path):
-    text = (loader.VEHICLE_DIR / "c172.toml").read_text()
+    text = (vehicle_file.VEHICLE_DIR / "c172.toml").read_text()
     for name in ("LEFT_MAIN", "RIGHT_MAIN", "NOSE"):
         text = text.replace(f'name = "{name}"', f'name = "{name}"\nretractable = true', 1)
     text = text.replace(
@@ -75,5 +74,5 @@ def test_retractable_needs_a_transition_time(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(text)
     with pytest.raises(Exception) as err:
-        loader.load(bad)
+        vehicle_file.load(bad)
     assert "landing_gear.transition_s" in str(err.value)

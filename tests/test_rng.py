@@ -1,4 +1,4 @@
-"""Tests of the counter-based generator ``sitl.rng``."""
+"""Tests of the counter-based generator ``sitl.physics.rng``."""
 
 import json
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from conftest import run_interpreted
 
-from sitl import rng
+from sitl.physics import rng
 
 N = 200_000
 
@@ -99,7 +99,7 @@ def test_compiled_equals_interpreted_bit_for_bit():
 
 _INTERPRETED_SCRIPT = """
 import json, sys
-from sitl import rng
+from sitl.physics import rng
 cases = json.loads(sys.argv[1])
 print(json.dumps([[float(rng.uniform(*c)).hex(), float(rng.normal(*c)).hex()] for c in cases]))
 """

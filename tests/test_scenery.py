@@ -1,4 +1,4 @@
-"""Scenery as data (scenery/loader.py): the shipped scenes, placement, terrain height,
+"""Scenery as data (scenery/scenery_file.py): the shipped scenes, placement, terrain height,
 and bad files that fail naming the file, the element and the value."""
 
 import math
@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from scenery import loader
-from sitl import geodesy
-from sitl.config import ConfigError
+from sitl.physics.environment import geodesy
+from sitl.runtime import scenery_file
+from sitl.runtime.config import ConfigError
 
 KUNV = (40.8543, -77.8391, 378.0)  # sitl/scenarios/default.toml's origin
 RWY_HDG = math.radians(236.0)
@@ -28,14 +28,14 @@ def by_name(items, name):
 
 # --------------------------------------------------------------------- shipped files
 def test_kunv_is_the_default_scenarios_airport():
-    s = loader.load("kunv")
+    s = scenery_file.load("kunv")
     assert (s.lat_deg, s.lon_deg, s.h_m) == KUNV
-    assert loader.near(*KUNV[:2]) == ["kunv", "town"]
+    assert scenery_file.near(*KUNV[:2]) == ["kunv", "town"]
     (rwy,) = by_name(s.polygons, "runway_24_06")
     # the pavement runs from 20 m before the 24 threshold to 20 m past the 06 one, 45.7 m wide
     for corner in (runway_frame(-20, -22.86), runway_frame(2062, 22.86)):
         assert np.min(np.linalg.norm(rwy.points - corner, axis=1)) < 1e-9
-    assert rwy.layer == 2 and rwy.rgb == loader._hex_rgb(loader.COLORS["asphalt"])
+    assert rwy.layer == 2 and rwy.rgb == scenery_file._hex_rgb(scenery_file.COLORS["asphalt"])
     # markings over it, grass under it, taxiway and apron between
     assert {p.layer for p in by_name(s.polygons, "centreline")} == {3}
     assert len(by_name(s.polygons, "centreline")) == 30
@@ -65,7 +65,7 @@ def test_kunv_is_the_default_scenarios_airport():
 
 
 def test_town_grid_and_geodetic_elements():
-    s = loader.load("town")
+    s = scenery_file.load("town")
     assert len(by_name(s.polygons, "streets_east_west")) == 7
     assert len(by_name(s.polygons, "buildings_ne")) == 36 * 5
     # the pond is given in lat/lon: its first vertex, by the geodesy module
@@ -90,11 +90,11 @@ def test_town_grid_and_geodetic_elements():
 
 
 def test_placing_a_scene_about_another_origin():
-    town = loader.load("town")
+    town = scenery_file.load("town")
     placed = town.place(*KUNV)
     (pond0,) = by_name(town.polygons, "pond")
     (pond1,) = by_name(placed.polygons, "pond")
-    # horizontal: through ECEF, as sitl.sim.initial_state maps geodetic positions
+    # horizontal: through ECEF, as sitl.runtime.sim.initial_state maps geodetic positions
     lat0, lon0 = math.radians(KUNV[0]), math.radians(KUNV[1])
     a, f = geodesy.WGS84_A_M, geodesy.WGS84_F
     r = np.array(
@@ -112,7 +112,7 @@ def test_placing_a_scene_about_another_origin():
 
 
 def test_ground_height_from_terrain_patches():
-    s = loader.load("kunv")
+    s = scenery_file.load("kunv")
     mast = (-107.3, -1375.1)  # on the top terrace
     assert s.ground_height_m(*mast) == pytest.approx(402.0)
     assert s.ground_height_m(0.0, 0.0) == pytest.approx(378.0)  # the runway: the plane
@@ -123,17 +123,17 @@ def test_ground_height_from_terrain_patches():
     assert h.shape == (4,) and h[0] == 378.0 and h[1] == 402.0 and h[3] == 378.0
     assert h[2] in (386.0, 394.0, 402.0)
     # several scenes placed in one frame
-    scenes = [loader.load(x).place(*KUNV) for x in ("kunv", "town")]
+    scenes = [scenery_file.load(x).place(*KUNV) for x in ("kunv", "town")]
     wood = scenes[1].patches[0].outline.mean(axis=0)
-    assert loader.ground_height_m(scenes, wood[0], wood[1], 378.0) == pytest.approx(378.0)
-    assert loader.ground_height_m(scenes, wood[0], wood[1], 300.0) == pytest.approx(363.0)
+    assert scenery_file.ground_height_m(scenes, wood[0], wood[1], 378.0) == pytest.approx(378.0)
+    assert scenery_file.ground_height_m(scenes, wood[0], wood[1], 300.0) == pytest.approx(363.0)
 
 
 def test_triangulation_covers_concave_polygons():
     pts = np.array([[0, 0, 0], [4, 0, 0], [4, 3, 0], [2, 1, 0], [0, 3, 0]], dtype=float)
-    tris = loader.triangulate(pts)
-    area = sum(loader.polygon_area(pts[t]) for t in tris)
-    assert len(tris) == 3 and area == pytest.approx(loader.polygon_area(pts))
+    tris = scenery_file.triangulate(pts)
+    area = sum(scenery_file.polygon_area(pts[t]) for t in tris)
+    assert len(tris) == 3 and area == pytest.approx(scenery_file.polygon_area(pts))
 
 
 # ----------------------------------------------------------------------- bad files
@@ -158,7 +158,7 @@ points_m = [[0, 0, 0], [10, 0, 0], [10, 10, 0]]
 
 @pytest.fixture
 def texture_file():
-    return str(loader.SCENERY_DIR / "textures" / "grass.png")
+    return str(scenery_file.SCENERY_DIR / "textures" / "grass.png")
 
 
 @pytest.mark.parametrize(
@@ -235,7 +235,7 @@ def test_bad_elements_fail_naming_file_element_and_value(
     bad = tmp_path / "bad.toml"
     bad.write_text(GOOD.format(tex=texture_file) + element + "\n")
     with pytest.raises(ConfigError) as err:
-        loader.load(bad)
+        scenery_file.load(bad)
     msg = str(err.value)
     assert str(bad) in msg and key in msg and problem in msg, msg
     name = element.split('name = "')[1].split('"')[0]
@@ -246,7 +246,7 @@ def test_missing_texture_file_fails_naming_the_texture(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(GOOD.format(tex="textures/nope.png"))
     with pytest.raises(ConfigError) as err:
-        loader.load(bad)
+        scenery_file.load(bad)
     msg = str(err.value)
     assert str(bad) in msg and "textures.grass.file" in msg and "'textures/nope.png'" in msg
     assert "no such file" in msg
@@ -258,14 +258,16 @@ def test_unreadable_texture_and_unknown_keys(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(GOOD.format(tex=junk))
     with pytest.raises(ConfigError, match="not a readable image"):
-        loader.load(bad)
+        scenery_file.load(bad)
     bad.write_text(GOOD.format(tex=junk.with_name("x.png")).replace("[textures.grass]\n", "[x]\n"))
     with pytest.raises(ConfigError):
-        loader.load(bad)
+        scenery_file.load(bad)
     good = tmp_path / "good.toml"
-    good.write_text(GOOD.format(tex=loader.SCENERY_DIR / "textures" / "grass.png") + "colour = 1\n")
+    good.write_text(
+        GOOD.format(tex=scenery_file.SCENERY_DIR / "textures" / "grass.png") + "colour = 1\n"
+    )
     with pytest.raises(ConfigError, match="unknown key"):
-        loader.load(good)
+        scenery_file.load(good)
 
 
 def test_repeat_and_group_frames(tmp_path, texture_file):
@@ -276,7 +278,7 @@ def test_repeat_and_group_frames(tmp_path, texture_file):
         "points_m = [[0, 0, 0], [2, 0, 0], [2, 1, 0], [0, 1, 0]]\n"
         "repeat = [{count = 3, step_m = [10, 0, 0]}, {count = 2, step_m = [0, 5, 0]}]\n"
     )
-    s = loader.load(f)
+    s = scenery_file.load(f)
     dashes = by_name(s.polygons, "dash")
     assert len(dashes) == 6
     # heading 90: the group's x is east, y is south
@@ -286,7 +288,7 @@ def test_repeat_and_group_frames(tmp_path, texture_file):
 
 
 def test_terrain_function_for_a_simulation_frame():
-    ground = loader.terrain(*KUNV, default_h_m=378.0)
+    ground = scenery_file.terrain(*KUNV, default_h_m=378.0)
     assert ground(0.0, 0.0) == pytest.approx(378.0)
     assert ground(-107.3, -1375.1) == pytest.approx(402.0)
     assert ground(np.zeros(3), np.array([0.0, -1375.1, 9e4])).shape == (3,)

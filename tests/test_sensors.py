@@ -1,4 +1,4 @@
-"""Sensor models (sitl/sensors.py): statistics parked, baro in a climb, GPS rate and
+"""Sensor models (sitl/physics/sensors.py): statistics parked, baro in a climb, GPS rate and
 latency, the magnetometer's direction and dip, pitot and rangefinder geometry,
 reproducibility and never-constant readings."""
 
@@ -7,13 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import frames, scenario
-from sitl import sensors as SN
-from sitl import state as S
-from sitl.environment import E_SEED
-from sitl.sim import Simulation
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.physics import frames
+from sitl.physics import sensors as SN
+from sitl.physics import state as S
+from sitl.physics.environment import E_SEED
+from sitl.runtime import scenario
+from sitl.runtime.sim import Simulation
 
 G = 9.80665
 

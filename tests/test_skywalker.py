@@ -4,7 +4,7 @@ The reference is a direct Python transcription, written here, of ArduPilot's
 libraries/SITL/SIM_Plane.h (the default Coefficients, from last_letter's skywalker_2013)
 and SIM_Plane.cpp (liftCoeff, dragCoeff, getForce, getTorque, calculate_forces) for the
 plain "plane" frame. Checked against it, through ArduPlane's default servo outputs
-(bridge/ardupilot.py) and our full aerodynamic evaluation (sitl.dynamics.evaluate):
+(bridge/ardupilot.py) and our full aerodynamic evaluation (sitl.physics.dynamics.evaluate):
 
 - the force and moment coefficients C_L, C_D, C_Y, C_l, C_m, C_n about the CG over a grid
   of alpha, sideslip, body rates and surface PWMs: exactly (1e-9) where the vehicle file
@@ -27,11 +27,13 @@ import numpy as np
 import pytest
 
 from bridge import ardupilot
-from sitl import aero, environment, frames, tables, trim
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import state as S
-from vehicles import loader
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.physics import environment, frames
+from sitl.physics import state as S
+from sitl.physics.aero import polynomial as aero
+from sitl.physics.aero import tables
+from sitl.runtime import trim, vehicle_file
 
 # --------------------------------------------------------------- SIM_Plane, transcribed
 # SIM_Plane.h, struct Coefficients (default_coefficients).
@@ -211,7 +213,7 @@ def _coefficients(force, torque, vel_air_bf, rho):
 # ------------------------------------------------------------------------- ours
 @pytest.fixture(scope="module")
 def sky():
-    return loader.load("skywalker_2013")
+    return vehicle_file.load("skywalker_2013")
 
 
 @pytest.fixture(scope="module")
@@ -473,7 +475,7 @@ def test_trim_at_22_mps_matches_sim_plane(sky, env):
 
 # ------------------------------------------------------------- the checks can fail
 def _broken_copy(tmp_path, old, new):
-    src = loader.resolve("skywalker_2013")
+    src = vehicle_file.resolve("skywalker_2013")
     for csv in src.parent.glob("skywalker_2013_*.csv"):
         shutil.copy(csv, tmp_path / csv.name)
     text = src.read_text()
@@ -481,7 +483,7 @@ def _broken_copy(tmp_path, old, new):
     assert n == 1, old
     path = tmp_path / src.name
     path.write_text(broken)
-    return loader.load(path)
+    return vehicle_file.load(path)
 
 
 @pytest.mark.parametrize(

@@ -2,24 +2,24 @@
 
 import numpy as np
 
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import environment, trim
-from sitl import state as S
-from vehicles import loader
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.physics import environment
+from sitl.physics import state as S
+from sitl.runtime import trim, vehicle_file
 
 KT = 1852.0 / 3600.0
 
 
 def _trimmed(env):
-    v = loader.load("c172_stickfree")
+    v = vehicle_file.load("c172_stickfree")
     h = 4000 * trim.FT_M
     _T, p_pa, rho, *_ = environment.air(h, env.params)
     return v, trim.trim(v.model, env, trim.tas_from_cas(100 * KT, p_pa, rho), h)
 
 
 def _fly(model, env, x, u, seconds):
-    from sitl import integrators
+    from sitl.physics import integrators
 
     xs, us = x[None, :].copy(), u[None, :].copy()
     dx_prev = np.zeros_like(xs)
@@ -38,8 +38,8 @@ def test_stick_free_trim_holds_and_a_pull_raises_the_nose():
     assert t.residual < 1e-9
     delta = t.x[S.ELEVATOR_FREE]
     # The stick force that holds the elevator where the stick-fixed trim puts it.
-    fixed = trim.trim(loader.load("c172").model, env, t.v_tas_mps, 4000 * trim.FT_M)
-    _, out = trim._evaluate(fixed.x, fixed.u, loader.load("c172").model, env)
+    fixed = trim.trim(vehicle_file.load("c172").model, env, t.v_tas_mps, 4000 * trim.FT_M)
+    _, out = trim._evaluate(fixed.x, fixed.u, vehicle_file.load("c172").model, env)
     assert abs(np.degrees(delta) - out[D.O_ELEVATOR_DEG]) < 0.01
     hands_off = _fly(v.model, env, t.x, t.u, 20.0)
     assert np.ptp(hands_off[:, 0]) < 0.5  # the trimmed stick force holds the trim

@@ -1,12 +1,13 @@
-"""Tests for sitl.tables: packed 1-D to 4-D tables, LINEAR and SMOOTH, extrapolation, build-up."""
+"""Tests for sitl.physics.aero.tables: packed 1-D to 4-D tables, LINEAR and SMOOTH, extrapolation,
+build-up."""
 
 import itertools
 
 import numpy as np
 import pytest
 
-from sitl import tables as T
-from sitl.tables import (
+from sitl.physics.aero import tables as T
+from sitl.physics.aero.tables import (
     CLAMP,
     LINEAR,
     LINEAR_EXTRAPOLATE,
@@ -541,7 +542,7 @@ def test_interpreted_without_jit_matches(tmp_path):
     """The whole module run with NUMBA_DISABLE_JIT=1 (helpers interpreted too) agrees."""
     script = """
 import numpy as np
-from sitl.tables import TableSet, lookup
+from sitl.physics.aero.tables import TableSet, lookup
 rng = np.random.default_rng(9)
 ts = TableSet()
 for ndim in (1, 2, 3, 4):

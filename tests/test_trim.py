@@ -7,10 +7,10 @@ import jsbsim
 import numpy as np
 import pytest
 
-from sitl import controls as C
-from sitl import dynamics as D
-from sitl import environment, mass, trim
-from vehicles import loader
+from sitl.physics import controls as C
+from sitl.physics import dynamics as D
+from sitl.physics import environment, mass
+from sitl.runtime import trim, vehicle_file
 
 FT = 0.3048
 SLUG_FT2 = 1.3558179483314003
@@ -18,7 +18,7 @@ SLUG_FT2 = 1.3558179483314003
 
 @pytest.fixture(scope="module")
 def c172():
-    return loader.load("c172")
+    return vehicle_file.load("c172")
 
 
 def _tas(env, kcas, h_m):

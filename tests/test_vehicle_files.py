@@ -3,7 +3,7 @@
 - Each file loads and flies 10 s from an initial condition with finite state, no status
   flag (non-finite derivative, aerodynamic domain, ...) and no blow-up:
   - an airplane (a file with ``[initial]``, or one of ``FALLBACK_TRIM``) from level
-    flight trimmed (sitl.trim) at that speed and altitude, controls held, staying near
+    flight trimmed (sitl.runtime.trim) at that speed and altitude, controls held, staying near
     the trim;
   - any other body (the NESC spheres and bricks) from the initial condition of the first
     scenario in sitl/scenarios that flies it (NESC check cases first): its speed grows
@@ -22,12 +22,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl import dynamics as D
-from sitl import environment, scenario, trim
-from sitl import state as S
-from sitl.config import ConfigError
-from sitl.sim import Simulation
-from vehicles import loader
+from sitl.physics import dynamics as D
+from sitl.physics import environment
+from sitl.physics import state as S
+from sitl.runtime import scenario, trim, vehicle_file
+from sitl.runtime.config import ConfigError
+from sitl.runtime.sim import Simulation
 
 FT_M = 0.3048
 KT_MPS = 1852.0 / 3600.0
@@ -38,7 +38,7 @@ DT_S = 1.0 / 120.0
 FALLBACK_TRIM = {"c172": (100.0, 4000.0)}
 """(KCAS, ft) for airplanes whose file has no [initial] section yet."""
 
-VEHICLE_FILES = sorted(loader.VEHICLE_DIR.glob("*.toml"))
+VEHICLE_FILES = sorted(vehicle_file.VEHICLE_DIR.glob("*.toml"))
 IDS = [p.stem for p in VEHICLE_FILES]
 
 
@@ -58,7 +58,7 @@ def _scenario_for(path):
             data = tomllib.load(f)
         for vs in data.get("vehicle", []):
             try:
-                if loader.resolve(vs["model"], relative_to=sc_path) == path.resolve():
+                if vehicle_file.resolve(vs["model"], relative_to=sc_path) == path.resolve():
                     return sc_path
             except (ConfigError, KeyError):
                 continue
@@ -116,7 +116,7 @@ def _outputs(sim, fleet, index):
 
 @pytest.mark.parametrize("path", VEHICLE_FILES, ids=IDS)
 def test_loads_and_flies_10_s(path, tmp_path):
-    vehicle = loader.load(path)
+    vehicle = vehicle_file.load(path)
     assert vehicle.file == path.resolve()
     condition = _trim_condition(vehicle)
     if condition is not None:
@@ -210,7 +210,7 @@ def _csv_files(path):
 
 def _expect_error(copy, key):
     with pytest.raises(ConfigError) as info:
-        loader.load(copy)
+        vehicle_file.load(copy)
     e = info.value
     assert Path(e.file).resolve() == copy.resolve(), str(e)
     assert e.key == key, str(e)
@@ -325,7 +325,7 @@ def test_wrong_table_fails(path, tmp_path):
 
 
 # ------------------------------------------------------------------------- loader checks
-SPHERE = (loader.VEHICLE_DIR / "nesc_sphere.toml").read_text()
+SPHERE = (vehicle_file.VEHICLE_DIR / "nesc_sphere.toml").read_text()
 TABLE = """
 [[aerodynamics.tables]]
 output = "C_D"
@@ -384,7 +384,7 @@ def test_good_domain_and_csv_table(tmp_path):
         "\n[aerodynamics.domain]\nalpha_deg = [-10.0, 10.0]\nq_dps = [-5.0, 5.0]\nmach = [0, 1]\n"
     )
     path.write_text(SPHERE + domain + text)
-    m = loader.load(path).model
+    m = vehicle_file.load(path).model
     assert m.aero_domain[0] == pytest.approx(np.radians([-10.0, 10.0]))
     assert m.aero_domain[4] == pytest.approx(np.radians([-5.0, 5.0]))
     assert m.tab_val[:3] == pytest.approx([0.2, 0.1, 0.2])
@@ -428,5 +428,5 @@ def test_bad_autopilot_outputs_fail(tmp_path, body, key, words):
     path = tmp_path / "v.toml"
     path.write_text(SPHERE.replace("[mass]", f"{body}\n\n[mass]"))
     with pytest.raises(ConfigError) as info:
-        loader.load(path)
+        vehicle_file.load(path)
     assert key in str(info.value) and words in str(info.value), str(info.value)

@@ -37,13 +37,13 @@ import pytest
 from conftest import free_port
 
 from bridge import view as V
-from scenery import loader
+from sitl.runtime import scenery_file
 
 ROOT = Path(__file__).resolve().parent.parent
 ARTIFACTS = ROOT / "artifacts" / "view"
 WIDTH, HEIGHT = 1280, 720
 PANE_W = WIDTH - 336  # the 3-D view; the side panel is 336 px wide
-ASPHALT = np.array(loader._hex_rgb(loader.COLORS["asphalt"]))
+ASPHALT = np.array(scenery_file._hex_rgb(scenery_file.COLORS["asphalt"]))
 CHROMIUM_FLAGS = [
     "--headless",
     "--no-sandbox",
@@ -116,7 +116,7 @@ def test_moving_surfaces_turn_about_their_hinges_the_right_way():
 
 
 def loader_vehicle(name):
-    from vehicles import loader as vl
+    from sitl.runtime import vehicle_file as vl
 
     return vl.load(name)
 
@@ -187,9 +187,9 @@ class WsClient:
 def live():
     """The default scenario (C172 on runway 24 at KUNV) in a real-time loop in a thread,
     with the view attached on a free port."""
-    from sitl import scenario
-    from sitl.loop import Loop
-    from sitl.sim import Simulation
+    from sitl.runtime import scenario
+    from sitl.runtime.loop import Loop
+    from sitl.runtime.sim import Simulation
 
     sim = Simulation(scenario.load("default", start="air"))
     loop = Loop(sim, rate_hz=50.0, speedup=1.0)

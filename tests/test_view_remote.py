@@ -28,7 +28,7 @@ from test_view import HEIGHT, PANE_W, WIDTH, Chromium
 
 from bridge import view as V
 from bridge.zenoh_client import Client
-from sitl import geodesy
+from sitl.physics.environment import geodesy
 
 ROOT = Path(__file__).resolve().parent.parent
 LEASE_S = 10.0  # Zenoh's default transport lease
@@ -80,9 +80,9 @@ def test_endpoint_to_connect_to():
 
 
 def test_state_of_the_same_origin_lands_on_its_own_position():
-    from sitl import dynamics as D
-    from sitl import scenario
-    from sitl.sim import Simulation
+    from sitl.physics import dynamics as D
+    from sitl.runtime import scenario
+    from sitl.runtime.sim import Simulation
 
     sim = Simulation(scenario.load("default", start="air"))
     sim.step(240)
@@ -124,10 +124,10 @@ def test_outline_from_info_and_the_off_switch():
 def test_view_without_remote_vehicles_serves_its_own(tmp_path):
     """--view-no-remote: the view process never joins; no Zenoh endpoint in the
     simulator (as with --no-zenoh): it says so, and serves its own vehicle."""
-    from sitl import scenario
     from sitl.cli import build_parser
-    from sitl.loop import Loop
-    from sitl.sim import Simulation
+    from sitl.runtime import scenario
+    from sitl.runtime.loop import Loop
+    from sitl.runtime.sim import Simulation
 
     sim = Simulation(scenario.load("default"))
     loop = Loop(sim, rate_hz=50.0)

@@ -1,4 +1,5 @@
-"""Tests of ``sitl.wind``: from-direction convention, shear, thermals, Dryden turbulence."""
+"""Tests of ``sitl.physics.environment.wind``: from-direction convention, shear, thermals, Dryden
+turbulence."""
 
 import json
 import math
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import run_interpreted
 
-from sitl import wind as W
+from sitl.physics.environment import wind as W
 
 FT = W.FT_M
 KT = W.KT_MPS
@@ -275,7 +276,7 @@ def test_dryden_compiled_equals_interpreted_1000_steps():
 _INTERPRETED_SCRIPT = """
 import json, sys
 import numpy as np
-from sitl import wind as W
+from sitl.physics.environment import wind as W
 sched = json.loads(sys.argv[1])
 s = np.zeros(W.N_TURB_STATES)
 W.dryden_reset(s, 7, 1, 0)

@@ -21,8 +21,8 @@ from conftest import free_port, wait_until
 
 from bridge import zenoh_bridge as zb
 from bridge.zenoh_client import Client, RemoteError
-from sitl import controls as C
-from sitl import frames
+from sitl.physics import controls as C
+from sitl.physics import frames
 
 ROOT = Path(__file__).resolve().parent.parent
 START_TIMEOUT_S = 240.0  # a fresh machine compiles the physics first
@@ -148,7 +148,7 @@ def test_codec_round_trips_and_refuses_bad_payloads():
         with pytest.raises(zb.BadInput) as e:
             zb.decode_cmd_controls(data, encoding)
         assert e.value.reason == reason, (data, str(e.value))
-    # quaternions from the published Euler angles agree with sitl.frames
+    # quaternions from the published Euler angles agree with sitl.physics.frames
     out = np.zeros((1, len(zb.D.OUTPUT_COLUMNS)))
     out[0, zb.D.O_ROLL_DEG : zb.D.O_YAW_DEG + 1] = (10.0, -20.0, 250.0)
     q = zb._quaternions(out)[0]

@@ -1,0 +1,205 @@
+"""Fixed-step integrators (seed 5.3) and the fleet step.
+
+Methods (``METHODS``; derivative evaluations per step in brackets):
+- ``euler`` [1]: explicit Euler, first order; for tests of order only.
+- ``ab2`` [1]: Adams-Bashforth 2, seed eq. 100. The first step after a start or reset,
+  when no previous derivative exists, is a Heun (RK2) step, so the method stays
+  second order from t = 0 instead of assuming a zero or repeated derivative.
+- ``pc2`` [2]: AB2 predictor with a trapezoidal corrector,
+  s(t+dt) = s(t) + dt/2 (s'(t) + s'_pred(t+dt)). The seed's eq. 101 prints the
+  trapezoid with s'(t - dt), which is not the trapezoidal rule.
+- ``rk4`` [4]: classical Runge-Kutta 4.
+
+Quaternion policy: after every ``normalize_every`` steps (1 = every step, the default;
+0 = never) the attitude quaternion is renormalised to unit length.
+
+Each step also advances the discrete state: time, step counter, Dryden filters.
+A step whose derivatives are not finite is rejected: the vehicle's state is held and
+``STATUS_NONFINITE`` is raised, so the state never becomes NaN.
+"""
+
+import math
+
+import numba
+import numpy as np
+
+from sitl.physics import controls, dynamics, environment, frames
+from sitl.physics import state as S
+from sitl.physics.dynamics import evaluate
+from sitl.physics.environment import E_ATTITUDE, E_GROUND_H_M, E_SEED, wind
+from sitl.physics.jit import kernel, parallel_kernel
+
+EULER = 0
+AB2 = 1
+PC2 = 2
+RK4 = 3
+METHODS = {"euler": EULER, "ab2": AB2, "pc2": PC2, "rk4": RK4}
+EVALUATIONS_PER_STEP = {"euler": 1, "ab2": 1, "pc2": 2, "rk4": 4}
+
+
+@kernel
+def _stage(x, k, h, tmp):
+    """tmp = x with its continuous block advanced by h * k, and its time by h."""
+    tmp[:] = x
+    for j in range(S.N_CONT):
+        tmp[j] = x[j] + h * k[j]
+    tmp[S.TIME] = x[S.TIME] + h
+
+
+@kernel
+def _finite(a):
+    for j in range(S.N_CONT):
+        if not math.isfinite(a[j]):
+            return False
+    return True
+
+
+@kernel
+def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work):
+    """Advance one vehicle by dt (s) in place.
+
+    x (NX,) state; u (NU,) controls; dx_prev (NX,) the previous step's derivative (AB2
+    memory, valid when x[HAS_PREV] == 1); work (6, NX) scratch. Returns the status bits.
+    """
+    k1, k2, k3, k4, tmp, new = work[0], work[1], work[2], work[3], work[4], work[5]
+    no_out = work[0, :0]
+    dynamics.gear_update(x, u, model, env)
+    status, v_air_mps, h_m, ua, wa = evaluate(x, u, model, env, k1, no_out)
+    new[:] = x
+    if method == EULER:
+        for j in range(S.N_CONT):
+            new[j] = x[j] + dt * k1[j]
+    elif method == RK4:
+        _stage(x, k1, 0.5 * dt, tmp)
+        status |= evaluate(tmp, u, model, env, k2, no_out)[0]
+        _stage(x, k2, 0.5 * dt, tmp)
+        status |= evaluate(tmp, u, model, env, k3, no_out)[0]
+        _stage(x, k3, dt, tmp)
+        status |= evaluate(tmp, u, model, env, k4, no_out)[0]
+        for j in range(S.N_CONT):
+            new[j] = x[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    elif x[S.HAS_PREV] == 1.0:
+        for j in range(S.N_CONT):
+            new[j] = x[j] + 0.5 * dt * (3.0 * k1[j] - dx_prev[j])
+        if method == PC2:
+            new[S.TIME] = x[S.TIME] + dt  # the corrector's derivative is at t + dt
+            status |= evaluate(new, u, model, env, k2, no_out)[0]
+            new[S.TIME] = x[S.TIME]
+            for j in range(S.N_CONT):
+                new[j] = x[j] + 0.5 * dt * (k1[j] + k2[j])
+    else:
+        # First step: Heun, second order, with no previous derivative needed.
+        _stage(x, k1, dt, tmp)
+        status |= evaluate(tmp, u, model, env, k2, no_out)[0]
+        for j in range(S.N_CONT):
+            new[j] = x[j] + 0.5 * dt * (k1[j] + k2[j])
+
+    if not (_finite(k1) and _finite(new)):
+        x[S.STATUS] = float(int(x[S.STATUS]) | S.STATUS_NONFINITE)
+        x[S.HAS_PREV] = 0.0
+        return status | S.STATUS_NONFINITE
+
+    step = x[S.STEP]
+    if normalize > 0 and env.params[E_ATTITUDE] == environment.ATTITUDE_QUATERNION:
+        if int(step + 1.0) % normalize == 0:
+            q0, q1, q2, q3 = frames.quat_normalize(
+                new[S.ATT], new[S.ATT + 1], new[S.ATT + 2], new[S.ATT + 3]
+            )
+            new[S.ATT], new[S.ATT + 1], new[S.ATT + 2], new[S.ATT + 3] = q0, q1, q2, q3
+    for j in range(S.N_CONT):
+        dx_prev[j] = k1[j]
+    x[:] = new
+    x[S.HAS_PREV] = 1.0
+    x[S.TIME] += dt
+    x[S.STEP] = step + 1.0
+
+    # Discrete states: flap actuator, alpha-dot (seed eq. 99) from this step's start.
+    p = model.params
+    target = p[dynamics.VP_FLAP_MAX_RAD] * max(0.0, min(1.0, u[controls.U_FLAPS]))
+    travel = p[dynamics.VP_FLAP_RATE_RADPS] * dt
+    x[S.FLAP_RAD] += max(-travel, min(travel, target - x[S.FLAP_RAD]))
+    if k1[S.AERO_OUTSIDE] == 1.0:
+        if x[S.AERO_OUTSIDE] == 0.0:
+            x[S.AERO_DOMAIN_EVENTS] += 1.0
+            x[S.AERO_DOMAIN_VAR] = k1[S.AERO_DOMAIN_VAR]
+        x[S.AERO_OUTSIDE] = 1.0
+    else:
+        x[S.AERO_OUTSIDE] = 0.0
+        for j in range(S.AERO_HOLD, S.AERO_HOLD + 9):
+            x[j] = k1[j]
+    touching = int(k1[S.SCRAPE])
+    if touching & ~int(x[S.SCRAPE]):
+        x[S.SCRAPE_EVENTS] += 1.0
+    x[S.SCRAPE] = float(touching)
+    x[S.WOW] = k1[S.WOW]
+    dynamics.systems_update(x, u, model, env, dt)
+    v2 = ua * ua + wa * wa
+    x[S.ALPHA_DOT_RADPS] = (ua * k1[S.VEL + 2] - wa * k1[S.VEL]) / v2 if v2 > 1.0 else 0.0
+
+    w20, sigma = env.wind[wind.W_TURB_W20_MPS], env.wind[wind.W_TURB_SIGMA_HIGH_MPS]
+    if w20 > 0.0 or sigma > 0.0:
+        # The filters see the airspeed and height at the start of the step.
+        wind.dryden_step(
+            x[S.TURB : S.TURB + wind.N_TURB_STATES],
+            v_air_mps,
+            h_m - env.params[E_GROUND_H_M],
+            dt,
+            w20,
+            sigma,
+            env.params[E_SEED],
+            x[S.VEHICLE_ID],
+            step,
+        )
+    x[S.STATUS] = float(int(x[S.STATUS]) | status)
+    return status
+
+
+@kernel
+def advance(xs, us, dx_prev, model, env, dt, n_steps, method, normalize):
+    """Advance every vehicle of a fleet by n_steps steps of dt (s), in place.
+
+    xs (N, NX) states; us (N, NU) controls, held over the steps; dx_prev (N, NX) AB2
+    memories. Vehicles are independent: each
+    gives bit for bit what it gives alone. Returns the OR of all status bits.
+    """
+    work = np.empty((6, S.NX))
+    status = 0
+    for i in range(xs.shape[0]):
+        for _ in range(n_steps):
+            status |= step_vehicle(
+                xs[i], us[i], dx_prev[i], model, env, dt, method, normalize, work
+            )
+    return status
+
+
+@parallel_kernel
+def advance_parallel(xs, us, dx_prev, model, env, dt, n_steps, method, normalize):
+    """:func:`advance` with the vehicles spread over the CPU's cores (numba prange).
+
+    Each vehicle's arithmetic is the same as in :func:`advance`, so the results are bit
+    for bit the same; worth it for fleets (tens of vehicles and more), not for one.
+    """
+    n = xs.shape[0]
+    statuses = np.zeros(n, dtype=np.int64)
+    for i in numba.prange(n):
+        work = np.empty((6, S.NX))
+        st = 0
+        for _ in range(n_steps):
+            st |= step_vehicle(xs[i], us[i], dx_prev[i], model, env, dt, method, normalize, work)
+        statuses[i] = st
+    status = 0
+    for i in range(n):
+        status |= statuses[i]
+    return status
+
+
+PARALLEL_MIN_VEHICLES = 32
+"""Fleets at least this large step with :func:`advance_parallel`."""
+
+
+@kernel
+def outputs(xs, us, model, env, out):
+    """Fill out (N, N_OUT) with the ``sitl.physics.dynamics.O_*`` outputs of every vehicle."""
+    dx = np.empty(S.NX)
+    for i in range(xs.shape[0]):
+        evaluate(xs[i], us[i], model, env, dx, out[i])

@@ -1,0 +1,269 @@
+"""`sitl bench`: speed figures of the physics, measured in one run on this machine.
+
+Prints, or with ``--json`` one JSON object with:
+- ``single_steps_per_s``: one C172, full model (aerodynamics, engine, propeller, gear,
+  atmosphere, wind), trimmed at 100 KCAS / 4000 ft, dt = 1/120 s, default integrator;
+- ``jsbsim_steps_per_s``: JSBSim's c172p stepping the same simulated time at the same dt,
+  trimmed, output off; ``single_vs_jsbsim`` their ratio;
+- ``fleet_vehicle_steps_per_s``: vehicle-steps per second for N = 1 .. 10000 C172s in one
+  step call (spread over the cores from ``integrators.PARALLEL_MIN_VEHICLES`` on);
+  ``fleet1000_vs_jsbsim``;
+- ``json_lockstep_frames_per_s`` and ``px4_lockstep_frames_per_s``: frames per second
+  through the ArduPilot JSON and PX4 bridges for one C172 against a minimal peer (a
+  subprocess on loopback answering each frame at once): one servo packet and its JSON
+  reply at 1200 Hz frames, one physics step each; one HIL_SENSOR and its
+  HIL_ACTUATOR_CONTROLS at 4 ms steps; ``bench/bench_lockstep.py`` also runs 10 at once;
+- ``bytes_per_vehicle``: state, controls and integrator memory per vehicle of a fleet.
+The figures depend on the machine and its load; they are measurements, not test results.
+"""
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bridge import ardupilot as AP
+from bridge import px4 as PX
+from sitl.physics import environment, integrators
+from sitl.runtime import loop as L
+from sitl.runtime import scenario, trim, vehicle_file
+from sitl.runtime.sim import Simulation
+
+SCENARIOS = scenario.SCENARIO_DIR
+
+DT_S = 1.0 / 120.0
+FLEET_SIZES = (1, 10, 100, 1000, 10000)
+BRIDGES = ("ardupilot", "px4")
+
+
+def _trimmed_c172():
+    vehicle = vehicle_file.load("c172")
+    env = environment.standard_env()
+    t = trim.trim_kcas(vehicle.model, env, 100.0, 4000 * trim.FT_M)
+    return vehicle.model, env, t
+
+
+def _fleet_rate(model, env, t, n, budget_s):
+    xs = np.tile(t.x, (n, 1))
+    us = np.tile(t.u, (n, 1))
+    dx_prev = np.zeros_like(xs)
+    method = integrators.METHODS["ab2"]
+    big = n >= integrators.PARALLEL_MIN_VEHICLES
+    advance = integrators.advance_parallel if big else integrators.advance
+    advance(xs, us, dx_prev, model, env, DT_S, 1, method, 1)  # compile, warm
+    steps = 1
+    while True:
+        t0 = time.perf_counter()
+        advance(xs, us, dx_prev, model, env, DT_S, steps, method, 1)
+        elapsed = time.perf_counter() - t0
+        if elapsed > budget_s or steps > 10**7:
+            return n * steps / elapsed, xs
+        steps *= 4
+
+
+def _jsbsim_rate(seconds_sim):
+    import jsbsim
+
+    # JSBSim prints a banner on stdout; keep the figures (and --json) clean.
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+    fdm.set_debug_level(0)
+    fdm.load_model("c172p")
+    fdm.set_dt(DT_S)
+    fdm["ic/h-sl-ft"] = 4000.0
+    fdm["ic/vc-kts"] = 100.0
+    fdm["ic/gamma-deg"] = 0.0
+    fdm.run_ic()
+    fdm["propulsion/set-running"] = -1
+    fdm["simulation/do_simple_trim"] = 1
+    n = round(seconds_sim / DT_S)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fdm.run()
+    return n / (time.perf_counter() - t0)
+
+
+JSON_PEER = textwrap.dedent(
+    """
+    import socket, struct, sys, time
+    port, frames = int(sys.argv[1]), int(sys.argv[2])
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.settimeout(10.0)
+    s.connect(("127.0.0.1", port))
+    pk = struct.Struct("<HHI16H")
+    pwm = (1409, 1515, 1710, 1504) + (0,) * 12
+    n, total = 0, 0.0
+    while n < frames:
+        t = time.perf_counter()
+        s.send(pk.pack(18458, 1200, n, *pwm))
+        s.recv(4096)
+        total += time.perf_counter() - t
+        n += 1
+    print(n, total)
+    """
+)
+
+PX4_PEER = textwrap.dedent(
+    """
+    import socket, sys, time
+    from pymavlink.dialects.v20 import common as mavlink
+    port, frames = int(sys.argv[1]), int(sys.argv[2])
+    s = socket.create_connection(("127.0.0.1", port), timeout=10.0)
+    s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    c = [0.0] * 16
+    c[4] = 0.7
+    act = mavlink.MAVLink_hil_actuator_controls_message(0, c, 129, 1).pack(mav)
+    buf = bytearray()
+    n, total = 0, 0.0
+    t = time.perf_counter()
+    while n <= frames:
+        buf += s.recv(65536)
+        p = 0
+        while len(buf) - p >= 12:
+            if buf[p] != 0xFD:
+                p += 1
+                continue
+            size = 12 + buf[p + 1] + (13 if buf[p + 2] & 1 else 0)
+            if len(buf) - p < size:
+                break
+            msgid = buf[p + 7] | buf[p + 8] << 8 | buf[p + 9] << 16
+            p += size
+            if msgid == 107:
+                now = time.perf_counter()
+                if n:
+                    total += now - t
+                n += 1
+                s.sendall(act)
+                t = time.perf_counter()
+        del buf[:p]
+    print(n - 1, total)
+    """
+)
+
+
+def fleet_scenario(n, folder):
+    """A scenario file in ``folder``: n C172s in trimmed flight at 105 KCAS, 80 m apart,
+    in the default scenario's world."""
+    base = (SCENARIOS / "default.toml").read_text().split("[[vehicle]]")[0]
+    parts = [base]
+    for k in range(n):
+        parts.append(
+            f'[[vehicle]]\nname = "c172_{k}"\nmodel = "c172"\n[vehicle.initial]\n'
+            f"n_m = {80.0 * k}\ne_m = 0.0\nyaw_deg = 236.0\nh_msl_m = 1378.0\n"
+            f'trim_kcas = 105.0\nengine = "running"\n'
+        )
+    path = Path(folder) / f"fleet_{n}.toml"
+    path.write_text("\n".join(parts))
+    return path
+
+
+def lockstep_rate(kind, n, seconds, folder):
+    """Lockstep frames per second (and the peers' mean round trip per frame, s) through
+    the ``kind`` ("ardupilot" or "px4") bridge for n airplanes against n minimal peers
+    (subprocesses on loopback that answer every frame at once, doing no flying), for
+    about ``seconds`` of wall time. Returns (frames_per_s, round_trip_s)."""
+    sim = Simulation(scenario.load(str(fleet_scenario(n, folder))))
+    loop = L.Loop(sim, lockstep=True)
+    if kind == "ardupilot":
+        AP.set_physics_step(sim, loop, 1.0 / 1200)
+        bridge = AP.ArduPilotBridge(sim, loop, base_port=0, log=lambda text: None)
+        ports = [i.port for i in (bridge.open() and bridge.instances)]
+        peer = JSON_PEER
+    else:
+        AP.set_physics_step(sim, loop, PX.STEP_S)
+        bridge = PX.PX4Bridge(sim, loop, base_port=0, log=lambda text: None)
+        bridge.open()
+        ports = [i.port for i in bridge.instances]
+        peer = PX4_PEER
+    loop.events.append(lambda *a: None)
+    # every peer makes the same number of frames (a barrier: they end together), about
+    # ``seconds`` of wall time at the rates this machine reaches
+    frames = int(seconds * (10000 if kind == "ardupilot" else 6000) / n**0.9)
+    bridge.sensors.sample()  # compiled before the clock runs
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", peer, str(p), str(frames)],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for p in ports
+    ]
+    steps0 = sim.steps
+    wall0 = last = None
+    while any(p.poll() is None for p in procs):
+        before = sim.steps
+        bridge.serve(0.01)
+        if sim.steps > before:
+            last = time.perf_counter()
+            if wall0 is None:
+                wall0, steps0 = last, sim.steps
+    wall = (last - wall0) if wall0 is not None else 0.0
+    frames = sim.steps - steps0
+    rtts = []
+    for p in procs:
+        out = p.stdout.read().split()
+        if len(out) == 2 and int(out[0]) > 0:
+            rtts.append(float(out[1]) / int(out[0]))
+    bridge.close()
+    fps = frames / wall if wall > 0 else 0.0
+    return fps, (sum(rtts) / len(rtts) if rtts else float("nan"))
+
+
+def measure(budget_s=1.0):
+    """Every figure as a dict (see the module docstring)."""
+    model, env, t = _trimmed_c172()
+    single, _ = _fleet_rate(model, env, t, 1, budget_s)
+    fleet = {}
+    for n in FLEET_SIZES:
+        fleet[str(n)], xs = _fleet_rate(model, env, t, n, budget_s)
+    jsb = _jsbsim_rate(max(10.0, budget_s * 200.0))
+    with tempfile.TemporaryDirectory() as folder:
+        lockstep = {k: lockstep_rate(k, 1, max(1.0, 2.0 * budget_s), folder)[0] for k in BRIDGES}
+    n = FLEET_SIZES[-1]
+    per_vehicle = (xs.nbytes + np.tile(t.u, (n, 1)).nbytes + xs.nbytes) / n
+    return {
+        "machine": f"{platform.machine()} {os.cpu_count()} cores, {platform.python_version()}",
+        "integrator": "ab2",
+        "dt_s": DT_S,
+        "single_steps_per_s": single,
+        "jsbsim_steps_per_s": jsb,
+        "single_vs_jsbsim": single / jsb,
+        "fleet_vehicle_steps_per_s": fleet,
+        "fleet1000_vs_jsbsim": fleet["1000"] / jsb,
+        "json_lockstep_frames_per_s": lockstep["ardupilot"],
+        "px4_lockstep_frames_per_s": lockstep["px4"],
+        "bytes_per_vehicle": per_vehicle,
+    }
+
+
+def main(args):
+    r = measure(args.budget_s)
+    if args.json:
+        print(json.dumps(r))
+        return 0
+    print(f"machine              {r['machine']}")
+    print(f"integrator           {r['integrator']} at dt {r['dt_s']:.6f} s")
+    print(f"single_steps_per_s   {r['single_steps_per_s']:12.0f}")
+    print(f"jsbsim_steps_per_s   {r['jsbsim_steps_per_s']:12.0f}")
+    print(f"single_vs_jsbsim     {r['single_vs_jsbsim']:12.2f}")
+    for n, v in r["fleet_vehicle_steps_per_s"].items():
+        print(f"fleet N = {n:>5}       {v:12.0f} vehicle-steps/s")
+    print(f"fleet1000_vs_jsbsim  {r['fleet1000_vs_jsbsim']:12.2f}")
+    print(f"json_lockstep_frames_per_s {r['json_lockstep_frames_per_s']:6.0f}")
+    print(f"px4_lockstep_frames_per_s  {r['px4_lockstep_frames_per_s']:6.0f}")
+    print(f"bytes_per_vehicle    {r['bytes_per_vehicle']:12.0f}")
+    return 0
