@@ -347,7 +347,7 @@ class View:
         spec_path = os.path.join(self._dir, "spec.json")
         with open(spec_path, "w") as f:
             json.dump(self.spec, f)
-        root = str(Path(__file__).resolve().parent.parent)
+        root = str(Path(__file__).resolve().parents[2])
         env = dict(os.environ)
         env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
         self.proc = subprocess.Popen(
@@ -2177,7 +2177,3 @@ def main(argv=None):
     p.add_argument("--serve", metavar="SPEC", required=True, help="spec file written by View")
     args = p.parse_args(argv)
     return serve(args.serve)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

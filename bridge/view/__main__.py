@@ -1,0 +1,7 @@
+"""``python -m bridge.view --serve SPEC``: the view process, started by ``View``."""
+
+import sys
+
+from bridge.view import main
+
+sys.exit(main())
