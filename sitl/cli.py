@@ -52,7 +52,7 @@ def cmd_run(args):
         sim, initial=dict(args.control or []), timeout_s=args.control_timeout
     )
     loop = loop_mod.Loop(sim, rate_hz=args.rate, speedup=args.speedup, arbiter=arbiter)
-    # --- browser view (bridge/view.py): started before the other outputs, ended by the
+    # --- browser view (bridge/view/): started before the other outputs, ended by the
     # loop's on_finish (or at exit) ---
     from bridge import view as view_mod
 
@@ -416,11 +416,12 @@ def build_parser():
     c = sub.add_parser("check", help="validate a vehicle or scenario file")
     c.add_argument("file")
     c.set_defaults(func=cmd_check)
-    # --- browser view (bridge/view.py): sitl run --no-view / --view-*, sitl snapshot ---
+    # --- browser view (bridge/view/): sitl run --no-view / --view-*, sitl snapshot ---
     from bridge import view as view_mod
+    from bridge.view import snapshot as view_snapshot
 
     view_mod.add_arguments(r)
-    view_mod.add_snapshot_command(sub)
+    view_snapshot.add_snapshot_command(sub)
     # --- end browser view ---
     # --- autopilot in the loop: sitl run --ardupilot / --px4 [--instance I] ---
     from bridge import ardupilot as ardupilot_mod

@@ -1,4 +1,4 @@
-"""The browser view (bridge/view.py).
+"""The browser view (bridge/view/).
 
 - the pieces: the seqlock snapshot, the surfaces' hinge rotations and their senses, the
   camera rig, the NED -> Z-up root node;
@@ -37,6 +37,8 @@ import pytest
 from conftest import free_port
 
 from bridge import view as V
+from bridge.view.scene import NED_TO_ZUP, _vehicle_specs_from, camera_rig, hinge_transform
+from bridge.view.shm import FIELDS, HEADER, Snapshot
 from sitl.runtime import scenery_file
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -62,10 +64,10 @@ CHROMIUM_FLAGS = [
 
 # ------------------------------------------------------------------------ pieces
 def test_snapshot_roundtrip_and_torn_reads(tmp_path):
-    w = V.Snapshot(tmp_path / "s.f64", 2, create=True)
-    r = V.Snapshot(tmp_path / "s.f64", 2)
-    rows = np.arange(2 * len(V.FIELDS), dtype=float).reshape(2, -1)
-    header = np.zeros(len(V.HEADER))
+    w = Snapshot(tmp_path / "s.f64", 2, create=True)
+    r = Snapshot(tmp_path / "s.f64", 2)
+    rows = np.arange(2 * len(FIELDS), dtype=float).reshape(2, -1)
+    header = np.zeros(len(HEADER))
     header[1] = 12.5
     w.write(header, rows)
     h, got = r.read()
@@ -81,19 +83,19 @@ def test_snapshot_roundtrip_and_torn_reads(tmp_path):
 
 
 def _row(**values):
-    row = np.zeros(len(V.FIELDS))
+    row = np.zeros(len(FIELDS))
     for k, v in values.items():
-        row[V.FIELDS.index(k)] = v
+        row[FIELDS.index(k)] = v
     return row
 
 
 def test_moving_surfaces_turn_about_their_hinges_the_right_way():
-    vehicle = V._vehicle_specs_from(loader_vehicle("c172"))
+    vehicle = _vehicle_specs_from(loader_vehicle("c172"))
     parts = {p["name"]: p for p in vehicle["parts"]}
 
     def trailing_edge_moves(name, **deflection):
         p = parts[name]
-        T = V.hinge_transform(p, _row(**deflection))
+        T = hinge_transform(p, _row(**deflection))
         pts = np.asarray(p["points_m"])
         moved = pts @ T[:3, :3].T + T[:3, 3]
         h0, h1 = np.asarray(p["hinge_m"])
@@ -111,7 +113,7 @@ def test_moving_surfaces_turn_about_their_hinges_the_right_way():
     assert np.allclose(trailing_edge_moves("elevator"), 0.0)
     # the angle: 10 deg about the hinge
     p = parts["elevator"]
-    T = V.hinge_transform(p, _row(elevator_deg=10.0))
+    T = hinge_transform(p, _row(elevator_deg=10.0))
     assert math.degrees(math.acos((np.trace(T[:3, :3]) - 1.0) / 2.0)) == pytest.approx(10.0)
 
 
@@ -123,12 +125,12 @@ def loader_vehicle(name):
 
 def test_camera_rig_and_root_node():
     # NED -> Z-up: north is +y, east +x, down -z, and a proper rotation
-    M = V.NED_TO_ZUP
+    M = NED_TO_ZUP
     assert np.allclose(M @ [1, 0, 0], [0, 1, 0]) and np.allclose(M @ [0, 1, 0], [1, 0, 0])
     assert np.allclose(M @ [0, 0, 1], [0, 0, -1]) and np.linalg.det(M) == pytest.approx(1.0)
     # looking east from 100 m up: the rig's y (the viewer's line of sight) is +x in Z-up,
     # its x (right) is south, i.e. -y, its z up
-    T = V.camera_rig([0.0, 0.0, -100.0], [0.0, 1.0, 0.0])
+    T = camera_rig([0.0, 0.0, -100.0], [0.0, 1.0, 0.0])
     assert np.allclose(T[:3, 1], [1, 0, 0]) and np.allclose(T[:3, 0], [0, -1, 0])
     assert np.allclose(T[:3, 2], [0, 0, 1]) and np.allclose(T[:3, 3], [0, 0, 100])
     assert np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3))

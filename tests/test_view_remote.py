@@ -1,4 +1,4 @@
-"""The browser view draws the vehicles of other processes (bridge/view.py, issue 7).
+"""The browser view draws the vehicles of other processes (bridge/view/, issue 7).
 
 - pieces: the listening endpoint the view connects to, the published state turned into
   this scene's NED (a vehicle of the same origin lands on its own n, e, d), the outline
@@ -27,6 +27,16 @@ from conftest import free_port, wait_until
 from test_view import HEIGHT, PANE_W, WIDTH, Chromium
 
 from bridge import view as V
+from bridge.view.remote import (
+    GENERIC_AIRPLANE,
+    REMOTE_TIMEOUT_S,
+    reachable_endpoint,
+    remote_row,
+    remote_vehicle_file,
+    tinted,
+)
+from bridge.view.scene import scene_frame
+from bridge.view.shm import FIELDS
 from bridge.zenoh_client import Client
 from sitl.physics.environment import geodesy
 
@@ -71,12 +81,12 @@ def ned_in_a(msg):
 
 # ------------------------------------------------------------------------ pieces
 def test_endpoint_to_connect_to():
-    assert V.reachable_endpoint("tcp/127.0.0.1:7447") == "tcp/127.0.0.1:7447"
-    assert V.reachable_endpoint("tcp/0.0.0.0:7447") == "tcp/127.0.0.1:7447"
-    assert V.reachable_endpoint("tcp/[::]:7448#iface=lo") == "tcp/[::1]:7448#iface=lo"
-    assert V.reachable_endpoint("tls/example.org:7447?a=b") == "tls/example.org:7447?a=b"
-    assert V.reachable_endpoint("tcp/127.0.0.1:0") is None  # any free port: unknown
-    assert V.reachable_endpoint("nonsense") is None
+    assert reachable_endpoint("tcp/127.0.0.1:7447") == "tcp/127.0.0.1:7447"
+    assert reachable_endpoint("tcp/0.0.0.0:7447") == "tcp/127.0.0.1:7447"
+    assert reachable_endpoint("tcp/[::]:7448#iface=lo") == "tcp/[::1]:7448#iface=lo"
+    assert reachable_endpoint("tls/example.org:7447?a=b") == "tls/example.org:7447?a=b"
+    assert reachable_endpoint("tcp/127.0.0.1:0") is None  # any free port: unknown
+    assert reachable_endpoint("nonsense") is None
 
 
 def test_state_of_the_same_origin_lands_on_its_own_position():
@@ -88,9 +98,9 @@ def test_state_of_the_same_origin_lands_on_its_own_position():
     sim.step(240)
     out = next(o for _, o in sim.outputs())[0]
     msg = dict(zip(D.OUTPUT_COLUMNS, out.tolist(), strict=True), t_s=sim.t_s)
-    frame = V.scene_frame(ORIGIN_A, geodesy.WGS84_A_M, geodesy.WGS84_F)
-    row, extra = V.remote_row(msg, frame)
-    got = {f: row[V.FIELDS.index(f)] for f in V.FIELDS}
+    frame = scene_frame(ORIGIN_A, geodesy.WGS84_A_M, geodesy.WGS84_F)
+    row, extra = remote_row(msg, frame)
+    got = {f: row[FIELDS.index(f)] for f in FIELDS}
     for f in ("n_m", "e_m", "d_m"):
         assert got[f] == pytest.approx(msg[f], abs=1e-3), f
     for f in ("roll_deg", "pitch_deg", "yaw_deg"):  # 0.009 deg per km off the origin
@@ -98,21 +108,21 @@ def test_state_of_the_same_origin_lands_on_its_own_position():
     assert got["airspeed_mps"] == msg["airspeed_mps"] and extra["remote_t_s"] == sim.t_s
     # without ECEF: from latitude, longitude and height (flat Earth: metres off)
     geo = dict(msg, x_ecef_m=None, y_ecef_m=None, z_ecef_m=None)
-    row2, _ = V.remote_row(geo, frame)
+    row2, _ = remote_row(geo, frame)
     assert np.allclose(row2[:3], row[:3], atol=1.0)
     with pytest.raises(ValueError, match="lat_deg"):
-        V.remote_row(dict(geo, lat_deg=None), frame)
+        remote_row(dict(geo, lat_deg=None), frame)
     with pytest.raises(ValueError, match="yaw_deg"):
-        V.remote_row(dict(msg, yaw_deg=float("nan")), frame)
+        remote_row(dict(msg, yaw_deg=float("nan")), frame)
 
 
 def test_outline_from_info_and_the_off_switch():
-    assert V.remote_vehicle_file({"vehicle_file": "pa28", "model": "x"}) == "pa28"
-    assert V.remote_vehicle_file({"model": "Cessna 172P"}) == "c172"  # a file's name
-    assert V.remote_vehicle_file({"model": "c172_multipoint"}) == "c172_multipoint"
-    assert V.remote_vehicle_file({"model": "Boeing 747"}) is None  # generic outline
-    assert V.remote_vehicle_file(None) is None
-    spec = V.tinted(V.GENERIC_AIRPLANE, "#ff9900", share=1.0)
+    assert remote_vehicle_file({"vehicle_file": "pa28", "model": "x"}) == "pa28"
+    assert remote_vehicle_file({"model": "Cessna 172P"}) == "c172"  # a file's name
+    assert remote_vehicle_file({"model": "c172_multipoint"}) == "c172_multipoint"
+    assert remote_vehicle_file({"model": "Boeing 747"}) is None  # generic outline
+    assert remote_vehicle_file(None) is None
+    spec = tinted(GENERIC_AIRPLANE, "#ff9900", share=1.0)
     assert {p["color"] for p in spec["parts"]} == {"#ff9900"}
     from sitl.cli import build_parser
 
@@ -282,14 +292,14 @@ def test_remote_vehicles_appear_where_published_and_go_with_their_simulator(tmp_
         try:
             wait_until(
                 lambda: not remote_of(state_json(url), "vrB"),
-                V.REMOTE_TIMEOUT_S + 3.0,
+                REMOTE_TIMEOUT_S + 3.0,
                 "vrB's silent vehicles to time out",
             )
             quiet_s = time.monotonic() - t_stop
         finally:
             b.proc.send_signal(signal.SIGCONT)
         print(f"vrB silent: gone from A's view after {quiet_s:.2f} s")
-        assert V.REMOTE_TIMEOUT_S - 0.5 < quiet_s < LEASE_S
+        assert REMOTE_TIMEOUT_S - 0.5 < quiet_s < LEASE_S
         wait_until(
             lambda: set(remote_of(state_json(url), "vrB")) == {"c172", "wing2"},
             10,

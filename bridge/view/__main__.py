@@ -2,6 +2,6 @@
 
 import sys
 
-from bridge.view import main
+from bridge.view.server import main
 
 sys.exit(main())
