@@ -86,6 +86,13 @@ import time
 
 import numpy as np
 
+from bridge.autopilot import (
+    add_instance_argument,
+    home_text,
+    quiet_mavlink_for_autopilot,
+    reset_vehicle,
+    set_physics_step,
+)
 from sitl.physics import dynamics as D
 from sitl.physics import environment as E
 from sitl.physics import frames, jit
@@ -332,41 +339,6 @@ def pwm_to_control(pwm, kind):
     return (pwm - 1500.0) / 500.0
 
 
-def reset_vehicle(sim, loop, sensors, k, fleet_index, row):
-    """Put vehicle k (row ``row`` of fleet ``fleet_index``) back to its initial condition
-    (state, controls, sensors) while the simulation clock and the other vehicles go on:
-    an autopilot restarted under it. The dead autopilot's last controls are forgotten."""
-    loop.arbiter.forget(SOURCE_AUTOPILOT, k)
-    with loop.lock:
-        f = sim.fleets[fleet_index]
-        f.x[row] = f.x0[row]
-        f.x[row, S.TIME] = sim.t_s
-        f.x[row, S.STEP] = sim.steps
-        f.dx_prev[row] = 0.0
-        f.u[row] = f.u0[row]
-        sensors.reset(fleet_index, row)
-
-
-def set_physics_step(sim, loop, frame_s):
-    """Make the physics step ``frame_s / k`` for the smallest k giving a step no longer
-    than the scenario's, so that one autopilot frame is exactly k steps. Only before the
-    first step (the clock is steps x step). Sampled outputs (the CSV log) keep their
-    simulated period. Returns k (steps per frame)."""
-    dt0 = sim.dt_s
-    k = max(1, math.ceil(frame_s / dt0 - 1e-9))
-    dt = frame_s / k
-    if sim.steps != 0 or abs(dt - dt0) <= 1e-12 * dt0:
-        return max(1, round(frame_s / dt0))
-    sim.dt_s = dt
-    if loop is not None:
-        loop.dt_s = dt
-        for h in loop.outputs:
-            every = getattr(h, "every_steps", None)
-            if every:
-                h.every_steps = max(1, round(every * dt0 / dt))
-    return k
-
-
 def home_of(sim, k=0):
     """(lat_deg, lon_deg, alt_m, heading_deg) of ArduPilot's home for vehicle k: the
     scenario origin (JSON positions are NED offsets from it) and the vehicle's heading
@@ -380,12 +352,6 @@ def home_of(sim, k=0):
         float(p[E.E_H0_M]),
         float(out[D.O_YAW_DEG] % 360.0),
     )
-
-
-def home_text(home):
-    """ArduPilot's ``LAT,LON,ALT,HDG`` (--home, --custom-location) of (lat_deg, lon_deg,
-    alt_m, heading_deg)."""
-    return "{:.7f},{:.7f},{:.2f},{:.1f}".format(*home)
 
 
 def start_lines(host, instance, home, vehicle):
@@ -894,26 +860,7 @@ def add_arguments(parser):
         metavar="HOST",
         help="address the JSON ports bind (default 127.0.0.1)",
     )
-    if not any(a.dest == "instance" for a in parser._actions):
-        parser.add_argument(
-            "--instance",
-            type=int,
-            default=0,
-            metavar="I",
-            help="autopilot instance of the first vehicle (ArduPilot -I, PX4 -i)",
-        )
-
-
-def quiet_mavlink_for_autopilot(args):
-    """With an autopilot attached, the ground station talks to the autopilot: sitl's own
-    MAVLink endpoint sends to no ground station unless --gcs is given, and its default
-    listening ports (5762/5763, which ArduPilot's SERIAL1/2 use) are turned off."""
-    if getattr(args, "gcs", "absent") is None:
-        args.gcs = []
-    if getattr(args, "mavlink_tcp_listen", None) == 5762:
-        args.mavlink_tcp_listen = None
-    if getattr(args, "mavlink_udp_listen", None) == 5763:
-        args.mavlink_udp_listen = None
+    add_instance_argument(parser)
 
 
 def attach(args, loop, sim):

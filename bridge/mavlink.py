@@ -106,6 +106,7 @@ from sitl.physics import controls as C
 from sitl.physics import dynamics as D
 from sitl.physics import environment as E
 from sitl.physics import frames
+from sitl.physics.environment import atmosphere
 from sitl.physics.environment import wind as W
 from sitl.runtime.loop import SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_MAVLINK
 
@@ -990,7 +991,7 @@ class MavlinkBridge:
         c = frames.euler_to_dcm(r, p, y)
         mx, my, mz = frames.mat_t_vec(c, *MAG_NED_GAUSS)
         ps = o[D.O_P_STATIC_PA]
-        p_alt = 44330.77 * (1.0 - (max(ps, 1.0) / 101325.0) ** 0.190263)
+        p_alt = atmosphere.pressure_altitude_m(ps)
         return mavlink.MAVLink_highres_imu_message(
             us,
             _f(o[D.O_ACC_X_B_MPS2]),

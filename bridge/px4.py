@@ -67,7 +67,7 @@ are in lockstep, the physics advances one step each time every instance has sent
 HIL_ACTUATOR_CONTROLS (flags bit 0) since the last step, then the sensors at the new
 time go out. With ``lockstep=False`` (free running) time always runs at
 ``free_speedup`` x real time and actuator messages are applied as they come. The
-physics step is set to 4 ms (:func:`bridge.ardupilot.set_physics_step`).
+physics step is set to 4 ms (:func:`bridge.autopilot.set_physics_step`).
 
 Bad input: frames with a bad CRC, unknown ids or garbage are counted and skipped; a
 second PX4 connecting to a port that has one is refused (closed, counted
@@ -88,12 +88,19 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from bridge.ardupilot import home_text, reset_vehicle, set_physics_step
+from bridge.autopilot import (
+    add_instance_argument,
+    home_text,
+    quiet_mavlink_for_autopilot,
+    reset_vehicle,
+    set_physics_step,
+)
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
 from sitl.physics import environment as E
 from sitl.physics import frames
 from sitl.physics import sensors as SN
+from sitl.physics.units import G0_MPS2
 from sitl.runtime.loop import (
     SEV_INFO,
     SEV_NOTICE,
@@ -734,7 +741,7 @@ class PX4Bridge:
             math.radians(o[D.O_PITCH_DEG]),
             math.radians(o[D.O_YAW_DEG]),
         )
-        g = 9.80665
+        g = G0_MPS2
         return HIL_STATE_Q.pack(
             t_us,
             *q,
@@ -908,14 +915,7 @@ def add_arguments(parser):
         metavar="HOST",
         help="address the simulator ports bind (default 127.0.0.1)",
     )
-    if not any(a.dest == "instance" for a in parser._actions):
-        parser.add_argument(
-            "--instance",
-            type=int,
-            default=0,
-            metavar="I",
-            help="autopilot instance of the first vehicle (ArduPilot -I, PX4 -i)",
-        )
+    add_instance_argument(parser)
 
 
 def airframe_of(vehicle):
@@ -964,7 +964,6 @@ def attach(args, loop, sim):
     when a port is in use."""
     if not getattr(args, "px4", False):
         return None
-    from bridge.ardupilot import quiet_mavlink_for_autopilot
 
     if getattr(args, "ardupilot", False):
         raise ValueError("--px4 and --ardupilot cannot be used together")

@@ -993,9 +993,6 @@ def _attr(arr, item_size):
     }
 
 
-_uid = [0]
-
-
 def _uuid():
     import uuid
 

@@ -146,7 +146,9 @@ import zenoh
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
 from sitl.physics import environment as E
+from sitl.physics import frames
 from sitl.physics import state as S
+from sitl.physics.environment import atmosphere
 from sitl.runtime.loop import PRIORITIES, SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_ZENOH
 
 try:
@@ -559,20 +561,9 @@ def open_session(conf):
 
 # -------------------------------------------------------------------------- bridge
 def _quaternions(out):
-    """q_b2n (N, 4) from the Euler angles of outputs (N, N_OUT), as frames.euler_to_quat."""
-    half = np.radians(out[:, D.O_ROLL_DEG : D.O_YAW_DEG + 1]) * 0.5
-    c, s = np.cos(half), np.sin(half)
-    cf, ct, cp = c[:, 0], c[:, 1], c[:, 2]
-    sf, st, sp = s[:, 0], s[:, 1], s[:, 2]
-    return np.stack(
-        (
-            cp * ct * cf + sp * st * sf,
-            cp * ct * sf - sp * st * cf,
-            sp * ct * sf + cp * st * cf,
-            sp * ct * cf - cp * st * sf,
-        ),
-        axis=1,
-    )
+    """q_b2n (N, 4) from the Euler angles of outputs (N, N_OUT)."""
+    att = np.radians(out[:, D.O_ROLL_DEG : D.O_YAW_DEG + 1])
+    return np.array([frames.euler_to_quat(*a) for a in att]).reshape(-1, 4)
 
 
 class _TruthSensors:
@@ -613,7 +604,7 @@ class _TruthSensors:
         mz = (cf * st * cp + sf * sp) * mn + (cf * st * sp - sf * cp) * me + cf * ct * md
         r["mag"] = np.stack((mx, my, mz), axis=1)
         p = out[:, D.O_P_STATIC_PA]
-        alt = 44330.77 * (1.0 - (np.maximum(p, 1.0) / 101325.0) ** 0.190263)
+        alt = np.array([atmosphere.pressure_altitude_m(v) for v in p])
         r["baro"] = np.stack((p, out[:, D.O_T_K], alt), axis=1)
         q = np.maximum(out[:, D.O_QBAR_PA], 0.0)
         r["airspeed"] = np.stack((q, np.sqrt(2.0 * q / 1.225)), axis=1)

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from bridge import ardupilot as AP
+from bridge.autopilot import set_physics_step
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
 from sitl.physics import sensors as SN
@@ -158,7 +159,7 @@ class Rig:
     def __init__(self, start="air", path="default", rate=1200, **kw):
         self.sim = Simulation(scenario.load(path, start=start))
         self.loop = L.Loop(self.sim, lockstep=True)
-        AP.set_physics_step(self.sim, self.loop, 1.0 / rate)
+        set_physics_step(self.sim, self.loop, 1.0 / rate)
         self.bridge = AP.ArduPilotBridge(self.sim, self.loop, base_port=0, **kw)
         self.bridge.open()
         self.events = []

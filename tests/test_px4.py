@@ -12,6 +12,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge import px4 as PX
+from bridge.autopilot import set_physics_step
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
 from sitl.runtime import loop as L
@@ -62,7 +63,7 @@ class Rig:
     def __init__(self, start="air", lockstep=True, **kw):
         self.sim = Simulation(scenario.load("default", start=start))
         self.loop = L.Loop(self.sim, lockstep=True)
-        PX.set_physics_step(self.sim, self.loop, PX.STEP_S)
+        set_physics_step(self.sim, self.loop, PX.STEP_S)
         self.bridge = PX.PX4Bridge(self.sim, self.loop, base_port=0, lockstep=lockstep, **kw)
         self.bridge.open()
         self.port = self.bridge.instances[0].port

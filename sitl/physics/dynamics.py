@@ -48,6 +48,7 @@ from sitl.physics.environment import (
     wind,
 )
 from sitl.physics.jit import inline_kernel, kernel
+from sitl.physics.units import INHG_PA
 
 Model = namedtuple(
     "Model",
@@ -111,8 +112,8 @@ VP_FLAP_RATE_RADPS = 28
 """Full flap deflection and the flap actuator rate."""
 VP_THRUST_MAX_N = 29
 VP_THRUST_POINT_B_M = 30
-"""Thrust stand-in until an engine model exists: throttle times this force, along body
-x, at this point (3) in body axes."""
+"""Thrust of a vehicle without an engine model (``[propulsion]`` absent, e.g. the PA-28):
+throttle times this force, along body x, at this point (3) in body axes."""
 VP_PG_MACH_LIMIT = 33
 """Prandtl-Glauert correction (seed eq. 60): coefficients divided by sqrt(1 - M^2) with
 M no more than this limit; 0 turns the correction off."""
@@ -801,7 +802,7 @@ def evaluate(x, ctrl, model, env, dx, out):
         out[O_FLAP_DEG] = math.degrees(x[S.FLAP_RAD])
         out[O_THROTTLE] = ctrl[C.U_THROTTLE]
         out[O_RPM] = po[propulsion.PO_RPM]
-        out[O_MANIFOLD_INHG] = po[propulsion.PO_MANIFOLD_PA] / 3386.38
+        out[O_MANIFOLD_INHG] = po[propulsion.PO_MANIFOLD_PA] / INHG_PA
         out[O_THRUST_N] = po[propulsion.PO_THRUST_N] + thrust
         out[O_SHAFT_POWER_W] = po[propulsion.PO_SHAFT_POWER_W]
         out[O_FUEL_FLOW_KGPS] = po[propulsion.PO_FUEL_FLOW_KGPS]

@@ -11,8 +11,6 @@ Tanks are a float64 array (MAX_TANKS, N_TANK_FIELDS): ``T_POS_B_M`` (3), ``T_CAP
 ``T_INITIAL_KG`` (the contents the vehicle file starts with); unused rows are zero.
 """
 
-import numpy as np
-
 from sitl.physics.jit import inline_kernel
 
 MAX_TANKS = 4
@@ -62,21 +60,3 @@ def mass_properties(params_mass, tanks, fuel_kg, payload_kg):
         ixz += mi * rx * rz
         iyz += mi * ry * rz
     return m, cx, cy, cz, ixx, iyy, izz, ixy, ixz, iyz
-
-
-def dry_from_loaded(mass_kg, cg_b_m, inertia_kgm2, tank_pos_b_m, fuel_kg):
-    """Dry mass properties from loaded ones and the fuel in tanks (for vehicle data given
-    as loaded, e.g. JSBSim's reports). Inertias (ixx, iyy, izz, ixy, ixz, iyz)."""
-    m_f = np.asarray(fuel_kg, dtype=float)
-    r = np.asarray(tank_pos_b_m, dtype=float).reshape(-1, 3)
-    cg = np.asarray(cg_b_m, dtype=float)
-    md = mass_kg - m_f.sum()
-    cgd = (mass_kg * cg - (m_f[:, None] * r).sum(axis=0)) / md
-    ixx, iyy, izz, ixy, ixz, iyz = inertia_kgm2
-    j = np.array([[ixx, -ixy, -ixz], [-ixy, iyy, -iyz], [-ixz, -iyz, izz]])
-    for mi, ri in zip(m_f, r, strict=True):
-        d = ri - cg
-        j -= mi * (d @ d * np.eye(3) - np.outer(d, d))
-    d = cgd - cg
-    j -= md * (d @ d * np.eye(3) - np.outer(d, d))
-    return md, cgd, (j[0, 0], j[1, 1], j[2, 2], -j[0, 1], -j[0, 2], -j[1, 2])

@@ -167,6 +167,7 @@ import numpy as np
 
 from sitl.physics.environment.atmosphere import GAMMA, R_JPKGK
 from sitl.physics.jit import inline_kernel, kernel
+from sitl.physics.units import P0_PA
 
 # --------------------------------------------------------------------------- constants
 
@@ -176,8 +177,6 @@ GAMMA_AIR = GAMMA
 """Ratio of specific heats of the intake air."""
 GAMMA_RESIDUAL = 1.3
 """Ratio of specific heats in the residual-gas correction (JSBSim's, Taylor eq. 6-10)."""
-P_SL_PA = 101325.0
-"""Sea-level standard pressure, the reference of the mixture's altitude law."""
 CRITICAL_PRESSURE_RATIO = (2.0 / (GAMMA + 1.0)) ** (GAMMA / (GAMMA - 1.0))
 """p_m / p below which the throttle is choked: 0.52828 for gamma = 1.4 (seed: 0.528)."""
 CHOKED_FLOW_FACTOR = math.sqrt(GAMMA) * (2.0 / (GAMMA + 1.0)) ** (
@@ -209,13 +208,6 @@ MODE_CRANKING = 1
 MODE_RUNNING = 2
 MODE_STOPPED_STARVED = 3
 MODE_STOPPED_MIXTURE = 4
-MODE_NAMES = {
-    MODE_OFF: "off",
-    MODE_CRANKING: "cranking",
-    MODE_RUNNING: "running",
-    MODE_STOPPED_STARVED: "stopped: fuel starvation",
-    MODE_STOPPED_MIXTURE: "stopped: mixture outside the lean/rich limits",
-}
 
 MANIFOLD_AUTO = 0
 MANIFOLD_DYNAMIC = 1
@@ -562,7 +554,7 @@ def manifold_pressure_quasi_static_pa(p_amb_pa, t_k, omega_radps, throttle, para
 def fuel_air_ratio(mixture, p_amb_pa, params):
     """F/A mass ratio the mixture lever sets: mixture (F/A)_sl (101325 / p_amb)^n."""
     m = min(max(mixture, 0.0), 1.0)
-    return m * params[EP_FA_FULL_RICH_SL] * (P_SL_PA / p_amb_pa) ** params[EP_MIXTURE_ALT_EXPONENT]
+    return m * params[EP_FA_FULL_RICH_SL] * (P0_PA / p_amb_pa) ** params[EP_MIXTURE_ALT_EXPONENT]
 
 
 @kernel
@@ -1307,7 +1299,7 @@ def _check_rated_power(sec, params, tables):
     the data must give 0.5 to 2 times the rated power (catches unit slips, e.g. an ISFC
     in g/kWh)."""
     omega = params[EP_RATED_OMEGA_RADPS]
-    p, t = P_SL_PA, 288.15
+    p, t = P0_PA, 288.15
     p_m = manifold_pressure_quasi_static_pa(p, t, omega, 1.0, params, tables)
     best = params[EP_FA_BEST_POWER]
     mixture = best / params[EP_FA_FULL_RICH_SL]

@@ -66,7 +66,16 @@ import numpy as np
 
 from sitl.physics import dynamics, frames, integrators, jit, rng
 from sitl.physics import state as S
-from sitl.physics.environment import E_A_M, E_EARTH, E_F, E_H0_M, E_SEED, EARTH_ROUND, geodesy
+from sitl.physics.environment import (
+    E_A_M,
+    E_EARTH,
+    E_F,
+    E_H0_M,
+    E_SEED,
+    EARTH_ROUND,
+    atmosphere,
+    geodesy,
+)
 from sitl.physics.jit import kernel
 
 # ---------------------------------------------------------------- noise channels
@@ -171,14 +180,8 @@ Y_GPS_VDOP = 26
 Y_GPS_T_VALID_S = 27  # simulated time the delivered fix was taken at
 N_Y = 28
 
-G0 = 9.80665
 RHO0 = 1.225
-P0_PA = 101325.0
-T0_K = 288.15
-R_AIR = 287.05287
-LAPSE = 0.0065
-P11_PA = 22632.06
-T11_K = 216.65
+"""Sea-level standard density [kg/m^3], the reference of indicated airspeed."""
 
 
 @dataclass
@@ -318,16 +321,6 @@ def white(seed, vehicle_id, step, channel):
 
 
 @kernel
-def pressure_altitude(p_pa):
-    """Standard-atmosphere pressure altitude (geopotential m) of a static pressure."""
-    if p_pa <= 0.0:
-        return 86000.0
-    if p_pa >= P11_PA:
-        return T0_K / LAPSE * (1.0 - (p_pa / P0_PA) ** (R_AIR * LAPSE / G0))
-    return 11000.0 + R_AIR * T11_K / G0 * math.log(P11_PA / p_pa)
-
-
-@kernel
 def impact_pressure(u_mps, p_pa, a_mps):
     """Pitot impact pressure (subsonic, isentropic) of the air speed ``u`` along it."""
     if u_mps <= 0.0 or a_mps <= 0.0:
@@ -426,7 +419,7 @@ def _sample_one(x, out, mag_ned, p, st, env, y):
     )
     y[Y_BARO_PA] = p_meas
     y[Y_BARO_T_K] = out[dynamics.O_T_K] + p[SP_TEMP_NOISE_K] * white(seed, vid, step, CH_TEMP)
-    y[Y_BARO_ALT_M] = pressure_altitude(p_meas)
+    y[Y_BARO_ALT_M] = atmosphere.pressure_altitude_m(p_meas)
 
     # ------------------------------------------------------------- pitot
     v_air = out[dynamics.O_AIRSPEED_MPS]

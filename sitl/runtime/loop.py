@@ -72,11 +72,11 @@ is live while its last submission is younger than its timeout (``DEFAULT_TIMEOUT
 When the active source is lost and no other source is live, the vehicle goes to the
 **safe setting**: stick and pedals neutral (pitch, roll, yaw = 0; trims kept), throttle
 and every other control held at their last value (an airplane in flight then glides on
-its trim at the power it had, rather than diving or stalling; the later ground model may
-choose idle on the ground). Every change of source and every loss is reported (the
-loop's ``events``: a log line and a MAVLink STATUSTEXT) and counted. The initial
-controls (the scenario's, else ``sitl.physics.controls.DEFAULTS``, with the arbiter's ``initial``
-values, from ``sitl run --control``, over them) are applied at start and on reset.
+its trim at the power it had, rather than diving or stalling). Every change of source
+and every loss is reported (the loop's ``events``: a log line and a MAVLink STATUSTEXT)
+and counted. The initial controls (the scenario's, else
+``sitl.physics.controls.DEFAULTS``, with the arbiter's ``initial`` values, from ``sitl
+run --control``, over them) are applied at start and on reset.
 """
 
 import collections

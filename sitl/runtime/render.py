@@ -60,18 +60,6 @@ def dcm_ned_to_body(roll_rad, pitch_rad, yaw_rad):
     )
 
 
-def look_at(eye, target):
-    """C_n2e for an eye at ``eye`` looking at ``target`` (NED), wings level."""
-    x = np.asarray(target, dtype=float) - np.asarray(eye, dtype=float)
-    x /= np.linalg.norm(x)
-    y = np.cross([0.0, 0.0, 1.0], x)
-    if np.linalg.norm(y) < 1e-9:
-        y = np.array([0.0, 1.0, 0.0])
-    y /= np.linalg.norm(y)
-    z = np.cross(x, y)
-    return np.array([x, y, z])
-
-
 def eye_coordinates(points_ned, eye_ned, c_n2e):
     """Points (..., 3) NED to eye coordinates (x line of sight, y right, z down)."""
     return (np.asarray(points_ned, dtype=float) - np.asarray(eye_ned, dtype=float)) @ np.asarray(
@@ -425,13 +413,3 @@ class Renderer:
 DEFAULT_EYE_B_M = (0.0, -0.3, -0.25)
 """The pilot's eye in body axes about the vehicle's geometry reference point (left
 seat, a little below a high wing); ``sitl snapshot --eye-m`` changes it."""
-
-
-def vehicle_polygons(parts, c_b2n, ref_ned, name="vehicle"):
-    """A vehicle's outline parts (``sitl.runtime.vehicle_file.Part``) as NED polygons."""
-    out = []
-    for p in parts:
-        pts = np.asarray(p.points_m) @ np.asarray(c_b2n).T + np.asarray(ref_ned)
-        rgb = tuple(int(p.color[i : i + 2], 16) for i in (1, 3, 5))
-        out.append(Polygon(f"{name}.{p.name}", p.name, pts, rgb))
-    return out

@@ -68,6 +68,7 @@ import numpy as np
 
 from sitl.physics import controls, environment, gear, integrators
 from sitl.physics.environment import Env, atmosphere, geodesy, wind
+from sitl.physics.units import FT_M, G0_MPS2, P0_PA
 from sitl.runtime import vehicle_file
 from sitl.runtime.config import ConfigError, Section, load_toml
 
@@ -136,7 +137,7 @@ def _earth(sec, params):
     params[environment.E_OMEGA_RADPS] = sec.number("omega_radps", d["omega_radps"])
     params[environment.E_MU_M3PS2] = sec.number("mu_m3ps2", d["mu_m3ps2"], lo=0.0, lo_open=True)
     params[environment.E_J2] = sec.number("j2", d["j2"])
-    params[environment.E_G_FLAT_MPS2] = sec.number("gravity_mps2", 9.80665, lo=0.0)
+    params[environment.E_G_FLAT_MPS2] = sec.number("gravity_mps2", G0_MPS2, lo=0.0)
     pos = sec.choice("position", environment.POSITION_MODELS, "cartesian")
     att = sec.choice("attitude", environment.ATTITUDE_MODELS, "quaternion")
     if model == "flat" and pos == "spherical":
@@ -153,8 +154,8 @@ def _atmosphere(sec, params):
     model = sec.choice("model", atmosphere.ATMOSPHERE_MODELS, "us1976")
     params[environment.E_ATMOSPHERE] = atmosphere.ATMOSPHERE_MODELS[model]
     params[environment.E_DT_K] = sec.number("temperature_offset_K", 0.0, lo=-100.0, hi=100.0)
-    p_sl = sec.number("sea_level_pressure_pa", 101325.0, lo=80000.0, hi=110000.0)
-    params[environment.E_P_RATIO] = p_sl / 101325.0
+    p_sl = sec.number("sea_level_pressure_pa", P0_PA, lo=80000.0, hi=110000.0)
+    params[environment.E_P_RATIO] = p_sl / P0_PA
     params[environment.E_R_STAR_JPMOLK] = sec.number(
         "hydrostatic_gas_constant_JpmolK", atmosphere.R_STAR_JPMOLK, lo=8.3, hi=8.33
     )
@@ -250,7 +251,7 @@ def _override(data, path, vehicle, start):
         elif start == "air":
             trim_at = vehicle_file.load(v["model"], relative_to=path).initial
             kcas = trim_at.kcas if trim_at else 100.0
-            h = max(trim_at.alt_ft * 0.3048 if trim_at else 0.0, ground + 1000.0)
+            h = max(trim_at.alt_ft * FT_M if trim_at else 0.0, ground + 1000.0)
             v["initial"] = {**keep, "h_msl_m": h, "trim_kcas": kcas, "engine": "running"}
             v.pop("controls", None)
     return data

@@ -23,12 +23,11 @@ import numpy as np
 from sitl.physics import controls as C
 from sitl.physics import dynamics, environment, frames, mass, propulsion
 from sitl.physics import state as S
+from sitl.physics.units import G0_MPS2, INHG_PA, KT_MPS, P0_PA
 
-KT_MPS = 1852.0 / 3600.0
 OMEGA_SCALE_RADPS = 100.0
 """The trim solves for the engine's shaft speed in units of this, to keep Newton's
 unknowns of one size."""
-FT_M = 0.3048
 
 
 @dataclass
@@ -68,7 +67,7 @@ class Trim:
 
 def tas_from_cas(v_cas_mps, p_pa, rho_kgpm3):
     """True airspeed from calibrated airspeed (subsonic, isentropic pitot), m/s."""
-    p0, rho0, g = 101325.0, 1.225, 1.4
+    p0, rho0, g = P0_PA, 1.225, 1.4
     qc = p0 * ((1.0 + (g - 1.0) / 2.0 * rho0 / (g * p0) * v_cas_mps**2) ** (g / (g - 1.0)) - 1.0)
     return math.sqrt(
         2.0 * g / (g - 1.0) * p_pa / rho_kgpm3 * ((qc / p_pa + 1.0) ** ((g - 1.0) / g) - 1.0)
@@ -178,7 +177,7 @@ def trim(
             / OMEGA_SCALE_RADPS
         )
     if turning:
-        z[3] = math.atan(v_tas_mps * turn_rate_radps / 9.80665)
+        z[3] = math.atan(v_tas_mps * turn_rate_radps / G0_MPS2)
     stick_free = model.params[dynamics.VP_FREE_ELEVATOR] > 0.0
     z = np.append(z, 0.0)  # z[9]: a stick-free elevator's deflection, rad
     free = [0, 1, 2, 4, 5, 6, 7] + ([3] if turning else []) + ([8] if engine else [])
@@ -272,7 +271,7 @@ def trim(
     if engine:
         # Hand the dynamic manifold its steady pressure, so either model starts trimmed.
         _, out = _evaluate(x, u, model, env)
-        x[S.ENGINE + propulsion.EC_P_M_PA] = out[dynamics.O_MANIFOLD_INHG] * 3386.38
+        x[S.ENGINE + propulsion.EC_P_M_PA] = out[dynamics.O_MANIFOLD_INHG] * INHG_PA
     result = Trim(x, u, z[0], z[1], z[2], z[3], v_tas_mps, worst)
     result.modes = modes(model, env, x, u)
     return result

@@ -88,10 +88,10 @@ from sitl.physics import mass as mass_mod
 from sitl.physics.aero import multipoint, tables
 from sitl.physics.aero import polynomial as aero
 from sitl.physics.environment.atmosphere import H_MAX_M, H_MIN_M
+from sitl.physics.units import FT_M
 from sitl.runtime.config import ConfigError, Section, load_toml
 
 VEHICLE_DIR = vehicles.FOLDER
-FT_M = 0.3048
 
 
 @dataclass

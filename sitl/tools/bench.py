@@ -31,6 +31,7 @@ import numpy as np
 
 from bridge import ardupilot as AP
 from bridge import px4 as PX
+from bridge.autopilot import set_physics_step
 from sitl.physics import environment, integrators
 from sitl.runtime import loop as L
 from sitl.runtime import scenario, trim, vehicle_file
@@ -179,12 +180,12 @@ def lockstep_rate(kind, n, seconds, folder):
     sim = Simulation(scenario.load(str(fleet_scenario(n, folder))))
     loop = L.Loop(sim, lockstep=True)
     if kind == "ardupilot":
-        AP.set_physics_step(sim, loop, 1.0 / 1200)
+        set_physics_step(sim, loop, 1.0 / 1200)
         bridge = AP.ArduPilotBridge(sim, loop, base_port=0, log=lambda text: None)
         ports = [i.port for i in (bridge.open() and bridge.instances)]
         peer = JSON_PEER
     else:
-        AP.set_physics_step(sim, loop, PX.STEP_S)
+        set_physics_step(sim, loop, PX.STEP_S)
         bridge = PX.PX4Bridge(sim, loop, base_port=0, log=lambda text: None)
         bridge.open()
         ports = [i.port for i in bridge.instances]

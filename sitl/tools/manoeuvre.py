@@ -35,6 +35,16 @@ import sys
 from dataclasses import dataclass
 
 from sitl.physics import controls
+from sitl.physics.units import (
+    FT_M,
+    G0_MPS2,
+    IN_M,
+    LBF_N,
+    PSF_PA,
+    SLUG_KG,
+    SLUGFT2_KGM2,
+    SLUGFT3_KGPM3,
+)
 
 PATTERNS = {
     "doublet": ((1, 1.0), (1, -1.0)),
@@ -237,14 +247,6 @@ def attach(args, loop, sim):
 
 
 # ------------------------------------------------------------------------- JSBSim
-LBF_N = 4.4482216152605
-FT_M = 0.3048
-SLUG_KG = 14.59390293720636
-SLUGFT2_KGM2 = 1.3558179483314003
-PSF_PA = 47.88025898033584
-SLUGFT3_KGPM3 = 515.3788184
-G0_MPS2 = 9.80665
-IN_M = 0.0254
 
 JSBSIM_COMMANDS = {
     "elevator": ("fcs/elevator-cmd-norm", -1.0),

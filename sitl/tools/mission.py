@@ -34,7 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge.ardupilot import LOCATION_SCALING_M_PER_DEG, home_text
+from bridge.ardupilot import LOCATION_SCALING_M_PER_DEG
+from bridge.autopilot import home_text
 from sitl.runtime import scenario, vehicle_file
 
 PLANE_MODE_AUTO = 10

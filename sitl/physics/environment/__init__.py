@@ -17,6 +17,7 @@ import numpy as np
 from sitl.physics import gear, state
 from sitl.physics.environment import atmosphere, geodesy, wind
 from sitl.physics.jit import inline_kernel, kernel
+from sitl.physics.units import G0_MPS2
 
 Env = namedtuple("Env", ["params", "wind", "thermals", "ground"])
 
@@ -139,7 +140,7 @@ def standard_env():
     params[E_A_M] = geodesy.WGS84_A_M
     params[E_F] = geodesy.WGS84_F
     params[E_MU_M3PS2] = geodesy.WGS84_MU_M3PS2
-    params[E_G_FLAT_MPS2] = 9.80665
+    params[E_G_FLAT_MPS2] = G0_MPS2
     params[E_P_RATIO] = 1.0
     params[E_R_STAR_JPMOLK] = atmosphere.R_STAR_JPMOLK
     params[E_SEED] = 1.0

@@ -12,10 +12,9 @@ so the values stay finite).
 import math
 
 from sitl.physics.jit import kernel
+from sitl.physics.units import DEGR_K, FT_M, G0_MPS2, P0_PA, PSF_PA
 
 # --- U.S. Standard Atmosphere 1976 constants (SI) ---
-G0_MPS2 = 9.80665
-"""Standard gravity [m/s^2]."""
 R_STAR_JPMOLK = 8.31432
 """Universal gas constant as used by the 1976 standard [J/(mol K)]."""
 M0_KGPMOL = 0.0289644
@@ -28,8 +27,6 @@ R0_M = 6356766.0
 """Earth radius for the geopotential conversion [m]."""
 T0_K = 288.15
 """Sea-level standard temperature [K]."""
-P0_PA = 101325.0
-"""Sea-level standard pressure [Pa]."""
 SUTHERLAND_BETA = 1.458e-6
 """Sutherland constant beta [kg/(m s K^0.5)]."""
 SUTHERLAND_S_K = 110.4
@@ -49,12 +46,6 @@ _N_LAYERS = 7
 """g0 M0 / R* [K/m], the hydrostatic constant of the standard."""
 
 # --- Seed paper eq. 2-4 fit (imperial constants, converted to SI below) ---
-FT_M = 0.3048
-"""One foot [m]."""
-DEGR_K = 5.0 / 9.0
-"""One degree Rankine [K]."""
-PSF_PA = 47.880258888889
-"""One pound-force per square foot [Pa]."""
 # Paper prints 518.69 degR (= 288.161 K, the old 459.69 degR offset); 518.67 degR = 288.15 K.
 _SEED_T0_DEGR = 518.67
 # Paper prints 2116.8 psf (= 101352.9 Pa); the standard's value is 2116.22 psf = 101325 Pa.
@@ -195,3 +186,19 @@ def atmosphere(model_id, h_m, dT_K, p_ratio, r_star_jpmolk=R_STAR_JPMOLK):
         return seed_fit(h_m, dT_K, p_ratio)
     nan = math.nan
     return nan, nan, nan, nan, nan, False
+
+
+_T11_K = T0_K - 0.0065 * 11000.0
+_P11_PA = P0_PA * (_T11_K / T0_K) ** (G0_MPS2 / (R_JPKGK * 0.0065))
+
+
+@kernel
+def pressure_altitude_m(p_pa):
+    """Pressure altitude [m, geopotential] of a static pressure [Pa], a scalar: the 1976
+    standard's troposphere and tropopause layer (0..20 km) inverted, what an altimeter set
+    to 1013.25 hPa reads; 86 km for p <= 0."""
+    if p_pa <= 0.0:
+        return 86000.0
+    if p_pa >= _P11_PA:
+        return T0_K / 0.0065 * (1.0 - (p_pa / P0_PA) ** (R_JPKGK * 0.0065 / G0_MPS2))
+    return 11000.0 + R_JPKGK * _T11_K / G0_MPS2 * math.log(_P11_PA / p_pa)

@@ -53,6 +53,7 @@ import numpy as np
 
 from sitl.physics import rng
 from sitl.physics.jit import kernel
+from sitl.physics.units import FT_M
 
 # --- wind parameter array layout -----------------------------------------------------
 W_N = 0
@@ -99,8 +100,6 @@ TURB_RNG_K0 = 1000
 V_MIN_MPS = 1.0
 """Airspeed floor of the Dryden filters, m/s: the filters use ``max(V, V_MIN_MPS)``."""
 
-FT_M = 0.3048
-KT_MPS = 1852.0 / 3600.0
 H_MIN_FT = 10.0  # MIL-F-8785C low-altitude model starts at 10 ft; lower heights use it
 H_LOW_FT = 1000.0
 H_HIGH_FT = 2000.0
