@@ -415,3 +415,26 @@ def test_cli_log_has_air_data_controls_and_regular_rows(sitl, tmp_path):
         next(s for s in proc.stdout.splitlines() if s.startswith("sitl: loop "))[11:]
     )
     assert stats["steps"] == 360 and stats["finite"] and stats["hook_errors"] == 0
+
+
+def test_outputs_are_evaluated_once_per_state():
+    """The consumers of one frame share one evaluation; any change of state, controls,
+    environment or parameters gives a fresh one, equal to evaluating from scratch."""
+    sim = Simulation(scenario.load("default"))
+    (fleet, first), *_ = sim.outputs()
+    (_, again), *_ = sim.outputs()
+    assert again is first and not first.flags.writeable
+    sim.step(1)
+    (_, stepped), *_ = sim.outputs()
+    assert stepped is not first and not np.array_equal(stepped, first)
+    fleet.u[0, C.U_YAW] = 0.5
+    (_, pedal), *_ = sim.outputs()
+    assert pedal is not stepped
+    fresh = Simulation(scenario.load("default"))
+    fresh.step(1)
+    fresh.fleets[0].u[0, C.U_YAW] = 0.5
+    (_, expected), *_ = fresh.outputs()
+    np.testing.assert_array_equal(pedal, expected)
+    sim.env.wind[:] = sim.env.wind + 1.0
+    (_, windy), *_ = sim.outputs()
+    assert windy is not pedal

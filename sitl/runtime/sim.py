@@ -215,10 +215,10 @@ class Fleet:
         self.u0 = np.array(u0, dtype=np.float64).reshape(len(self.names), controls.NU)
         self.u = self.u0.copy()
         self.dx_prev = np.zeros_like(self.x)
-        self.advance = (
-            None  # the compiled step for these arrays (sitl.physics.jit.bind), on first use
-        )
+        self.advance = None  # the compiled step for these arrays (jit.bind), on first use
         self.outputs = None
+        self.last_out = None  # (N, N_OUT) outputs of the last evaluation, read-only
+        self.last_inputs = None  # copies of what they were evaluated from (x, u, params)
 
     def reset(self):
         self.x[:] = self.x0
@@ -256,6 +256,7 @@ class Simulation:
         for model, names, rows, u0 in groups.values():
             self.fleets.append(Fleet(model, names, rows, u0))
         self.steps = 0
+        self._env_seen = None  # copies of the environment the last outputs were evaluated in
         self.failures = [{} for _ in scenario.vehicles]
         """Per vehicle k (:meth:`vehicles` order): the failures injected (the Zenoh
         bridge's ``cmd/fail``; ``{"engine": True, "surface": {...}, "sensor": {name:
@@ -294,15 +295,35 @@ class Simulation:
             f.clear()
 
     def outputs(self):
-        """List of (fleet, out) with out (N, dynamics.N_OUT) for the current state."""
+        """List of (fleet, out), out (N, dynamics.N_OUT) read-only, for the current state.
+
+        Evaluated once per state: while a fleet's state, controls and parameters and the
+        environment are bit for bit what the last evaluation saw, the same arrays come
+        back, so the consumers of one frame (log, MAVLink, Zenoh, view) share one model
+        evaluation."""
+        env_now = tuple(self.env)
+        env_same = self._env_seen is not None and all(
+            np.array_equal(a, b) for a, b in zip(env_now, self._env_seen, strict=True)
+        )
         result = []
         for fleet in self.fleets:
-            out = np.empty((fleet.x.shape[0], dynamics.N_OUT))
-            if fleet.outputs is None:
-                args = (fleet.x, fleet.u, fleet.model, self.env, out)
-                fleet.outputs = jit.bind(integrators.outputs, *args)
-            fleet.outputs(fleet.x, fleet.u, fleet.model, self.env, out)
-            result.append((fleet, out))
+            now = (fleet.x, fleet.u, fleet.model.params)
+            seen = fleet.last_inputs
+            if not (
+                env_same
+                and seen is not None
+                and all(np.array_equal(a, b) for a, b in zip(now, seen, strict=True))
+            ):
+                out = np.empty((fleet.x.shape[0], dynamics.N_OUT))
+                if fleet.outputs is None:
+                    args = (fleet.x, fleet.u, fleet.model, self.env, out)
+                    fleet.outputs = jit.bind(integrators.outputs, *args)
+                fleet.outputs(fleet.x, fleet.u, fleet.model, self.env, out)
+                out.setflags(write=False)
+                fleet.last_out = out
+                fleet.last_inputs = tuple(a.copy() for a in now)
+            result.append((fleet, fleet.last_out))
+        self._env_seen = tuple(a.copy() for a in env_now)
         return result
 
     def vehicles(self):
