@@ -34,16 +34,12 @@ constant Earth field (``MAG_NED_GAUSS``) rotated into the body, there is no fiel
 yet. VFR_HUD's airspeed is the equivalent airspeed (TAS sqrt(rho / rho0)), standing for
 the indicated airspeed. Home is each vehicle's initial position on the ground.
 
-Parameters (``PARAMS``: PARAM_REQUEST_LIST / _READ / PARAM_SET, all REAL32)
---------------------------------------------------------------------------
-SIM_WIND_SPD (m/s, 0..100), SIM_WIND_DIR (deg true the wind blows FROM), SIM_WIND_UP
-(m/s, up), SIM_TURB_W20 and SIM_TURB_SIGMA (Dryden intensities, m/s), SIM_TEMP_OFS (K),
-SIM_QNH_HPA (sea-level pressure), SIM_SPEEDUP (0 = as fast as possible), SIM_PAUSE,
-SIM_CTRL_TMO (control timeout, s), and read-only SIM_DT and SIM_RATE_HZ. They are the
-simulation's, shared by all vehicles; the wind and atmosphere ones write the
-environment's arrays in place between two physics steps. A value that is not finite,
-out of range or read-only is refused: the reply is the unchanged value, with a
-STATUSTEXT saying why.
+Parameters (PARAM_REQUEST_LIST / _READ / PARAM_SET, all REAL32)
+--------------------------------------------------------------
+The simulator's own, ``sitl.runtime.params`` (the loop's table, which Zenoh serves too):
+wind, turbulence, temperature offset, QNH, speed-up, pause, control timeout, and
+read-only step and frame rate. A value refused (not finite, out of range, not allowed or
+read-only) gets the unchanged value in reply, with a STATUSTEXT saying why.
 
 Commands (COMMAND_LONG and COMMAND_INT; anything else gets MAV_RESULT_UNSUPPORTED)
 -------------------------------------------------------------------------------
@@ -107,8 +103,8 @@ from sitl.physics import dynamics as D
 from sitl.physics import environment as E
 from sitl.physics import frames
 from sitl.physics.environment import atmosphere
-from sitl.physics.environment import wind as W
 from sitl.runtime.loop import SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_MAVLINK
+from sitl.runtime.params import SimParams
 
 DEFAULT_GCS = ("127.0.0.1", 14550)
 DEFAULT_UDP_LISTEN = 5763
@@ -176,21 +172,6 @@ REASONS = (
     "bad_value",
 )
 
-PARAM_NAMES = (
-    "SIM_WIND_SPD",
-    "SIM_WIND_DIR",
-    "SIM_WIND_UP",
-    "SIM_TURB_W20",
-    "SIM_TURB_SIGMA",
-    "SIM_TEMP_OFS",
-    "SIM_QNH_HPA",
-    "SIM_SPEEDUP",
-    "SIM_PAUSE",
-    "SIM_CTRL_TMO",
-    "SIM_DT",
-    "SIM_RATE_HZ",
-)
-"""The parameters served, in index order (see :meth:`MavlinkBridge._make_params`)."""
 STREAMABLE = tuple(DEFAULT_RATES_HZ)
 REQUESTABLE = STREAMABLE + ON_REQUEST
 
@@ -515,19 +496,6 @@ class _TcpListen:
         self.sock.close()
 
 
-# ---------------------------------------------------------------------- parameters
-class Param:
-    """A simulator parameter: ``get()`` -> float; ``set(v)`` -> the value now in force."""
-
-    def __init__(self, name, doc, get, set=None, lo=-math.inf, hi=math.inf):
-        self.name = name
-        self.doc = doc
-        self.get = get
-        self.set = set
-        self.lo = lo
-        self.hi = hi
-
-
 # -------------------------------------------------------------------------- bridge
 def _i(value, lo, hi):
     """Nearest integer clamped to [lo, hi]; 0 for a non-finite value (never raises)."""
@@ -631,13 +599,8 @@ class MavlinkBridge:
         self._statustext_id = 0
         self._outs = None
         self._home = self._homes()
-        w = sim.env.wind
-        self._wind_spd = math.hypot(w[W.W_N], w[W.W_E])
-        self._wind_dir = math.degrees(math.atan2(-w[W.W_E], -w[W.W_N])) % 360.0
-        self._wind_up = -w[W.W_D] + 0.0
-        if self._wind_spd == 0.0:
-            self._wind_dir = 0.0
-        self.params = self._make_params()
+        self.sim_params = loop.params if loop is not None else SimParams(sim, None, self.arbiter)
+        self.params = self.sim_params.params
 
     # ------------------------------------------------------------------ life cycle
     def open(self):
@@ -1104,154 +1067,6 @@ class MavlinkBridge:
         return MAVLink_protocol_version_message(200, 100, 200, bytes(8), bytes(8))
 
     # ----------------------------------------------------------------- parameters
-    def _make_params(self):
-        env = self.sim.env
-
-        def set_wind(which):
-            def setter(v):
-                if which == "spd":
-                    self._wind_spd = v
-                elif which == "dir":
-                    self._wind_dir = v % 360.0
-                else:
-                    self._wind_up = v
-                wn, we, wd = W.wind_from_to_ned(self._wind_spd, self._wind_dir, self._wind_up)
-                env.wind[W.W_N] = wn
-                env.wind[W.W_E] = we
-                env.wind[W.W_D] = wd
-                return {"spd": self._wind_spd, "dir": self._wind_dir, "up": self._wind_up}[which]
-
-            return setter
-
-        def set_env(index, scale=1.0):
-            def setter(v):
-                env.params[index] = v / scale
-                return v
-
-            return setter
-
-        def set_wind_index(index):
-            def setter(v):
-                env.wind[index] = v
-                return v
-
-            return setter
-
-        loop = self.loop
-        arbiter = self.arbiter
-
-        def get_speedup():
-            if loop is None:
-                return 1.0
-            return 0.0 if math.isinf(loop.speedup) else loop.speedup
-
-        def set_speedup(v):
-            if 0.0 < v < 0.01:
-                raise ValueError("SIM_SPEEDUP is 0 (as fast as possible) or 0.01..1000")
-            loop.set_speedup(math.inf if v == 0.0 else v)
-            return v
-
-        def set_pause(v):
-            if v not in (0.0, 1.0):
-                raise ValueError("SIM_PAUSE is 0 or 1")
-            (loop.pause if v else loop.resume)()
-            return v
-
-        def set_timeout(v):
-            arbiter.timeout_s = v
-            return v
-
-        params = [
-            Param(
-                "SIM_WIND_SPD",
-                "wind speed, m/s",
-                lambda: self._wind_spd,
-                set_wind("spd"),
-                0.0,
-                100.0,
-            ),
-            Param(
-                "SIM_WIND_DIR",
-                "direction the wind blows from, deg true",
-                lambda: self._wind_dir,
-                set_wind("dir"),
-                -360.0,
-                360.0,
-            ),
-            Param(
-                "SIM_WIND_UP",
-                "vertical wind, m/s up",
-                lambda: self._wind_up,
-                set_wind("up"),
-                -50,
-                50,
-            ),
-            Param(
-                "SIM_TURB_W20",
-                "Dryden low-altitude intensity (wind at 20 ft), m/s",
-                lambda: env.wind[W.W_TURB_W20_MPS],
-                set_wind_index(W.W_TURB_W20_MPS),
-                0.0,
-                50.0,
-            ),
-            Param(
-                "SIM_TURB_SIGMA",
-                "Dryden medium/high-altitude sigma, m/s",
-                lambda: env.wind[W.W_TURB_SIGMA_HIGH_MPS],
-                set_wind_index(W.W_TURB_SIGMA_HIGH_MPS),
-                0.0,
-                20.0,
-            ),
-            Param(
-                "SIM_TEMP_OFS",
-                "temperature offset at every altitude, K",
-                lambda: env.params[E.E_DT_K],
-                set_env(E.E_DT_K),
-                -100.0,
-                100.0,
-            ),
-            Param(
-                "SIM_QNH_HPA",
-                "sea-level pressure, hPa",
-                lambda: env.params[E.E_P_RATIO] * 1013.25,
-                set_env(E.E_P_RATIO, 1013.25),
-                800.0,
-                1100.0,
-            ),
-            Param(
-                "SIM_SPEEDUP",
-                "times real time (0: as fast as possible)",
-                get_speedup,
-                set_speedup if loop is not None else None,
-                0.0,
-                1000.0,
-            ),
-            Param(
-                "SIM_PAUSE",
-                "1 paused, 0 running",
-                lambda: 1.0 if loop is not None and loop.paused else 0.0,
-                set_pause if loop is not None else None,
-                0.0,
-                1.0,
-            ),
-            Param(
-                "SIM_CTRL_TMO",
-                "control source timeout, s",
-                lambda: arbiter.timeout_s if arbiter is not None else 0.0,
-                set_timeout if arbiter is not None else None,
-                0.1,
-                60.0,
-            ),
-            Param("SIM_DT", "physics time step, s (read-only)", lambda: self.sim.dt_s),
-            Param(
-                "SIM_RATE_HZ",
-                "output frame rate, Hz (read-only)",
-                lambda: loop.rate_hz if loop is not None else 0.0,
-            ),
-        ]
-        assert tuple(p.name for p in params) == PARAM_NAMES
-        return params
-
     def _param_value(self, k, index, value=None):
         p = self.params[index]
         v = p.get() if value is None else value
@@ -1261,26 +1076,11 @@ class MavlinkBridge:
         self._send(k, msg)
 
     def _param_index(self, name):
-        for i, p in enumerate(self.params):
-            if p.name == name:
-                return i
-        return None
+        return self.sim_params.index(name)
 
     def set_param(self, index, value):
         """Set parameter ``index``; returns (ok, value in force, reason)."""
-        p = self.params[index]
-        v = float(value)
-        if p.set is None:
-            return False, p.get(), "read-only"
-        if not math.isfinite(v):
-            return False, p.get(), "not a finite number"
-        if not p.lo <= v <= p.hi:
-            return False, p.get(), f"{v:g} outside {p.lo:g}..{p.hi:g}"
-        try:
-            now = p.set(v)
-        except ValueError as e:
-            return False, p.get(), str(e)
-        return True, now, ""
+        return self.sim_params.set(index, value)
 
     def _apply_param(self, ks, index, value):
         """PARAM_SET / DO_SET_PARAMETER: set, reply, report. Returns the drop reason."""

@@ -753,7 +753,6 @@ class ZenohBridge:
         self._rx_report_at = -math.inf
         self._events = collections.deque(maxlen=EVENTS_KEPT)
         self._unforced = {}
-        self._params_owner = None
         self._apply_orig = None
         self._closed = False
 
@@ -1232,7 +1231,7 @@ class ZenohBridge:
             model = getattr(spec.vehicle, "name", model)
             file = getattr(spec.vehicle, "file", None)
             vehicle_file = os.path.splitext(os.path.basename(file))[0] if file else None
-        table = self._param_table()
+        table = self.loop.params
         src = self._sensor_source()
         sensor_kind = "sitl.physics.sensors" if isinstance(src, _ModelSensors) else "truth"
         return {
@@ -1288,26 +1287,6 @@ class ZenohBridge:
         }
 
     # -------------------------------------------------------------------- params
-    def _param_table(self):
-        """The MAVLink endpoint's parameters: the running endpoint's when there is one
-        (one state for both), else an endpoint that never opens a socket."""
-        if self._params_owner is None:
-            from bridge import mavlink as mav
-
-            for h in self.loop.inputs:
-                if isinstance(h, mav.MavlinkBridge):
-                    self._params_owner = h
-                    break
-            else:
-                self._params_owner = mav.MavlinkBridge(
-                    _OneVehicleSim(self.sim),
-                    loop=self.loop,
-                    gcs=(),
-                    udp_listen=None,
-                    tcp_listen=None,
-                )
-        return self._params_owner
-
     def _param_dict(self, p):
         return {
             "value": float(p.get()),
@@ -1318,7 +1297,7 @@ class ZenohBridge:
         }
 
     def _params_query(self, query, ks):
-        table = self._param_table()
+        table = self.loop.params
         by_name = {p.name: (i, p) for i, p in enumerate(table.params)}
         args, binary = self._args(query)
         if binary is not None:
@@ -1352,10 +1331,12 @@ class ZenohBridge:
                 raise BadInput("bad_value", f"{name} = {value!r}: not a finite number")
             if not p.lo <= v <= p.hi:
                 raise BadInput("out_of_range", f"{name} = {v:g}: outside {p.lo:g}..{p.hi:g}")
+            if p.allowed is not None and p.allowed(v) is not None:
+                raise BadInput("bad_value", f"{name} = {v:g}: {p.allowed(v)}")
         done = {}
         for name, value in to_set.items():
             i, p = by_name[name]
-            ok, now, why = table.set_param(i, float(value))
+            ok, now, why = table.set(i, float(value))
             if not ok:
                 raise BadInput("bad_value", f"{name} = {value!r}: {why}")
             done[name] = float(now)
@@ -1460,7 +1441,7 @@ class ZenohBridge:
         _only(args, ("speed_mps", "from_deg", "up_mps"), "wind")
         if not args:
             raise BadInput("malformed", "wind: give speed_mps, from_deg and/or up_mps")
-        table = self._param_table()
+        table = self.loop.params
         names = {"speed_mps": "SIM_WIND_SPD", "from_deg": "SIM_WIND_DIR", "up_mps": "SIM_WIND_UP"}
         index = {p.name: i for i, p in enumerate(table.params)}
         for arg, value in args.items():
@@ -1474,7 +1455,7 @@ class ZenohBridge:
                     "out_of_range", f"wind {arg} = {value:g}: outside {p.lo:g}..{p.hi:g}"
                 )
         for arg, value in args.items():
-            ok, now, why = table.set_param(index[names[arg]], float(value))
+            ok, now, why = table.set(index[names[arg]], float(value))
             if not ok:
                 raise BadInput("bad_value", f"wind {arg} = {value!r}: {why}")
         wind = {a: float(table.params[index[n]].get()) for a, n in names.items()}
@@ -1644,20 +1625,6 @@ class ZenohBridge:
             "commands": dict(sorted(self.commands.items())),
             "control_latency_ms": self.latency_ms(),
         }
-
-
-class _OneVehicleSim:
-    """A simulation seen with its first vehicle only: the MAVLink endpoint that serves
-    the parameters (the simulator's, not a vehicle's) needs just one system id."""
-
-    def __init__(self, sim):
-        self._sim = sim
-
-    def vehicles(self):
-        return self._sim.vehicles()[:1]
-
-    def __getattr__(self, name):
-        return getattr(self._sim, name)
 
 
 def _only(args, allowed, what):

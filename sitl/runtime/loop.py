@@ -92,6 +92,7 @@ import numpy as np
 
 from sitl.physics import controls
 from sitl.physics import state as S
+from sitl.runtime.params import SimParams
 
 # --------------------------------------------------------------------- arbitration
 SOURCE_AUTOPILOT = "autopilot"
@@ -333,6 +334,8 @@ class Loop:
         self.lockstep = lockstep
         self.arbiter = arbiter if arbiter is not None else ControlArbiter(sim, clock=clock)
         self.arbiter.report = self.report
+        self.params = SimParams(sim, self)
+        """The simulator's parameters (``sitl.runtime.params``), served by MAVLink and Zenoh."""
         self.outputs = list(outputs)
         self.inputs = list(inputs)
         self.events = []
