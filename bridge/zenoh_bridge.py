@@ -149,6 +149,7 @@ from sitl.physics import environment as E
 from sitl.physics import frames
 from sitl.physics import state as S
 from sitl.physics.environment import atmosphere
+from sitl.runtime.failures import SENSOR_MODES, SURFACES, FailureError
 from sitl.runtime.loop import PRIORITIES, SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_ZENOH
 
 try:
@@ -226,14 +227,6 @@ CONTROL_NAMES = tuple(sorted(C.NAMES, key=C.NAMES.get))
 CONTROLS_FIELDS = ("t_s", "source", "seq", "applied_step", "applied_wall_s", *CONTROL_NAMES)
 SOURCE_CODES = {None: 0, **PRIORITIES}
 COMMANDS = ("reset", "pause", "resume", "step", "wind", "fail", "clear", "controls")
-FAILURES = ("engine", "surface", "sensor")
-SURFACES = {
-    "elevator": (C.U_PITCH, C.U_PITCH_TRIM),
-    "aileron": (C.U_ROLL, C.U_ROLL_TRIM),
-    "rudder": (C.U_YAW, C.U_YAW_TRIM),
-    "flaps": (C.U_FLAPS,),
-}
-SENSOR_MODES = ("dead", "frozen")
 REASONS = (
     "malformed",
     "encoding",
@@ -738,7 +731,7 @@ class ZenohBridge:
         self._last_seq = {}
         self.applied = [(-1, -1, None)] * len(self.vehicles)  # (seq, step, wall time)
         self.latency_s = collections.deque(maxlen=LATENCY_SAMPLES)
-        self.failures = sim.failures  # shared: the autopilot bridges honour them too
+        self.failures = self.arbiter.failures  # sitl.runtime.failures: shared by every bridge
         self.received = 0
         self.accepted = 0
         self.dropped = dict.fromkeys(REASONS, 0)
@@ -752,8 +745,6 @@ class ZenohBridge:
         self._rx_reported = 0
         self._rx_report_at = -math.inf
         self._events = collections.deque(maxlen=EVENTS_KEPT)
-        self._unforced = {}
-        self._apply_orig = None
         self._closed = False
 
     # ------------------------------------------------------------------ life cycle
@@ -783,14 +774,6 @@ class ZenohBridge:
         self._tokens = [
             s.liveliness().declare_token(self.key(k, "alive")) for k in range(len(self.vehicles))
         ]
-        # Failures force controls after the arbiter has written the winning source's.
-        self._apply_orig = self.arbiter.apply
-
-        def apply():
-            self._apply_orig()
-            self._enforce_failures()
-
-        self.arbiter.apply = apply
         atexit.register(self.close)
         return self
 
@@ -798,8 +781,6 @@ class ZenohBridge:
         if self._closed:
             return
         self._closed = True
-        if self._apply_orig is not None:
-            self.arbiter.apply = self._apply_orig
         for entity in [*self._tokens, *self._decl, *self._pubs.values()]:
             try:
                 entity.undeclare()
@@ -830,9 +811,6 @@ class ZenohBridge:
         self.close()
 
     def on_reset(self, sim):
-        for f in self.failures:
-            f.clear()
-        self._unforced.clear()
         self._frozen.clear()
         if self._sensors is not None:
             self._sensors.reset()
@@ -948,7 +926,7 @@ class ZenohBridge:
             row = values[k]
             if name == "gps" and np.isnan(row[0]):
                 continue  # no new fix for this vehicle
-            mode = self.failures[k].get("sensor", {}).get(name)
+            mode = self.sim.failures[k].get("sensor", {}).get(name)
             if mode == "dead":
                 continue
             if mode == "frozen":
@@ -996,7 +974,7 @@ class ZenohBridge:
                     "applied_step": step,
                     "applied_wall_s": wall,
                     "controls": dict(zip(CONTROL_NAMES, u.tolist(), strict=True)),
-                    "failures": self.failure_list(k),
+                    "failures": self.failures.describe(k),
                 }
                 payload = _json_encode(msg)
             self._put(k, "controls", payload)
@@ -1035,7 +1013,7 @@ class ZenohBridge:
                 aero_domain_events=int(fleet.x[i, S.AERO_DOMAIN_EVENTS]),
                 aero_outside=bool(fleet.x[i, S.AERO_OUTSIDE] > 0.5),
                 scrape_events=int(fleet.x[i, S.SCRAPE_EVENTS]),
-                failures=self.failure_list(k),
+                failures=self.failures.describe(k),
                 events=[
                     {"t_s": t, "text": text, "severity": sev}
                     for t, text, sev, v in events
@@ -1397,32 +1375,31 @@ class ZenohBridge:
         if name == "wind":
             return self._wind(args, reply_all)
         if name == "fail":
+            kind = args.pop("failure", args.pop("type", None))
             for k in ks:
-                self._fail(k, dict(args))
-            reply_all({"failures": {self.names[k]: self.failure_list(k) for k in ks}})
+                try:
+                    text = self.failures.inject(k, kind, dict(args))
+                except FailureError as e:
+                    raise BadInput(e.reason, str(e)) from None
+                if kind == "sensor":  # a new failure freezes the reading of its time
+                    self._frozen.pop((k, args.get("sensor")), None)
+                self.loop.report(f"zenoh: {self.names[k]}: failure: {text}", SEV_WARNING, k)
+            reply_all({"failures": {self.names[k]: self.failures.describe(k) for k in ks}})
             return None
         if name == "clear":
             _only(args, ("failure",), name)
             what = args.get("failure", "all")
-            if what not in ("all", *FAILURES):
-                raise BadInput(
-                    "malformed",
-                    f"clear failure {what!r}: expected all or one of {', '.join(FAILURES)}",
-                )
             for k in ks:
-                before = self._forced(k)
-                if what == "all":
-                    self.failures[k].clear()
-                else:
-                    self.failures[k].pop(what, None)
-                self._release(k, before)
-                for key in [key for key in self._frozen if key[0] == k]:
-                    if what in ("all", "sensor"):
-                        del self._frozen[key]
+                try:
+                    self.failures.clear(k, what)
+                except FailureError as e:
+                    raise BadInput(e.reason, str(e)) from None
+                if what in ("all", "sensor"):
+                    self._frozen = {key: v for key, v in self._frozen.items() if key[0] != k}
                 self.loop.report(
                     f"zenoh: {self.names[k]}: failures cleared ({what})", SEV_NOTICE, k
                 )
-            reply_all({"failures": {self.names[k]: self.failure_list(k) for k in ks}})
+            reply_all({"failures": {self.names[k]: self.failures.describe(k) for k in ks}})
             return None
         raise BadInput("malformed", f"command {name!r} not handled")  # pragma: no cover
 
@@ -1468,108 +1445,6 @@ class ZenohBridge:
         return None
 
     # ------------------------------------------------------------------- failures
-    def _fail(self, k, args):
-        kind = args.pop("failure", args.pop("type", None))
-        if kind is None:
-            raise BadInput("malformed", f"fail: give failure = one of {', '.join(FAILURES)}")
-        f = self.failures[k]
-        u = self._controls_row(k)
-        if kind == "engine":
-            _only(args, (), "fail engine")
-            f["engine"] = True
-            text = "engine out (magnetos off)"
-        elif kind == "surface":
-            _only(args, ("surface", "value"), "fail surface")
-            surface = args.get("surface")
-            if surface in ("ailerons",):
-                surface = "aileron"
-            if surface not in SURFACES:
-                raise BadInput(
-                    "malformed", f"fail surface {surface!r}: expected one of {', '.join(SURFACES)}"
-                )
-            idx = SURFACES[surface]
-            value = args.get("value")
-            if value is None:
-                pinned = {j: float(u[j]) for j in idx}
-            else:
-                if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    raise BadInput("bad_value", f"fail surface value = {value!r}: not a number")
-                lo, hi = C.RANGES[idx[0]]
-                if not (math.isfinite(value) and lo <= value <= hi):
-                    raise BadInput(
-                        "out_of_range", f"fail surface value = {value!r}: outside {lo:g}..{hi:g}"
-                    )
-                pinned = {j: 0.0 for j in idx[1:]}
-                pinned[idx[0]] = float(value)
-            f.setdefault("surface", {})[surface] = pinned
-            text = f"{surface} stuck at {pinned[idx[0]]:+.3f}"
-        elif kind == "sensor":
-            _only(args, ("sensor", "mode"), "fail sensor")
-            sensor, mode = args.get("sensor"), args.get("mode", "dead")
-            if sensor not in SENSOR_FIELDS:
-                raise BadInput(
-                    "malformed", f"fail sensor {sensor!r}: expected one of {', '.join(SENSORS)}"
-                )
-            if mode not in SENSOR_MODES:
-                raise BadInput(
-                    "malformed",
-                    f"fail sensor mode {mode!r}: expected one of {', '.join(SENSOR_MODES)}",
-                )
-            f.setdefault("sensor", {})[sensor] = mode
-            self._frozen.pop((k, sensor), None)
-            text = f"sensor {sensor} {mode}"
-        else:
-            raise BadInput(
-                "malformed",
-                f"failure {kind!r} is not supported by the simulator (supported: "
-                f"{', '.join(FAILURES)})",
-            )
-        self.loop.report(f"zenoh: {self.names[k]}: failure: {text}", SEV_WARNING, k)
-
-    def failure_list(self, k):
-        f = self.failures[k]
-        out = []
-        if f.get("engine"):
-            out.append("engine out")
-        for surface, pinned in f.get("surface", {}).items():
-            out.append(f"{surface} stuck at {pinned[SURFACES[surface][0]]:+.3f}")
-        for sensor, mode in f.get("sensor", {}).items():
-            out.append(f"sensor {sensor} {mode}")
-        return out
-
-    def _forced(self, k):
-        """{control index: value} the failures of vehicle k force."""
-        f = self.failures[k]
-        out = {}
-        if f.get("engine"):
-            out[C.U_MAGNETOS] = 0.0
-            out[C.U_STARTER] = 0.0
-        for pinned in f.get("surface", {}).values():
-            out.update(pinned)
-        return out
-
-    def _enforce_failures(self):
-        """After the arbiter: force the failed controls, remembering the values the
-        sources asked for, which come back when the failure is cleared."""
-        for k, f in enumerate(self.failures):
-            if not f:
-                continue
-            _, fleet, i = self.vehicles[k]
-            asked = self._unforced.setdefault(k, {})
-            for j, v in self._forced(k).items():
-                if fleet.u[i, j] != v or j not in asked:
-                    asked[j] = float(fleet.u[i, j])
-                fleet.u[i, j] = v
-
-    def _release(self, k, before):
-        """Put back the controls that were forced before and are not any more."""
-        now = self._forced(k)
-        _, fleet, i = self.vehicles[k]
-        asked = self._unforced.get(k, {})
-        for j in before:
-            if j not in now and j in asked:
-                fleet.u[i, j] = asked.pop(j)
-
     # ----------------------------------------------------------------------- stats
     def rx_counters(self):
         with self._lock:

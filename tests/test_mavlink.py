@@ -41,6 +41,7 @@ from sitl.physics import environment
 from sitl.physics import state as S
 from sitl.runtime import scenario, trim, vehicle_file
 from sitl.runtime.loop import SOURCE_MAVLINK, ControlArbiter, Loop
+from sitl.runtime.params import PARAM_NAMES
 from sitl.runtime.sim import Simulation
 
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
@@ -530,7 +531,7 @@ def test_each_vehicle_is_its_own_system(trimmed, tmp_path):
     arbiter.apply()
     assert arbiter.active == [None, SOURCE_MAVLINK]
     values = [m for m in decoded(bridge.tlog.frames) if m.get_type() == "PARAM_VALUE"]
-    n = len(bm.PARAM_NAMES)
+    n = len(PARAM_NAMES)
     assert sorted(m.get_srcSystem() for m in values) == [1] * n + [2] * n
     assert bridge.rx.dropped["other_system"] == 1 and bridge.rx.accepted == 2
 
@@ -625,9 +626,9 @@ def test_mavproxy_downloads_parameters_sees_motion_and_sets_the_wind(
     try:
         wait_ready(sitl)
         mp = MavProxy(tmp_path, f"udp:127.0.0.1:{gcs}")
-        mp.wait_for(f"Received {len(bm.PARAM_NAMES)} parameters", timeout=60)
+        mp.wait_for(f"Received {len(PARAM_NAMES)} parameters", timeout=60)
         saved = (mp.dir / "mav.parm").read_text().split("\n")
-        assert {line.split()[0] for line in saved if line.strip()} == set(bm.PARAM_NAMES)
+        assert {line.split()[0] for line in saved if line.strip()} == set(PARAM_NAMES)
         time.sleep(4.0)  # straight and level in still air
         mp.command("param set SIM_WIND_DIR 270")
         mp.command("param set SIM_WIND_SPD 10")
@@ -831,7 +832,7 @@ def test_tlog_replays_with_every_message_sent_and_received(tmp_path, trimmed, si
         }
     )
     assert expected <= set(sent), expected - set(sent)
-    assert sent["PARAM_VALUE"] >= len(bm.PARAM_NAMES)
+    assert sent["PARAM_VALUE"] >= len(PARAM_NAMES)
     assert {"MANUAL_CONTROL", "PARAM_REQUEST_LIST", "COMMAND_LONG"} <= set(received)
 
 

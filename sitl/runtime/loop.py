@@ -92,6 +92,7 @@ import numpy as np
 
 from sitl.physics import controls
 from sitl.physics import state as S
+from sitl.runtime.failures import Failures
 from sitl.runtime.params import SimParams
 
 # --------------------------------------------------------------------- arbitration
@@ -151,6 +152,8 @@ class ControlArbiter:
         self._rows = {}
         self._seen = {}
         self.active = [None] * len(self.vehicles)
+        self.failures = Failures(sim)
+        """The failures injected (``sitl.runtime.failures``), forced after each choice."""
         self.reset()
 
     def timeout(self, source):
@@ -162,6 +165,7 @@ class ControlArbiter:
             self._rows.clear()
             self._seen.clear()
             self.active = [None] * len(self.vehicles)
+            self.failures.reset()
             for _, fleet, i in self.vehicles:
                 u0 = getattr(fleet, "u0", None)  # the scenario's initial controls
                 fleet.u[i] = controls.DEFAULTS if u0 is None else u0[i]
@@ -194,7 +198,8 @@ class ControlArbiter:
             return None if row is None else row.copy()
 
     def apply(self):
-        """Write the winning source's controls into the fleets; report changes."""
+        """Write the winning source's controls into the fleets, then the failed controls
+        (:meth:`sitl.runtime.failures.Failures.enforce`); report changes."""
         events = []
         with self._lock:
             now = self.clock()
@@ -230,6 +235,7 @@ class ControlArbiter:
                         )
                     )
                 self.active[k] = best
+            self.failures.enforce()
         for text, severity, k in events:
             self.report(text, severity, k)
 
