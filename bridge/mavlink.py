@@ -29,10 +29,10 @@ GPS_RAW_INT, SIM_STATE 5 Hz; VFR_HUD, RC_CHANNELS 4 Hz; SCALED_PRESSURE 2 Hz. On
 HOME_POSITION, GPS_GLOBAL_ORIGIN, and any of the above. Rates change with
 REQUEST_DATA_STREAM (groups in ``STREAM_GROUPS``) and MAV_CMD_SET_MESSAGE_INTERVAL.
 Times: ``time_boot_ms`` / ``time_usec`` are simulated time; SYSTEM_TIME's Unix time is
-the host's. The truth is sent without sensor noise; HIGHRES_IMU's magnetometer is a
-constant Earth field (``MAG_NED_GAUSS``) rotated into the body, there is no field model
-yet. VFR_HUD's airspeed is the equivalent airspeed (TAS sqrt(rho / rho0)), standing for
-the indicated airspeed. Home is each vehicle's initial position on the ground.
+the host's. The truth is sent without sensor noise; HIGHRES_IMU's magnetometer is the
+World Magnetic Model's field at the vehicle (``sitl.physics.sensors.EarthField``)
+rotated into the body. VFR_HUD's airspeed is the equivalent airspeed (TAS sqrt(rho /
+rho0)), standing for the indicated airspeed. Home is each vehicle's initial position on the ground.
 
 Parameters (PARAM_REQUEST_LIST / _READ / PARAM_SET, all REAL32)
 --------------------------------------------------------------
@@ -102,6 +102,7 @@ from sitl.physics import controls as C
 from sitl.physics import dynamics as D
 from sitl.physics import environment as E
 from sitl.physics import frames
+from sitl.physics import sensors as SN
 from sitl.physics.environment import atmosphere
 from sitl.runtime.loop import SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_MAVLINK
 from sitl.runtime.params import SimParams
@@ -114,8 +115,6 @@ PEER_TIMEOUT_S = 30.0
 MAX_DATAGRAMS_PER_POLL = 2000
 TCP_OUTBOX_MAX = 1 << 20
 RX_REPORT_S = 5.0
-MAG_NED_GAUSS = (0.206, -0.040, 0.470)
-"""Earth field used for the magnetometer: a mid-latitude site (central Pennsylvania)."""
 SIGNING_EPOCH_S = 1420070400  # 2015-01-01 00:00:00 UTC, the signing timestamp's origin
 INT16_MAX = 32767
 UINT16_MAX = 65535
@@ -599,6 +598,7 @@ class MavlinkBridge:
         self._statustext_id = 0
         self._outs = None
         self._home = self._homes()
+        self.field = SN.EarthField()  # HIGHRES_IMU's magnetometer: the WMM at each vehicle
         self.sim_params = loop.params if loop is not None else SimParams(sim, None, self.arbiter)
         self.params = self.sim_params.params
 
@@ -952,7 +952,7 @@ class MavlinkBridge:
         _, us = self._time()
         r, p, y = self._euler(o)
         c = frames.euler_to_dcm(r, p, y)
-        mx, my, mz = frames.mat_t_vec(c, *MAG_NED_GAUSS)
+        mx, my, mz = frames.mat_t_vec(c, *self.field.at(k, o))
         ps = o[D.O_P_STATIC_PA]
         p_alt = atmosphere.pressure_altitude_m(ps)
         return mavlink.MAVLink_highres_imu_message(

@@ -147,6 +147,7 @@ from sitl.physics import controls as C
 from sitl.physics import dynamics as D
 from sitl.physics import environment as E
 from sitl.physics import frames
+from sitl.physics import sensors as SN
 from sitl.physics import state as S
 from sitl.physics.environment import atmosphere
 from sitl.runtime.failures import SENSOR_MODES, SURFACES, FailureError
@@ -237,7 +238,6 @@ REASONS = (
     "out_of_range",
     "stale",
 )
-MAG_NED_GAUSS = (0.206, -0.040, 0.470)  # as bridge.mavlink, for the truth magnetometer
 
 _UNIT_SUFFIXES = (
     ("_mps2", "m/s^2"),
@@ -566,6 +566,7 @@ class _TruthSensors:
         self.sim = sim
         self.gps_period_s = 1.0 / gps_rate_hz
         self.next_fix_s = 0.0
+        self.field = SN.EarthField()
 
     def reset(self):
         self.next_fix_s = 0.0
@@ -581,28 +582,20 @@ class _TruthSensors:
             ),
             axis=1,
         )
-        phi, th, psi = (np.radians(out[:, j]) for j in (D.O_ROLL_DEG, D.O_PITCH_DEG, D.O_YAW_DEG))
-        cf, sf, ct, st, cp, sp = (
-            np.cos(phi),
-            np.sin(phi),
-            np.cos(th),
-            np.sin(th),
-            np.cos(psi),
-            np.sin(psi),
-        )
-        mn, me, md = MAG_NED_GAUSS
-        # body = C_b2n^T m_ned, C_b2n the 3-2-1 rotation
-        mx = ct * cp * mn + ct * sp * me - st * md
-        my = (sf * st * cp - cf * sp) * mn + (sf * st * sp + cf * cp) * me + sf * ct * md
-        mz = (cf * st * cp + sf * sp) * mn + (cf * st * sp - sf * cp) * me + cf * ct * md
-        r["mag"] = np.stack((mx, my, mz), axis=1)
+        att = np.radians(out[:, D.O_ROLL_DEG : D.O_YAW_DEG + 1])
+        r["mag"] = np.array(
+            [
+                frames.mat_t_vec(frames.euler_to_dcm(*att[i]), *self.field.at(i, out[i]))
+                for i in range(n)
+            ]
+        ).reshape(n, 3)
         p = out[:, D.O_P_STATIC_PA]
         alt = np.array([atmosphere.pressure_altitude_m(v) for v in p])
         r["baro"] = np.stack((p, out[:, D.O_T_K], alt), axis=1)
         q = np.maximum(out[:, D.O_QBAR_PA], 0.0)
         r["airspeed"] = np.stack((q, np.sqrt(2.0 * q / 1.225)), axis=1)
         agl = out[:, D.O_H_MSL_M] - self.sim.env.params[E.E_GROUND_H_M]
-        tilt = ct * cf
+        tilt = np.cos(att[:, 1]) * np.cos(att[:, 0])
         dist = np.where(tilt > math.cos(math.radians(45.0)), agl / np.maximum(tilt, 1e-6), -1.0)
         r["rangefinder"] = np.where((dist >= 0.1) & (dist <= 40.0), dist, -1.0)[:, None]
         if t_s + 1e-9 >= self.next_fix_s:
@@ -621,9 +614,6 @@ class _ModelSensors:
     """Sensor messages from ``sitl.physics.sensors.Sensors`` (noise, lags, GPS latency)."""
 
     def __init__(self, sim, rows):
-        from sitl.physics import sensors as SN
-
-        self.SN = SN
         self.sensors = SN.Sensors(sim)
         self.rows = rows  # vehicle k -> (fleet index, row)
 
@@ -631,7 +621,6 @@ class _ModelSensors:
         self.sensors.reset()
 
     def readings(self, out, t_s):
-        SN = self.SN
         ys = self.sensors.sample()
         y = np.stack([ys[f][i] for f, i in self.rows])
         r = {

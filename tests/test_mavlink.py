@@ -37,7 +37,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from bridge import mavlink as bm
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
-from sitl.physics import environment
+from sitl.physics import environment, frames
+from sitl.physics import sensors as SN
 from sitl.physics import state as S
 from sitl.runtime import scenario, trim, vehicle_file
 from sitl.runtime.loop import SOURCE_MAVLINK, ControlArbiter, Loop
@@ -1102,3 +1103,18 @@ def test_fuzzed_frames_are_counted_and_never_break_the_simulation(trimmed, sitl_
     valid = e["valid"] + pings + 1
     assert valid <= rx["accepted"] <= valid + 5  # a mutation may pass the CRC, rarely
     assert rx["received"] >= N_FUZZ_ITEMS
+
+
+def test_highres_imu_magnetometer_is_the_wmm_field_at_the_vehicle(level):
+    """HIGHRES_IMU's magnetometer is the World Magnetic Model's field where the airplane
+    is, rotated into the body: its magnitude is the field's, its body components those of
+    the field turned by the airplane's attitude."""
+    sim, loop, bridge, frames_sent = level
+    (_, out), *_ = sim.outputs()
+    o = out[0]
+    msg = bridge._m_highres_imu(0, o)
+    n, e, d = SN.earth_field_ned(o[D.O_LAT_DEG], o[D.O_LON_DEG], o[D.O_H_MSL_M], 2025.5)
+    c = frames.euler_to_dcm(*np.radians(o[D.O_ROLL_DEG : D.O_YAW_DEG + 1]))
+    expected = frames.mat_t_vec(c, n, e, d)
+    assert (msg.xmag, msg.ymag, msg.zmag) == pytest.approx(expected, abs=1e-6)
+    assert math.hypot(n, e, d) == pytest.approx(0.52, abs=0.03)  # central Pennsylvania

@@ -584,6 +584,28 @@ FIELD_REFRESH_M = 500.0
 """The field is recomputed when a vehicle has moved this far from where it was."""
 
 
+class EarthField:
+    """The World Magnetic Model's field (NED, gauss) at each vehicle, recomputed when it
+    has moved more than FIELD_REFRESH_M: the one field model of every magnetometer (the
+    sensor models here, MAVLink's HIGHRES_IMU, Zenoh's truth sensors)."""
+
+    def __init__(self, date_year=SensorConfig.date_year):
+        self.date_year = date_year
+        self._field = {}  # key -> ((x, y, z) ECEF m where computed, (n, e, d) gauss)
+        self.updates = 0
+
+    def at(self, key, out):
+        """The field (n, e, d) gauss for vehicle ``key`` at its outputs ``out`` (N_OUT,)."""
+        pos = tuple(float(v) for v in out[dynamics.O_X_ECEF_M : dynamics.O_Z_ECEF_M + 1])
+        known = self._field.get(key)
+        if known is None or math.dist(pos, known[0]) > FIELD_REFRESH_M:
+            lat, lon = out[dynamics.O_LAT_DEG], out[dynamics.O_LON_DEG]
+            field = earth_field_ned(lat, lon, out[dynamics.O_H_MSL_M], self.date_year)
+            known = self._field[key] = (pos, field)
+            self.updates += 1
+        return known[1]
+
+
 class Sensors:
     """The sensors of every vehicle of a :class:`sitl.runtime.sim.Simulation`.
 
@@ -602,9 +624,8 @@ class Sensors:
         self.ys = [np.zeros((f.x.shape[0], N_Y)) for f in sim.fleets]
         self.states = [np.zeros((f.x.shape[0], N_ST)) for f in sim.fleets]
         self.mag_ned = [np.zeros((f.x.shape[0], 3)) for f in sim.fleets]
-        self._field_at = [np.full((f.x.shape[0], 3), np.nan) for f in sim.fleets]
+        self.fields = [EarthField(c.date_year) for c in self.configs]
         self._field_t = -math.inf
-        self.field_updates = 0
         self._measure = [None] * len(sim.fleets)  # compiled per fleet (sitl.physics.jit.bind)
 
     def reset(self, fleet_index=None, row=None):
@@ -649,16 +670,14 @@ class Sensors:
             self._measure[k](*args)
         return self.ys
 
-    def update_field(self, force=False):
+    @property
+    def field_updates(self):
+        """How many times the field has been computed."""
+        return sum(f.updates for f in self.fields)
+
+    def update_field(self):
         """Recompute the Earth's field for vehicles that moved more than FIELD_REFRESH_M
         (positions from ``self.outs``; call after :meth:`truth` or :meth:`sample`)."""
         for k, out in enumerate(self.outs):
             for i in range(out.shape[0]):
-                lat, lon, h = out[i, dynamics.O_LAT_DEG], out[i, dynamics.O_LON_DEG], out[i, 2]
-                x, y, z = out[i, dynamics.O_X_ECEF_M : dynamics.O_Z_ECEF_M + 1]
-                last = self._field_at[k][i]
-                moved = math.dist((x, y, z), last) if np.isfinite(last).all() else math.inf
-                if force or moved > FIELD_REFRESH_M:
-                    self.mag_ned[k][i] = earth_field_ned(lat, lon, h, self.configs[k].date_year)
-                    self._field_at[k][i] = (x, y, z)
-                    self.field_updates += 1
+                self.mag_ned[k][i] = self.fields[k].at(i, out[i])
