@@ -756,9 +756,9 @@ class PX4Bridge:
             _i16(o[D.O_VD_MPS] * 100.0),
             _u16(o[D.O_AIRSPEED_MPS] * math.sqrt(o[D.O_RHO_KGPM3] / 1.225) * 100.0),
             _u16(o[D.O_AIRSPEED_MPS] * 100.0),
-            _i16(o[D.O_ACC_X_B_MPS2] / g * 1000.0),
-            _i16(o[D.O_ACC_Y_B_MPS2] / g * 1000.0),
-            _i16(o[D.O_ACC_Z_B_MPS2] / g * 1000.0),
+            _i16(o[D.O_AX_B_MPS2] / g * 1000.0),
+            _i16(o[D.O_AY_B_MPS2] / g * 1000.0),
+            _i16(o[D.O_AZ_B_MPS2] / g * 1000.0),
         )
 
     def _distance(self, y, t):

@@ -577,7 +577,7 @@ class _TruthSensors:
         r = {}
         r["imu"] = np.concatenate(
             (
-                out[:, D.O_ACC_X_B_MPS2 : D.O_ACC_Z_B_MPS2 + 1],
+                out[:, D.O_AX_B_MPS2 : D.O_AZ_B_MPS2 + 1],
                 out[:, D.O_P_I_RADPS : D.O_R_I_RADPS + 1],
             ),
             axis=1,

@@ -236,7 +236,7 @@ def test_free_fall_in_vacuum(integrator):
     np.testing.assert_allclose(out[[D.O_VN_MPS, D.O_VE_MPS, D.O_VD_MPS]], [0, 0, g * t], atol=1e-9)
     np.testing.assert_allclose(out[[D.O_N_M, D.O_E_M]], [0.0, 0.0], atol=1e-9)
     # Free fall: no specific force at all.
-    np.testing.assert_array_equal(out[D.O_ACC_X_B_MPS2 : D.O_ACC_Z_B_MPS2 + 1], 0.0)
+    np.testing.assert_array_equal(out[D.O_AX_B_MPS2 : D.O_AZ_B_MPS2 + 1], 0.0)
 
 
 def test_air_angles_from_body_velocity():
@@ -279,7 +279,7 @@ def test_point_mass_sphere_initial_acceleration():
     r = np.linalg.norm(x0[S.POS : S.POS + 3])
     assert r == pytest.approx(6371e3 + 1000.0, abs=1e-6)
     assert out0[D.O_H_MSL_M] == pytest.approx(1000.0, abs=1e-6)
-    np.testing.assert_array_equal(out0[D.O_ACC_X_B_MPS2 : D.O_ACC_Z_B_MPS2 + 1], 0.0)
+    np.testing.assert_array_equal(out0[D.O_AX_B_MPS2 : D.O_AZ_B_MPS2 + 1], 0.0)
     s.step(1)
     _x, out = only(s)
     g = 3.986e14 / r**2

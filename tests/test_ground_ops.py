@@ -263,7 +263,7 @@ def test_touchdown_at_700_fpm_compresses_rebounds_and_stops_upright(tmp_path):
     w3 = contact + round(3.0 / DT_S)  # the impact and its rebound
     peak_comp = comp[contact:w3].max(axis=0)
     peak_fn = fn[contact:w3].max(axis=0)
-    peak_g = np.abs(rows[contact:w3, D.O_ACC_Z_B_MPS2]).max() / G0
+    peak_g = np.abs(rows[contact:w3, D.O_AZ_B_MPS2]).max() / G0
     weight = rows[0, D.O_MASS_KG] * G0
     airborne_s = np.count_nonzero(wow[contact:] & WHEELS == 0) * DT_S
     # the parked attitude at idle, for "upright"

@@ -47,7 +47,7 @@ def test_coordinated_turn(c172):
     t = trim.trim(c172.model, env, v, h, turn_rate_radps=rate)
     _, out = trim._evaluate(t.x, t.u, c172.model, env)
     assert t.residual < 1e-9
-    assert abs(out[D.O_ACC_Y_B_MPS2]) < 1e-6  # coordinated: no side force felt
+    assert abs(out[D.O_AY_B_MPS2]) < 1e-6  # coordinated: no side force felt
     bank = math.atan(v * rate / 9.80665)
     assert t.phi_rad == pytest.approx(bank, abs=math.radians(0.5))
     assert out[D.O_R_RADPS] > 0.0  # turning right

@@ -362,9 +362,9 @@ def _sample_one(x, out, mag_ned, p, st, env, y):
     wr = frames.cross(wx, wy, wz, rx, ry, rz)
     c2 = frames.cross(wx, wy, wz, wr[0], wr[1], wr[2])
     f = (
-        out[dynamics.O_ACC_X_B_MPS2] + c1[0] + c2[0],
-        out[dynamics.O_ACC_Y_B_MPS2] + c1[1] + c2[1],
-        out[dynamics.O_ACC_Z_B_MPS2] + c1[2] + c2[2],
+        out[dynamics.O_AX_B_MPS2] + c1[0] + c2[0],
+        out[dynamics.O_AY_B_MPS2] + c1[1] + c2[1],
+        out[dynamics.O_AZ_B_MPS2] + c1[2] + c2[2],
     )
     w = (wx, wy, wz)
     rpm = out[dynamics.O_RPM]

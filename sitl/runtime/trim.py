@@ -223,7 +223,7 @@ def trim(
             (out[dynamics.O_VD_MPS] + v_tas_mps * math.sin(gamma_rad)) / v_tas_mps,
         ]
         if turning:
-            r.append(out[dynamics.O_ACC_Y_B_MPS2] / 9.8)
+            r.append(out[dynamics.O_AY_B_MPS2] / 9.8)
         if engine:
             r.append(dx[S.ENGINE + propulsion.EC_OMEGA_RADPS] / 100.0)
         if stick_free:
