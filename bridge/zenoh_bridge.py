@@ -146,7 +146,11 @@ import zenoh
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
 from sitl.physics import environment as E
+from sitl.physics import frames
+from sitl.physics import sensors as SN
 from sitl.physics import state as S
+from sitl.physics.environment import atmosphere
+from sitl.runtime.failures import SENSOR_MODES, SURFACES, FailureError
 from sitl.runtime.loop import PRIORITIES, SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_ZENOH
 
 try:
@@ -224,14 +228,6 @@ CONTROL_NAMES = tuple(sorted(C.NAMES, key=C.NAMES.get))
 CONTROLS_FIELDS = ("t_s", "source", "seq", "applied_step", "applied_wall_s", *CONTROL_NAMES)
 SOURCE_CODES = {None: 0, **PRIORITIES}
 COMMANDS = ("reset", "pause", "resume", "step", "wind", "fail", "clear", "controls")
-FAILURES = ("engine", "surface", "sensor")
-SURFACES = {
-    "elevator": (C.U_PITCH, C.U_PITCH_TRIM),
-    "aileron": (C.U_ROLL, C.U_ROLL_TRIM),
-    "rudder": (C.U_YAW, C.U_YAW_TRIM),
-    "flaps": (C.U_FLAPS,),
-}
-SENSOR_MODES = ("dead", "frozen")
 REASONS = (
     "malformed",
     "encoding",
@@ -242,7 +238,6 @@ REASONS = (
     "out_of_range",
     "stale",
 )
-MAG_NED_GAUSS = (0.206, -0.040, 0.470)  # as bridge.mavlink, for the truth magnetometer
 
 _UNIT_SUFFIXES = (
     ("_mps2", "m/s^2"),
@@ -559,20 +554,9 @@ def open_session(conf):
 
 # -------------------------------------------------------------------------- bridge
 def _quaternions(out):
-    """q_b2n (N, 4) from the Euler angles of outputs (N, N_OUT), as frames.euler_to_quat."""
-    half = np.radians(out[:, D.O_ROLL_DEG : D.O_YAW_DEG + 1]) * 0.5
-    c, s = np.cos(half), np.sin(half)
-    cf, ct, cp = c[:, 0], c[:, 1], c[:, 2]
-    sf, st, sp = s[:, 0], s[:, 1], s[:, 2]
-    return np.stack(
-        (
-            cp * ct * cf + sp * st * sf,
-            cp * ct * sf - sp * st * cf,
-            sp * ct * sf + cp * st * cf,
-            sp * ct * cf - cp * st * sf,
-        ),
-        axis=1,
-    )
+    """q_b2n (N, 4) from the Euler angles of outputs (N, N_OUT)."""
+    att = np.radians(out[:, D.O_ROLL_DEG : D.O_YAW_DEG + 1])
+    return np.array([frames.euler_to_quat(*a) for a in att]).reshape(-1, 4)
 
 
 class _TruthSensors:
@@ -582,6 +566,7 @@ class _TruthSensors:
         self.sim = sim
         self.gps_period_s = 1.0 / gps_rate_hz
         self.next_fix_s = 0.0
+        self.field = SN.EarthField()
 
     def reset(self):
         self.next_fix_s = 0.0
@@ -592,33 +577,25 @@ class _TruthSensors:
         r = {}
         r["imu"] = np.concatenate(
             (
-                out[:, D.O_ACC_X_B_MPS2 : D.O_ACC_Z_B_MPS2 + 1],
+                out[:, D.O_AX_B_MPS2 : D.O_AZ_B_MPS2 + 1],
                 out[:, D.O_P_I_RADPS : D.O_R_I_RADPS + 1],
             ),
             axis=1,
         )
-        phi, th, psi = (np.radians(out[:, j]) for j in (D.O_ROLL_DEG, D.O_PITCH_DEG, D.O_YAW_DEG))
-        cf, sf, ct, st, cp, sp = (
-            np.cos(phi),
-            np.sin(phi),
-            np.cos(th),
-            np.sin(th),
-            np.cos(psi),
-            np.sin(psi),
-        )
-        mn, me, md = MAG_NED_GAUSS
-        # body = C_b2n^T m_ned, C_b2n the 3-2-1 rotation
-        mx = ct * cp * mn + ct * sp * me - st * md
-        my = (sf * st * cp - cf * sp) * mn + (sf * st * sp + cf * cp) * me + sf * ct * md
-        mz = (cf * st * cp + sf * sp) * mn + (cf * st * sp - sf * cp) * me + cf * ct * md
-        r["mag"] = np.stack((mx, my, mz), axis=1)
+        att = np.radians(out[:, D.O_ROLL_DEG : D.O_YAW_DEG + 1])
+        r["mag"] = np.array(
+            [
+                frames.mat_t_vec(frames.euler_to_dcm(*att[i]), *self.field.at(i, out[i]))
+                for i in range(n)
+            ]
+        ).reshape(n, 3)
         p = out[:, D.O_P_STATIC_PA]
-        alt = 44330.77 * (1.0 - (np.maximum(p, 1.0) / 101325.0) ** 0.190263)
+        alt = np.array([atmosphere.pressure_altitude_m(v) for v in p])
         r["baro"] = np.stack((p, out[:, D.O_T_K], alt), axis=1)
         q = np.maximum(out[:, D.O_QBAR_PA], 0.0)
         r["airspeed"] = np.stack((q, np.sqrt(2.0 * q / 1.225)), axis=1)
         agl = out[:, D.O_H_MSL_M] - self.sim.env.params[E.E_GROUND_H_M]
-        tilt = ct * cf
+        tilt = np.cos(att[:, 1]) * np.cos(att[:, 0])
         dist = np.where(tilt > math.cos(math.radians(45.0)), agl / np.maximum(tilt, 1e-6), -1.0)
         r["rangefinder"] = np.where((dist >= 0.1) & (dist <= 40.0), dist, -1.0)[:, None]
         if t_s + 1e-9 >= self.next_fix_s:
@@ -637,9 +614,6 @@ class _ModelSensors:
     """Sensor messages from ``sitl.physics.sensors.Sensors`` (noise, lags, GPS latency)."""
 
     def __init__(self, sim, rows):
-        from sitl.physics import sensors as SN
-
-        self.SN = SN
         self.sensors = SN.Sensors(sim)
         self.rows = rows  # vehicle k -> (fleet index, row)
 
@@ -647,7 +621,6 @@ class _ModelSensors:
         self.sensors.reset()
 
     def readings(self, out, t_s):
-        SN = self.SN
         ys = self.sensors.sample()
         y = np.stack([ys[f][i] for f, i in self.rows])
         r = {
@@ -747,7 +720,7 @@ class ZenohBridge:
         self._last_seq = {}
         self.applied = [(-1, -1, None)] * len(self.vehicles)  # (seq, step, wall time)
         self.latency_s = collections.deque(maxlen=LATENCY_SAMPLES)
-        self.failures = sim.failures  # shared: the autopilot bridges honour them too
+        self.failures = self.arbiter.failures  # sitl.runtime.failures: shared by every bridge
         self.received = 0
         self.accepted = 0
         self.dropped = dict.fromkeys(REASONS, 0)
@@ -761,9 +734,6 @@ class ZenohBridge:
         self._rx_reported = 0
         self._rx_report_at = -math.inf
         self._events = collections.deque(maxlen=EVENTS_KEPT)
-        self._unforced = {}
-        self._params_owner = None
-        self._apply_orig = None
         self._closed = False
 
     # ------------------------------------------------------------------ life cycle
@@ -793,14 +763,6 @@ class ZenohBridge:
         self._tokens = [
             s.liveliness().declare_token(self.key(k, "alive")) for k in range(len(self.vehicles))
         ]
-        # Failures force controls after the arbiter has written the winning source's.
-        self._apply_orig = self.arbiter.apply
-
-        def apply():
-            self._apply_orig()
-            self._enforce_failures()
-
-        self.arbiter.apply = apply
         atexit.register(self.close)
         return self
 
@@ -808,8 +770,6 @@ class ZenohBridge:
         if self._closed:
             return
         self._closed = True
-        if self._apply_orig is not None:
-            self.arbiter.apply = self._apply_orig
         for entity in [*self._tokens, *self._decl, *self._pubs.values()]:
             try:
                 entity.undeclare()
@@ -840,9 +800,6 @@ class ZenohBridge:
         self.close()
 
     def on_reset(self, sim):
-        for f in self.failures:
-            f.clear()
-        self._unforced.clear()
         self._frozen.clear()
         if self._sensors is not None:
             self._sensors.reset()
@@ -958,7 +915,7 @@ class ZenohBridge:
             row = values[k]
             if name == "gps" and np.isnan(row[0]):
                 continue  # no new fix for this vehicle
-            mode = self.failures[k].get("sensor", {}).get(name)
+            mode = self.sim.failures[k].get("sensor", {}).get(name)
             if mode == "dead":
                 continue
             if mode == "frozen":
@@ -1006,7 +963,7 @@ class ZenohBridge:
                     "applied_step": step,
                     "applied_wall_s": wall,
                     "controls": dict(zip(CONTROL_NAMES, u.tolist(), strict=True)),
-                    "failures": self.failure_list(k),
+                    "failures": self.failures.describe(k),
                 }
                 payload = _json_encode(msg)
             self._put(k, "controls", payload)
@@ -1045,7 +1002,7 @@ class ZenohBridge:
                 aero_domain_events=int(fleet.x[i, S.AERO_DOMAIN_EVENTS]),
                 aero_outside=bool(fleet.x[i, S.AERO_OUTSIDE] > 0.5),
                 scrape_events=int(fleet.x[i, S.SCRAPE_EVENTS]),
-                failures=self.failure_list(k),
+                failures=self.failures.describe(k),
                 events=[
                     {"t_s": t, "text": text, "severity": sev}
                     for t, text, sev, v in events
@@ -1241,7 +1198,7 @@ class ZenohBridge:
             model = getattr(spec.vehicle, "name", model)
             file = getattr(spec.vehicle, "file", None)
             vehicle_file = os.path.splitext(os.path.basename(file))[0] if file else None
-        table = self._param_table()
+        table = self.loop.params
         src = self._sensor_source()
         sensor_kind = "sitl.physics.sensors" if isinstance(src, _ModelSensors) else "truth"
         return {
@@ -1297,26 +1254,6 @@ class ZenohBridge:
         }
 
     # -------------------------------------------------------------------- params
-    def _param_table(self):
-        """The MAVLink endpoint's parameters: the running endpoint's when there is one
-        (one state for both), else an endpoint that never opens a socket."""
-        if self._params_owner is None:
-            from bridge import mavlink as mav
-
-            for h in self.loop.inputs:
-                if isinstance(h, mav.MavlinkBridge):
-                    self._params_owner = h
-                    break
-            else:
-                self._params_owner = mav.MavlinkBridge(
-                    _OneVehicleSim(self.sim),
-                    loop=self.loop,
-                    gcs=(),
-                    udp_listen=None,
-                    tcp_listen=None,
-                )
-        return self._params_owner
-
     def _param_dict(self, p):
         return {
             "value": float(p.get()),
@@ -1327,7 +1264,7 @@ class ZenohBridge:
         }
 
     def _params_query(self, query, ks):
-        table = self._param_table()
+        table = self.loop.params
         by_name = {p.name: (i, p) for i, p in enumerate(table.params)}
         args, binary = self._args(query)
         if binary is not None:
@@ -1361,10 +1298,12 @@ class ZenohBridge:
                 raise BadInput("bad_value", f"{name} = {value!r}: not a finite number")
             if not p.lo <= v <= p.hi:
                 raise BadInput("out_of_range", f"{name} = {v:g}: outside {p.lo:g}..{p.hi:g}")
+            if p.allowed is not None and p.allowed(v) is not None:
+                raise BadInput("bad_value", f"{name} = {v:g}: {p.allowed(v)}")
         done = {}
         for name, value in to_set.items():
             i, p = by_name[name]
-            ok, now, why = table.set_param(i, float(value))
+            ok, now, why = table.set(i, float(value))
             if not ok:
                 raise BadInput("bad_value", f"{name} = {value!r}: {why}")
             done[name] = float(now)
@@ -1425,32 +1364,31 @@ class ZenohBridge:
         if name == "wind":
             return self._wind(args, reply_all)
         if name == "fail":
+            kind = args.pop("failure", args.pop("type", None))
             for k in ks:
-                self._fail(k, dict(args))
-            reply_all({"failures": {self.names[k]: self.failure_list(k) for k in ks}})
+                try:
+                    text = self.failures.inject(k, kind, dict(args))
+                except FailureError as e:
+                    raise BadInput(e.reason, str(e)) from None
+                if kind == "sensor":  # a new failure freezes the reading of its time
+                    self._frozen.pop((k, args.get("sensor")), None)
+                self.loop.report(f"zenoh: {self.names[k]}: failure: {text}", SEV_WARNING, k)
+            reply_all({"failures": {self.names[k]: self.failures.describe(k) for k in ks}})
             return None
         if name == "clear":
             _only(args, ("failure",), name)
             what = args.get("failure", "all")
-            if what not in ("all", *FAILURES):
-                raise BadInput(
-                    "malformed",
-                    f"clear failure {what!r}: expected all or one of {', '.join(FAILURES)}",
-                )
             for k in ks:
-                before = self._forced(k)
-                if what == "all":
-                    self.failures[k].clear()
-                else:
-                    self.failures[k].pop(what, None)
-                self._release(k, before)
-                for key in [key for key in self._frozen if key[0] == k]:
-                    if what in ("all", "sensor"):
-                        del self._frozen[key]
+                try:
+                    self.failures.clear(k, what)
+                except FailureError as e:
+                    raise BadInput(e.reason, str(e)) from None
+                if what in ("all", "sensor"):
+                    self._frozen = {key: v for key, v in self._frozen.items() if key[0] != k}
                 self.loop.report(
                     f"zenoh: {self.names[k]}: failures cleared ({what})", SEV_NOTICE, k
                 )
-            reply_all({"failures": {self.names[k]: self.failure_list(k) for k in ks}})
+            reply_all({"failures": {self.names[k]: self.failures.describe(k) for k in ks}})
             return None
         raise BadInput("malformed", f"command {name!r} not handled")  # pragma: no cover
 
@@ -1469,7 +1407,7 @@ class ZenohBridge:
         _only(args, ("speed_mps", "from_deg", "up_mps"), "wind")
         if not args:
             raise BadInput("malformed", "wind: give speed_mps, from_deg and/or up_mps")
-        table = self._param_table()
+        table = self.loop.params
         names = {"speed_mps": "SIM_WIND_SPD", "from_deg": "SIM_WIND_DIR", "up_mps": "SIM_WIND_UP"}
         index = {p.name: i for i, p in enumerate(table.params)}
         for arg, value in args.items():
@@ -1483,7 +1421,7 @@ class ZenohBridge:
                     "out_of_range", f"wind {arg} = {value:g}: outside {p.lo:g}..{p.hi:g}"
                 )
         for arg, value in args.items():
-            ok, now, why = table.set_param(index[names[arg]], float(value))
+            ok, now, why = table.set(index[names[arg]], float(value))
             if not ok:
                 raise BadInput("bad_value", f"wind {arg} = {value!r}: {why}")
         wind = {a: float(table.params[index[n]].get()) for a, n in names.items()}
@@ -1496,108 +1434,6 @@ class ZenohBridge:
         return None
 
     # ------------------------------------------------------------------- failures
-    def _fail(self, k, args):
-        kind = args.pop("failure", args.pop("type", None))
-        if kind is None:
-            raise BadInput("malformed", f"fail: give failure = one of {', '.join(FAILURES)}")
-        f = self.failures[k]
-        u = self._controls_row(k)
-        if kind == "engine":
-            _only(args, (), "fail engine")
-            f["engine"] = True
-            text = "engine out (magnetos off)"
-        elif kind == "surface":
-            _only(args, ("surface", "value"), "fail surface")
-            surface = args.get("surface")
-            if surface in ("ailerons",):
-                surface = "aileron"
-            if surface not in SURFACES:
-                raise BadInput(
-                    "malformed", f"fail surface {surface!r}: expected one of {', '.join(SURFACES)}"
-                )
-            idx = SURFACES[surface]
-            value = args.get("value")
-            if value is None:
-                pinned = {j: float(u[j]) for j in idx}
-            else:
-                if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    raise BadInput("bad_value", f"fail surface value = {value!r}: not a number")
-                lo, hi = C.RANGES[idx[0]]
-                if not (math.isfinite(value) and lo <= value <= hi):
-                    raise BadInput(
-                        "out_of_range", f"fail surface value = {value!r}: outside {lo:g}..{hi:g}"
-                    )
-                pinned = {j: 0.0 for j in idx[1:]}
-                pinned[idx[0]] = float(value)
-            f.setdefault("surface", {})[surface] = pinned
-            text = f"{surface} stuck at {pinned[idx[0]]:+.3f}"
-        elif kind == "sensor":
-            _only(args, ("sensor", "mode"), "fail sensor")
-            sensor, mode = args.get("sensor"), args.get("mode", "dead")
-            if sensor not in SENSOR_FIELDS:
-                raise BadInput(
-                    "malformed", f"fail sensor {sensor!r}: expected one of {', '.join(SENSORS)}"
-                )
-            if mode not in SENSOR_MODES:
-                raise BadInput(
-                    "malformed",
-                    f"fail sensor mode {mode!r}: expected one of {', '.join(SENSOR_MODES)}",
-                )
-            f.setdefault("sensor", {})[sensor] = mode
-            self._frozen.pop((k, sensor), None)
-            text = f"sensor {sensor} {mode}"
-        else:
-            raise BadInput(
-                "malformed",
-                f"failure {kind!r} is not supported by the simulator (supported: "
-                f"{', '.join(FAILURES)})",
-            )
-        self.loop.report(f"zenoh: {self.names[k]}: failure: {text}", SEV_WARNING, k)
-
-    def failure_list(self, k):
-        f = self.failures[k]
-        out = []
-        if f.get("engine"):
-            out.append("engine out")
-        for surface, pinned in f.get("surface", {}).items():
-            out.append(f"{surface} stuck at {pinned[SURFACES[surface][0]]:+.3f}")
-        for sensor, mode in f.get("sensor", {}).items():
-            out.append(f"sensor {sensor} {mode}")
-        return out
-
-    def _forced(self, k):
-        """{control index: value} the failures of vehicle k force."""
-        f = self.failures[k]
-        out = {}
-        if f.get("engine"):
-            out[C.U_MAGNETOS] = 0.0
-            out[C.U_STARTER] = 0.0
-        for pinned in f.get("surface", {}).values():
-            out.update(pinned)
-        return out
-
-    def _enforce_failures(self):
-        """After the arbiter: force the failed controls, remembering the values the
-        sources asked for, which come back when the failure is cleared."""
-        for k, f in enumerate(self.failures):
-            if not f:
-                continue
-            _, fleet, i = self.vehicles[k]
-            asked = self._unforced.setdefault(k, {})
-            for j, v in self._forced(k).items():
-                if fleet.u[i, j] != v or j not in asked:
-                    asked[j] = float(fleet.u[i, j])
-                fleet.u[i, j] = v
-
-    def _release(self, k, before):
-        """Put back the controls that were forced before and are not any more."""
-        now = self._forced(k)
-        _, fleet, i = self.vehicles[k]
-        asked = self._unforced.get(k, {})
-        for j in before:
-            if j not in now and j in asked:
-                fleet.u[i, j] = asked.pop(j)
-
     # ----------------------------------------------------------------------- stats
     def rx_counters(self):
         with self._lock:
@@ -1653,20 +1489,6 @@ class ZenohBridge:
             "commands": dict(sorted(self.commands.items())),
             "control_latency_ms": self.latency_ms(),
         }
-
-
-class _OneVehicleSim:
-    """A simulation seen with its first vehicle only: the MAVLink endpoint that serves
-    the parameters (the simulator's, not a vehicle's) needs just one system id."""
-
-    def __init__(self, sim):
-        self._sim = sim
-
-    def vehicles(self):
-        return self._sim.vehicles()[:1]
-
-    def __getattr__(self, name):
-        return getattr(self._sim, name)
 
 
 def _only(args, allowed, what):

@@ -37,10 +37,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from bridge import mavlink as bm
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
-from sitl.physics import environment
+from sitl.physics import environment, frames
+from sitl.physics import sensors as SN
 from sitl.physics import state as S
 from sitl.runtime import scenario, trim, vehicle_file
 from sitl.runtime.loop import SOURCE_MAVLINK, ControlArbiter, Loop
+from sitl.runtime.params import PARAM_NAMES
 from sitl.runtime.sim import Simulation
 
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
@@ -530,7 +532,7 @@ def test_each_vehicle_is_its_own_system(trimmed, tmp_path):
     arbiter.apply()
     assert arbiter.active == [None, SOURCE_MAVLINK]
     values = [m for m in decoded(bridge.tlog.frames) if m.get_type() == "PARAM_VALUE"]
-    n = len(bm.PARAM_NAMES)
+    n = len(PARAM_NAMES)
     assert sorted(m.get_srcSystem() for m in values) == [1] * n + [2] * n
     assert bridge.rx.dropped["other_system"] == 1 and bridge.rx.accepted == 2
 
@@ -625,9 +627,9 @@ def test_mavproxy_downloads_parameters_sees_motion_and_sets_the_wind(
     try:
         wait_ready(sitl)
         mp = MavProxy(tmp_path, f"udp:127.0.0.1:{gcs}")
-        mp.wait_for(f"Received {len(bm.PARAM_NAMES)} parameters", timeout=60)
+        mp.wait_for(f"Received {len(PARAM_NAMES)} parameters", timeout=60)
         saved = (mp.dir / "mav.parm").read_text().split("\n")
-        assert {line.split()[0] for line in saved if line.strip()} == set(bm.PARAM_NAMES)
+        assert {line.split()[0] for line in saved if line.strip()} == set(PARAM_NAMES)
         time.sleep(4.0)  # straight and level in still air
         mp.command("param set SIM_WIND_DIR 270")
         mp.command("param set SIM_WIND_SPD 10")
@@ -831,7 +833,7 @@ def test_tlog_replays_with_every_message_sent_and_received(tmp_path, trimmed, si
         }
     )
     assert expected <= set(sent), expected - set(sent)
-    assert sent["PARAM_VALUE"] >= len(bm.PARAM_NAMES)
+    assert sent["PARAM_VALUE"] >= len(PARAM_NAMES)
     assert {"MANUAL_CONTROL", "PARAM_REQUEST_LIST", "COMMAND_LONG"} <= set(received)
 
 
@@ -1101,3 +1103,18 @@ def test_fuzzed_frames_are_counted_and_never_break_the_simulation(trimmed, sitl_
     valid = e["valid"] + pings + 1
     assert valid <= rx["accepted"] <= valid + 5  # a mutation may pass the CRC, rarely
     assert rx["received"] >= N_FUZZ_ITEMS
+
+
+def test_highres_imu_magnetometer_is_the_wmm_field_at_the_vehicle(level):
+    """HIGHRES_IMU's magnetometer is the World Magnetic Model's field where the airplane
+    is, rotated into the body: its magnitude is the field's, its body components those of
+    the field turned by the airplane's attitude."""
+    sim, loop, bridge, frames_sent = level
+    (_, out), *_ = sim.outputs()
+    o = out[0]
+    msg = bridge._m_highres_imu(0, o)
+    n, e, d = SN.earth_field_ned(o[D.O_LAT_DEG], o[D.O_LON_DEG], o[D.O_H_MSL_M], 2025.5)
+    c = frames.euler_to_dcm(*np.radians(o[D.O_ROLL_DEG : D.O_YAW_DEG + 1]))
+    expected = frames.mat_t_vec(c, n, e, d)
+    assert (msg.xmag, msg.ymag, msg.zmag) == pytest.approx(expected, abs=1e-6)
+    assert math.hypot(n, e, d) == pytest.approx(0.52, abs=0.03)  # central Pennsylvania

@@ -48,6 +48,7 @@ from sitl.physics.environment import (
     wind,
 )
 from sitl.physics.jit import inline_kernel, kernel
+from sitl.physics.units import INHG_PA
 
 Model = namedtuple(
     "Model",
@@ -111,8 +112,8 @@ VP_FLAP_RATE_RADPS = 28
 """Full flap deflection and the flap actuator rate."""
 VP_THRUST_MAX_N = 29
 VP_THRUST_POINT_B_M = 30
-"""Thrust stand-in until an engine model exists: throttle times this force, along body
-x, at this point (3) in body axes."""
+"""Thrust of a vehicle without an engine model (``[propulsion]`` absent, e.g. the PA-28):
+throttle times this force, along body x, at this point (3) in body axes."""
 VP_PG_MACH_LIMIT = 33
 """Prandtl-Glauert correction (seed eq. 60): coefficients divided by sqrt(1 - M^2) with
 M no more than this limit; 0 turns the correction off."""
@@ -175,9 +176,9 @@ O_FZ_B_N = 35
 O_L_B_NM = 36
 O_M_B_NM = 37
 O_N_B_NM = 38
-O_ACC_X_B_MPS2 = 39
-O_ACC_Y_B_MPS2 = 40
-O_ACC_Z_B_MPS2 = 41
+O_AX_B_MPS2 = 39
+O_AY_B_MPS2 = 40
+O_AZ_B_MPS2 = 41
 O_ELEVATOR_DEG = 42
 O_AILERON_DEG = 43
 O_RUDDER_DEG = 44
@@ -792,16 +793,16 @@ def evaluate(x, ctrl, model, env, dx, out):
         out[O_L_B_NM] = amx
         out[O_M_B_NM] = amy
         out[O_N_B_NM] = amz
-        out[O_ACC_X_B_MPS2] = ax
-        out[O_ACC_Y_B_MPS2] = ay
-        out[O_ACC_Z_B_MPS2] = az
+        out[O_AX_B_MPS2] = ax
+        out[O_AY_B_MPS2] = ay
+        out[O_AZ_B_MPS2] = az
         out[O_ELEVATOR_DEG] = math.degrees(var[aero.VAR_ELEVATOR])
         out[O_AILERON_DEG] = math.degrees(var[aero.VAR_AILERON])
         out[O_RUDDER_DEG] = math.degrees(var[aero.VAR_RUDDER])
         out[O_FLAP_DEG] = math.degrees(x[S.FLAP_RAD])
         out[O_THROTTLE] = ctrl[C.U_THROTTLE]
         out[O_RPM] = po[propulsion.PO_RPM]
-        out[O_MANIFOLD_INHG] = po[propulsion.PO_MANIFOLD_PA] / 3386.38
+        out[O_MANIFOLD_INHG] = po[propulsion.PO_MANIFOLD_PA] / INHG_PA
         out[O_THRUST_N] = po[propulsion.PO_THRUST_N] + thrust
         out[O_SHAFT_POWER_W] = po[propulsion.PO_SHAFT_POWER_W]
         out[O_FUEL_FLOW_KGPS] = po[propulsion.PO_FUEL_FLOW_KGPS]

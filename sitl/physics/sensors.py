@@ -66,7 +66,16 @@ import numpy as np
 
 from sitl.physics import dynamics, frames, integrators, jit, rng
 from sitl.physics import state as S
-from sitl.physics.environment import E_A_M, E_EARTH, E_F, E_H0_M, E_SEED, EARTH_ROUND, geodesy
+from sitl.physics.environment import (
+    E_A_M,
+    E_EARTH,
+    E_F,
+    E_H0_M,
+    E_SEED,
+    EARTH_ROUND,
+    atmosphere,
+    geodesy,
+)
 from sitl.physics.jit import kernel
 
 # ---------------------------------------------------------------- noise channels
@@ -171,14 +180,8 @@ Y_GPS_VDOP = 26
 Y_GPS_T_VALID_S = 27  # simulated time the delivered fix was taken at
 N_Y = 28
 
-G0 = 9.80665
 RHO0 = 1.225
-P0_PA = 101325.0
-T0_K = 288.15
-R_AIR = 287.05287
-LAPSE = 0.0065
-P11_PA = 22632.06
-T11_K = 216.65
+"""Sea-level standard density [kg/m^3], the reference of indicated airspeed."""
 
 
 @dataclass
@@ -318,16 +321,6 @@ def white(seed, vehicle_id, step, channel):
 
 
 @kernel
-def pressure_altitude(p_pa):
-    """Standard-atmosphere pressure altitude (geopotential m) of a static pressure."""
-    if p_pa <= 0.0:
-        return 86000.0
-    if p_pa >= P11_PA:
-        return T0_K / LAPSE * (1.0 - (p_pa / P0_PA) ** (R_AIR * LAPSE / G0))
-    return 11000.0 + R_AIR * T11_K / G0 * math.log(P11_PA / p_pa)
-
-
-@kernel
 def impact_pressure(u_mps, p_pa, a_mps):
     """Pitot impact pressure (subsonic, isentropic) of the air speed ``u`` along it."""
     if u_mps <= 0.0 or a_mps <= 0.0:
@@ -369,9 +362,9 @@ def _sample_one(x, out, mag_ned, p, st, env, y):
     wr = frames.cross(wx, wy, wz, rx, ry, rz)
     c2 = frames.cross(wx, wy, wz, wr[0], wr[1], wr[2])
     f = (
-        out[dynamics.O_ACC_X_B_MPS2] + c1[0] + c2[0],
-        out[dynamics.O_ACC_Y_B_MPS2] + c1[1] + c2[1],
-        out[dynamics.O_ACC_Z_B_MPS2] + c1[2] + c2[2],
+        out[dynamics.O_AX_B_MPS2] + c1[0] + c2[0],
+        out[dynamics.O_AY_B_MPS2] + c1[1] + c2[1],
+        out[dynamics.O_AZ_B_MPS2] + c1[2] + c2[2],
     )
     w = (wx, wy, wz)
     rpm = out[dynamics.O_RPM]
@@ -426,7 +419,7 @@ def _sample_one(x, out, mag_ned, p, st, env, y):
     )
     y[Y_BARO_PA] = p_meas
     y[Y_BARO_T_K] = out[dynamics.O_T_K] + p[SP_TEMP_NOISE_K] * white(seed, vid, step, CH_TEMP)
-    y[Y_BARO_ALT_M] = pressure_altitude(p_meas)
+    y[Y_BARO_ALT_M] = atmosphere.pressure_altitude_m(p_meas)
 
     # ------------------------------------------------------------- pitot
     v_air = out[dynamics.O_AIRSPEED_MPS]
@@ -591,6 +584,28 @@ FIELD_REFRESH_M = 500.0
 """The field is recomputed when a vehicle has moved this far from where it was."""
 
 
+class EarthField:
+    """The World Magnetic Model's field (NED, gauss) at each vehicle, recomputed when it
+    has moved more than FIELD_REFRESH_M: the one field model of every magnetometer (the
+    sensor models here, MAVLink's HIGHRES_IMU, Zenoh's truth sensors)."""
+
+    def __init__(self, date_year=SensorConfig.date_year):
+        self.date_year = date_year
+        self._field = {}  # key -> ((x, y, z) ECEF m where computed, (n, e, d) gauss)
+        self.updates = 0
+
+    def at(self, key, out):
+        """The field (n, e, d) gauss for vehicle ``key`` at its outputs ``out`` (N_OUT,)."""
+        pos = tuple(float(v) for v in out[dynamics.O_X_ECEF_M : dynamics.O_Z_ECEF_M + 1])
+        known = self._field.get(key)
+        if known is None or math.dist(pos, known[0]) > FIELD_REFRESH_M:
+            lat, lon = out[dynamics.O_LAT_DEG], out[dynamics.O_LON_DEG]
+            field = earth_field_ned(lat, lon, out[dynamics.O_H_MSL_M], self.date_year)
+            known = self._field[key] = (pos, field)
+            self.updates += 1
+        return known[1]
+
+
 class Sensors:
     """The sensors of every vehicle of a :class:`sitl.runtime.sim.Simulation`.
 
@@ -609,9 +624,8 @@ class Sensors:
         self.ys = [np.zeros((f.x.shape[0], N_Y)) for f in sim.fleets]
         self.states = [np.zeros((f.x.shape[0], N_ST)) for f in sim.fleets]
         self.mag_ned = [np.zeros((f.x.shape[0], 3)) for f in sim.fleets]
-        self._field_at = [np.full((f.x.shape[0], 3), np.nan) for f in sim.fleets]
+        self.fields = [EarthField(c.date_year) for c in self.configs]
         self._field_t = -math.inf
-        self.field_updates = 0
         self._measure = [None] * len(sim.fleets)  # compiled per fleet (sitl.physics.jit.bind)
 
     def reset(self, fleet_index=None, row=None):
@@ -656,16 +670,14 @@ class Sensors:
             self._measure[k](*args)
         return self.ys
 
-    def update_field(self, force=False):
+    @property
+    def field_updates(self):
+        """How many times the field has been computed."""
+        return sum(f.updates for f in self.fields)
+
+    def update_field(self):
         """Recompute the Earth's field for vehicles that moved more than FIELD_REFRESH_M
         (positions from ``self.outs``; call after :meth:`truth` or :meth:`sample`)."""
         for k, out in enumerate(self.outs):
             for i in range(out.shape[0]):
-                lat, lon, h = out[i, dynamics.O_LAT_DEG], out[i, dynamics.O_LON_DEG], out[i, 2]
-                x, y, z = out[i, dynamics.O_X_ECEF_M : dynamics.O_Z_ECEF_M + 1]
-                last = self._field_at[k][i]
-                moved = math.dist((x, y, z), last) if np.isfinite(last).all() else math.inf
-                if force or moved > FIELD_REFRESH_M:
-                    self.mag_ned[k][i] = earth_field_ned(lat, lon, h, self.configs[k].date_year)
-                    self._field_at[k][i] = (x, y, z)
-                    self.field_updates += 1
+                self.mag_ned[k][i] = self.fields[k].at(i, out[i])

@@ -72,11 +72,11 @@ is live while its last submission is younger than its timeout (``DEFAULT_TIMEOUT
 When the active source is lost and no other source is live, the vehicle goes to the
 **safe setting**: stick and pedals neutral (pitch, roll, yaw = 0; trims kept), throttle
 and every other control held at their last value (an airplane in flight then glides on
-its trim at the power it had, rather than diving or stalling; the later ground model may
-choose idle on the ground). Every change of source and every loss is reported (the
-loop's ``events``: a log line and a MAVLink STATUSTEXT) and counted. The initial
-controls (the scenario's, else ``sitl.physics.controls.DEFAULTS``, with the arbiter's ``initial``
-values, from ``sitl run --control``, over them) are applied at start and on reset.
+its trim at the power it had, rather than diving or stalling). Every change of source
+and every loss is reported (the loop's ``events``: a log line and a MAVLink STATUSTEXT)
+and counted. The initial controls (the scenario's, else
+``sitl.physics.controls.DEFAULTS``, with the arbiter's ``initial`` values, from ``sitl
+run --control``, over them) are applied at start and on reset.
 """
 
 import collections
@@ -92,6 +92,8 @@ import numpy as np
 
 from sitl.physics import controls
 from sitl.physics import state as S
+from sitl.runtime.failures import Failures
+from sitl.runtime.params import SimParams
 
 # --------------------------------------------------------------------- arbitration
 SOURCE_AUTOPILOT = "autopilot"
@@ -150,6 +152,8 @@ class ControlArbiter:
         self._rows = {}
         self._seen = {}
         self.active = [None] * len(self.vehicles)
+        self.failures = Failures(sim)
+        """The failures injected (``sitl.runtime.failures``), forced after each choice."""
         self.reset()
 
     def timeout(self, source):
@@ -161,6 +165,7 @@ class ControlArbiter:
             self._rows.clear()
             self._seen.clear()
             self.active = [None] * len(self.vehicles)
+            self.failures.reset()
             for _, fleet, i in self.vehicles:
                 u0 = getattr(fleet, "u0", None)  # the scenario's initial controls
                 fleet.u[i] = controls.DEFAULTS if u0 is None else u0[i]
@@ -193,7 +198,8 @@ class ControlArbiter:
             return None if row is None else row.copy()
 
     def apply(self):
-        """Write the winning source's controls into the fleets; report changes."""
+        """Write the winning source's controls into the fleets, then the failed controls
+        (:meth:`sitl.runtime.failures.Failures.enforce`); report changes."""
         events = []
         with self._lock:
             now = self.clock()
@@ -229,6 +235,7 @@ class ControlArbiter:
                         )
                     )
                 self.active[k] = best
+            self.failures.enforce()
         for text, severity, k in events:
             self.report(text, severity, k)
 
@@ -333,6 +340,8 @@ class Loop:
         self.lockstep = lockstep
         self.arbiter = arbiter if arbiter is not None else ControlArbiter(sim, clock=clock)
         self.arbiter.report = self.report
+        self.params = SimParams(sim, self)
+        """The simulator's parameters (``sitl.runtime.params``), served by MAVLink and Zenoh."""
         self.outputs = list(outputs)
         self.inputs = list(inputs)
         self.events = []
