@@ -4,6 +4,7 @@ import argparse
 import sys
 import time
 
+from sitl.physics import units
 from sitl.runtime import scenario as scenario_mod
 from sitl.runtime import vehicle_file
 from sitl.runtime.config import ConfigError
@@ -213,7 +214,7 @@ def cmd_trim(args):
 
     vehicle = vehicle_file.load(args.vehicle)
     env = environment.standard_env()
-    h_m = args.alt_ft * trim.FT_M
+    h_m = args.alt_ft * units.FT_M
     t = trim.trim_kcas(
         vehicle.model,
         env,
@@ -229,7 +230,7 @@ def cmd_trim(args):
     result = {
         "vehicle": vehicle.name,
         "kcas": args.kcas,
-        "ktas": t.v_tas_mps / trim.KT_MPS,
+        "ktas": t.v_tas_mps / units.KT_MPS,
         "alt_ft": args.alt_ft,
         "alpha_deg": math.degrees(t.alpha_rad),
         "beta_deg": math.degrees(t.beta_rad),

@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from sitl.physics import environment, integrators
+from sitl.physics import environment, integrators, units
 from sitl.physics import state as S
 from sitl.runtime import trim, vehicle_file
 
@@ -18,9 +18,9 @@ DT = 1.0 / 120.0
 def _trimmed():
     v = vehicle_file.load("c172")
     env = environment.standard_env()
-    h = 4000 * trim.FT_M
+    h = 4000 * units.FT_M
     _T, p_pa, rho, *_ = environment.air(h, env.params)
-    t = trim.trim(v.model, env, trim.tas_from_cas(100 * trim.KT_MPS, p_pa, rho), h)
+    t = trim.trim(v.model, env, trim.tas_from_cas(100 * units.KT_MPS, p_pa, rho), h)
     return v.model, env, t
 
 

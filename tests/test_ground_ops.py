@@ -16,7 +16,7 @@ import pytest
 
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
-from sitl.physics import environment
+from sitl.physics import environment, units
 from sitl.physics import gear as G
 from sitl.physics import mass as M
 from sitl.physics import state as S
@@ -600,9 +600,9 @@ def test_carb_heat_costs_power():
 
     c172 = vehicle_file.load("c172")
     env = environment.standard_env()
-    h = 4000 * trim.FT_M
+    h = 4000 * units.FT_M
     _T, p_pa, rho, *_ = environment.air(h, env.params)
-    t = trim.trim(c172.model, env, trim.tas_from_cas(100 * trim.KT_MPS, p_pa, rho), h)
+    t = trim.trim(c172.model, env, trim.tas_from_cas(100 * units.KT_MPS, p_pa, rho), h)
     u = t.u.copy()
     _, cold = trim._evaluate(t.x, u, c172.model, env)
     u[C.U_CARB_HEAT] = 1.0

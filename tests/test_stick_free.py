@@ -4,7 +4,7 @@ import numpy as np
 
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
-from sitl.physics import environment
+from sitl.physics import environment, units
 from sitl.physics import state as S
 from sitl.runtime import trim, vehicle_file
 
@@ -13,7 +13,7 @@ KT = 1852.0 / 3600.0
 
 def _trimmed(env):
     v = vehicle_file.load("c172_stickfree")
-    h = 4000 * trim.FT_M
+    h = 4000 * units.FT_M
     _T, p_pa, rho, *_ = environment.air(h, env.params)
     return v, trim.trim(v.model, env, trim.tas_from_cas(100 * KT, p_pa, rho), h)
 
@@ -38,7 +38,7 @@ def test_stick_free_trim_holds_and_a_pull_raises_the_nose():
     assert t.residual < 1e-9
     delta = t.x[S.ELEVATOR_FREE]
     # The stick force that holds the elevator where the stick-fixed trim puts it.
-    fixed = trim.trim(vehicle_file.load("c172").model, env, t.v_tas_mps, 4000 * trim.FT_M)
+    fixed = trim.trim(vehicle_file.load("c172").model, env, t.v_tas_mps, 4000 * units.FT_M)
     _, out = trim._evaluate(fixed.x, fixed.u, vehicle_file.load("c172").model, env)
     assert abs(np.degrees(delta) - out[D.O_ELEVATOR_DEG]) < 0.01
     hands_off = _fly(v.model, env, t.x, t.u, 20.0)

@@ -9,7 +9,7 @@ import pytest
 
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
-from sitl.physics import environment, mass
+from sitl.physics import environment, mass, units
 from sitl.runtime import trim, vehicle_file
 
 FT = 0.3048
@@ -23,7 +23,7 @@ def c172():
 
 def _tas(env, kcas, h_m):
     _T, p_pa, rho, *_ = environment.air(h_m, env.params)
-    return trim.tas_from_cas(kcas * trim.KT_MPS, p_pa, rho)
+    return trim.tas_from_cas(kcas * units.KT_MPS, p_pa, rho)
 
 
 def test_steady_climb(c172):

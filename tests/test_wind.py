@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 from conftest import run_interpreted
 
+from sitl.physics import units
 from sitl.physics.environment import wind as W
 
-FT = W.FT_M
-KT = W.KT_MPS
+FT = units.FT_M
+KT = units.KT_MPS
 N_STEPS = 200_000
 N_VEHICLES = 8  # independent runs pooled for the statistics (each N_STEPS long)
 

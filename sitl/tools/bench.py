@@ -32,7 +32,7 @@ import numpy as np
 from bridge import ardupilot as AP
 from bridge import px4 as PX
 from bridge.autopilot import set_physics_step
-from sitl.physics import environment, integrators
+from sitl.physics import environment, integrators, units
 from sitl.runtime import loop as L
 from sitl.runtime import scenario, trim, vehicle_file
 from sitl.runtime.sim import Simulation
@@ -47,7 +47,7 @@ BRIDGES = ("ardupilot", "px4")
 def _trimmed_c172():
     vehicle = vehicle_file.load("c172")
     env = environment.standard_env()
-    t = trim.trim_kcas(vehicle.model, env, 100.0, 4000 * trim.FT_M)
+    t = trim.trim_kcas(vehicle.model, env, 100.0, 4000 * units.FT_M)
     return vehicle.model, env, t
 
 
