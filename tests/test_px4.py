@@ -309,7 +309,10 @@ def test_closed_loop_px4_protocol_autopilot_flies_120_s(rig):
     wall0 = time.perf_counter()
     steps = 0
     last_t = 0
+    free_at_lock = None  # free-running steps made while PX4 was booting
     while steps < n:
+        if free_at_lock is None and r.bridge.instances[0].state == PX.LOCKSTEP:
+            free_at_lock = r.bridge.counters["free_steps"]
         m = p.recv()
         kind = m.get_type()
         if kind == "HIL_STATE_QUATERNION":
@@ -349,7 +352,8 @@ def test_closed_loop_px4_protocol_autopilot_flies_120_s(rig):
     )
     assert r.sim.t_s == pytest.approx(120.0, abs=0.01)
     assert worst_h < 30.0 and worst_psi < 10.0
-    assert r.bridge.counters["free_steps"] <= 2
+    # once locked, every step waits for the autopilot (before, PX4 boots in real time)
+    assert free_at_lock is not None and r.bridge.counters["free_steps"] == free_at_lock
     assert sum(r.bridge.dropped.values()) == 0 and L.finite_state(r.sim)
     p.close()
 
