@@ -1093,7 +1093,7 @@ class MavlinkBridge:
             self._log(f"{p.name} = {now:g}", SEV_NOTICE)
             return None
         self.params_refused += 1
-        self._log(f"{p.name}: {why}; kept {p.get():g}", SEV_WARNING)
+        self._log(f"{p.name} = {float(value):g}: {why}; kept {p.get():g}", SEV_WARNING)
         return "bad_value" if why != "read-only" else None
 
     # ----------------------------------------------------------------- receiving

@@ -1288,18 +1288,7 @@ class ZenohBridge:
                     "malformed", f"unknown parameter {name!r} (known: {', '.join(by_name)})"
                 )
         for name, value in to_set.items():  # all or none
-            _, p = by_name[name]
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise BadInput("bad_value", f"{name} = {value!r}: not a number")
-            v = float(value)
-            if p.set is None:
-                raise BadInput("bad_value", f"{name} is read-only")
-            if not math.isfinite(v):
-                raise BadInput("bad_value", f"{name} = {value!r}: not a finite number")
-            if not p.lo <= v <= p.hi:
-                raise BadInput("out_of_range", f"{name} = {v:g}: outside {p.lo:g}..{p.hi:g}")
-            if p.allowed is not None and p.allowed(v) is not None:
-                raise BadInput("bad_value", f"{name} = {v:g}: {p.allowed(v)}")
+            self._check_param(table, by_name[name][0], name, value)
         done = {}
         for name, value in to_set.items():
             i, p = by_name[name]
@@ -1313,6 +1302,16 @@ class ZenohBridge:
         if to_set:
             reply["set"] = done
         self._reply_json(query, ks[0], "params", reply)
+
+    @staticmethod
+    def _check_param(table, index, what, value):
+        """Raise BadInput unless ``value`` (from JSON or a selector) can be set on
+        parameter ``index`` of ``table`` (``sitl.runtime.params``); ``what`` names it."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise BadInput("bad_value", f"{what} = {value!r}: not a number")
+        refused = table.refusal(index, value)
+        if refused is not None:
+            raise BadInput(refused[0], f"{what} = {value!r}: {refused[1]}")
 
     # ------------------------------------------------------------------- commands
     def _command(self, query, name, ks):
@@ -1411,15 +1410,7 @@ class ZenohBridge:
         names = {"speed_mps": "SIM_WIND_SPD", "from_deg": "SIM_WIND_DIR", "up_mps": "SIM_WIND_UP"}
         index = {p.name: i for i, p in enumerate(table.params)}
         for arg, value in args.items():
-            p = table.params[index[names[arg]]]
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise BadInput("bad_value", f"wind {arg} = {value!r}: not a number")
-            if not math.isfinite(value):
-                raise BadInput("bad_value", f"wind {arg} = {value!r}: not a finite number")
-            if not p.lo <= value <= p.hi:
-                raise BadInput(
-                    "out_of_range", f"wind {arg} = {value:g}: outside {p.lo:g}..{p.hi:g}"
-                )
+            self._check_param(table, index[names[arg]], f"wind {arg}", value)
         for arg, value in args.items():
             ok, now, why = table.set(index[names[arg]], float(value))
             if not ok:

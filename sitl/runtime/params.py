@@ -78,23 +78,25 @@ class SimParams:
         return self._index.get(name)
 
     def refusal(self, index, value):
-        """Why ``value`` cannot be set on parameter ``index``, or None if it can."""
+        """None if ``value`` can be set on parameter ``index``, else (reason, why): reason
+        "out_of_range" or "bad_value" (the drop reasons of the bridges), why a phrase."""
         p = self.params[index]
         if p.set is None:
-            return "read-only"
+            return "bad_value", "read-only"
         v = float(value)
         if not math.isfinite(v):
-            return "not a finite number"
+            return "bad_value", "not a finite number"
         if not p.lo <= v <= p.hi:
-            return f"{v:g} outside {p.lo:g}..{p.hi:g}"
-        return p.allowed(v) if p.allowed is not None else None
+            return "out_of_range", f"outside {p.lo:g}..{p.hi:g}"
+        why = p.allowed(v) if p.allowed is not None else None
+        return None if why is None else ("bad_value", why)
 
     def set(self, index, value):
         """Set parameter ``index``; returns (ok, value in force, reason)."""
         p = self.params[index]
-        why = self.refusal(index, value)
-        if why is not None:
-            return False, p.get(), why
+        refused = self.refusal(index, value)
+        if refused is not None:
+            return False, p.get(), refused[1]
         return True, p.set(float(value)), ""
 
     def set_many(self, values):
@@ -104,9 +106,9 @@ class SimParams:
             i = self.index(name)
             if i is None:
                 raise ValueError(f"unknown parameter {name!r} (known: {', '.join(PARAM_NAMES)})")
-            why = self.refusal(i, value)
-            if why is not None:
-                raise ValueError(f"{name} = {value!r}: {why}")
+            refused = self.refusal(i, value)
+            if refused is not None:
+                raise ValueError(f"{name} = {value!r}: {refused[1]}")
         return {name: self.set(self.index(name), value)[1] for name, value in values.items()}
 
     # ------------------------------------------------------------------- the table
