@@ -323,7 +323,8 @@ class Simulation:
                 fleet.last_out = out
                 fleet.last_inputs = tuple(a.copy() for a in now)
             result.append((fleet, fleet.last_out))
-        self._env_seen = tuple(a.copy() for a in env_now)
+        if not env_same:
+            self._env_seen = tuple(a.copy() for a in env_now)
         return result
 
     def vehicles(self):
