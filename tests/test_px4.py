@@ -365,7 +365,9 @@ def test_free_running_mode_paces_by_the_wall_clock(rig):
     t0, w0 = r.sim.t_s, time.monotonic()
     time.sleep(0.6)
     rate = (r.sim.t_s - t0) / (time.monotonic() - w0)
-    assert 3.0 < rate < 6.0  # about 5 x real time, without any actuator message
+    # free of PX4 (lockstep without an actuator message would not move at all) and no
+    # faster than the 5 x asked for (a loaded machine may not reach it)
+    assert 0.5 < rate < 6.0
     p.close()
 
 

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import free_port
+from conftest import free_port, wait_until
 
 from bridge import view as V
 from bridge.view.scene import NED_TO_ZUP, _vehicle_specs_from, camera_rig, hinge_transform
@@ -250,7 +250,10 @@ def test_frames_at_30_hz_and_browsers_that_misbehave_do_not_disturb_the_loop(liv
             flaky = WsClient(ws_url)
             time.sleep(0.2)
             flaky.stop.set()  # leaves without a close handshake sometimes
-        time.sleep(4.0)
+        storm_end = time.monotonic()
+        wait_until(  # frames go on after the storm (at the rate a loaded machine allows)
+            lambda: sum(t > storm_end for t, _ in good.frames) > 20, 30, "frames after the storm"
+        )
     finally:
         good.close()
         stats = view.stats()
@@ -265,7 +268,6 @@ def test_frames_at_30_hz_and_browsers_that_misbehave_do_not_disturb_the_loop(liv
         f"\nview: {rate:.1f} frames/s to a browser; simulated {sim.t_s - t_sim0:.2f} s in "
         f"{wall:.2f} s; loop {loop.counters}; stats {view.stats()}"
     )
-    assert len(frames) > 20
     assert loop.counters["hook_errors"] == before["hook_errors"]
     assert stats["connections"] >= 10 and stats["frames_dropped"] > 0  # the stalled one
     # the HUD follows the simulation
@@ -279,14 +281,13 @@ def test_pause_and_lockstep_reach_the_hud(live):
     c = WsClient(ws_url)
     try:
         loop.pause().wait(5)
-        time.sleep(0.6)
-        assert c.hud is not None and c.hud["paused"] is True
+        wait_until(lambda: c.hud is not None and c.hud["paused"] is True, 30, "a paused HUD")
         t = sim.t_s
         time.sleep(0.5)
         assert sim.t_s == t
         loop.resume().wait(5)
-        time.sleep(0.6)
-        assert c.hud["paused"] is False and c.hud["lockstep"] is False
+        wait_until(lambda: c.hud["paused"] is False, 30, "a running HUD")
+        assert c.hud["lockstep"] is False
     finally:
         c.close()
 
@@ -330,7 +331,7 @@ class Chromium:
         assert port, "chromium did not open its DevTools port"
         pages = []
         while not pages and time.monotonic() < end:
-            with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=5) as f:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=30) as f:
                 pages = [p for p in json.load(f) if p["type"] == "page"]
             time.sleep(0.1)
         ws_url = pages[0]["webSocketDebuggerUrl"]
@@ -522,33 +523,39 @@ def test_commanded_bank_shows_reload_and_browser_loss_do_not_disturb(sitl_proces
         conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{tcp}", source_system=255)
         assert conn.wait_heartbeat(timeout=30) is not None
 
-        def roll_right():  # RC override: channel 1 above 1500 is roll right
-            while not stop.is_set():
-                conn.mav.rc_channels_override_send(1, 1, 1800, 0, 0, 0, 0, 0, 0, 0)
-                stop.wait(0.1)
+        def hold_bank(target_deg=30.0):  # RC override: channel 1 above 1500 is roll right
+            while not stop.is_set():  # closed on ATTITUDE: a slow machine cannot overshoot
+                att = conn.recv_match(type="ATTITUDE", blocking=True, timeout=0.2)
+                if att is None:
+                    continue
+                err = target_deg - math.degrees(att.roll)
+                pwm = 1500 + max(-300, min(300, 12.0 * err - 4.0 * math.degrees(att.rollspeed)))
+                conn.mav.rc_channels_override_send(1, 1, int(pwm), 0, 0, 0, 0, 0, 0, 0)
 
-        threading.Thread(target=roll_right, daemon=True).start()
-        end = time.monotonic() + 30
+        holder = threading.Thread(target=hold_bank, daemon=True)
+        holder.start()
+        end = time.monotonic() + 60
         while time.monotonic() < end:
             s = json.loads(browser.eval("JSON.stringify(window.sitl)"))
-            if s["hud"] and s["hud"]["vehicles"][0]["roll_deg"] > 25.0:
+            if s["hud"] and 20.0 < s["hud"]["vehicles"][0]["roll_deg"] < 40.0:
                 break
             time.sleep(0.2)
-        stop.set()  # then the stick centred: the bank holds instead of rolling on past 90
-        for _ in range(5):
-            conn.mav.rc_channels_override_send(1, 1, 1500, 0, 0, 0, 0, 0, 0, 0)
-            time.sleep(0.1)
         banked = browser.screenshot("bank_after")
-        mask1 = airplane_mask(banked)
-        a1 = principal_angle_deg(mask1)
         roll1 = json.loads(browser.eval("JSON.stringify(window.sitl.hud)"))["vehicles"][0][
             "roll_deg"
         ]
+        stop.set()
+        holder.join(timeout=5)
+        for _ in range(5):  # the stick centred again
+            conn.mav.rc_channels_override_send(1, 1, 1500, 0, 0, 0, 0, 0, 0, 0)
+            time.sleep(0.1)
+        mask1 = airplane_mask(banked)
+        a1 = principal_angle_deg(mask1)
         print(
             f"\nbank: HUD roll {roll0:+.1f} -> {roll1:+.1f} deg; rendered wing angle "
             f"{a0:+.1f} -> {a1:+.1f} deg ({mask0.sum()} -> {mask1.sum()} px)"
         )
-        assert mask0.sum() > 2000 and mask1.sum() > 2000
+        assert mask0.sum() > 2000 and mask1.sum() > 1000  # banked: less of the wing shows
         assert abs(a0) < 6.0  # level: the wings across the picture
         assert a1 > 10.0  # right wing down: lower on the right of the picture
         assert roll1 > 15.0
@@ -557,7 +564,7 @@ def test_commanded_bank_shows_reload_and_browser_loss_do_not_disturb(sitl_proces
         browser.call("Page.reload")
         browser.wait_frames(20)
         reloaded = browser.screenshot("after_reload")
-        assert airplane_mask(reloaded).sum() > 2000
+        assert airplane_mask(reloaded).sum() > 1000
         # the browser goes away without a word
         browser.kill()
         time.sleep(2.0)

@@ -212,7 +212,14 @@ def test_remote_vehicles_appear_where_published_and_go_with_their_simulator(tmp_
 
         wait_until(both_with_trails, 30, "A's view to list vrB's c172 and wing2 with trails")
         client.command("vrB", "c172", "pause")  # the whole of B stops: positions hold
-        time.sleep(1.0)
+
+        def paused_sample_shown():  # A's view shows the sample B keeps publishing paused
+            shown = remote_of(state_json(url), "vrB")
+            t = {n: published[n]["t_s"] for n in ("c172", "wing2")}
+            return all(n in shown and shown[n]["remote_t_s"] == t[n] for n in t)
+
+        wait_until(paused_sample_shown, 15, "vrB's paused sample in A's view")
+        time.sleep(0.5)  # the same sample again: B is paused
         state = state_json(url)
         names = [v["name"] for v in state["vehicles"]]
         assert names == ["c172", "vrB/c172", "vrB/wing2"], names  # A's own one once
@@ -264,7 +271,7 @@ def test_remote_vehicles_appear_where_published_and_go_with_their_simulator(tmp_
             "viewer.scene_tree.children.sitl.children.remote.object.visible = false;"
             "viewer.set_dirty(); 1"
         )
-        time.sleep(1.0)
+        time.sleep(2.0)  # WebGL draws the scene without them
         hidden = browser.screenshot("remote_hidden")
         diff = np.abs(shown[:, :PANE_W] - hidden[:, :PANE_W]).max(axis=-1) > 40
         diff[:220, :600] = False  # the head-up panel (A's clock runs, its width varies)
@@ -311,9 +318,9 @@ def test_remote_vehicles_appear_where_published_and_go_with_their_simulator(tmp_
         b.stop(signal.SIGKILL)
         wait_until(lambda: not remote_of(state_json(url), "vrB"), LEASE_S + 2.0, "vrB to go")
         gone_s = time.monotonic() - t_kill
-        scene = wait_until(
-            lambda: json.loads(browser.eval(SCENE_JS % json.dumps("vrB"))) == {} or None,
-            3,
+        wait_until(  # the deletes reach a browser behind its frames (a loaded machine) late
+            lambda: not json.loads(browser.eval(SCENE_JS % json.dumps("vrB"))),
+            15,
             "vrB's nodes to leave the scene",
         )
         print(f"vrB gone from A's view {gone_s:.2f} s after SIGKILL")

@@ -203,7 +203,7 @@ class _Client:
         self.pending = None
         self.pending_since = 0.0
         self.fov = None
-        self.ready = False
+        self.panel = None  # the newest panel message not yet sent (the browser was behind)
 
 
 def _finite_or_none(v):
@@ -248,6 +248,10 @@ class Server:
         for k, v in enumerate(self.vehicles):
             static += vehicle_commands(k, v)
         self.static = [self.pack(c) for c in static]
+        self.remote_reset = [
+            self.pack({"type": "delete", "path": p})
+            for p in ("/sitl/remote", "/sitl/remote_trails")
+        ]
         self.clients = set()
         self.counters = dict.fromkeys(STATS, 0)
         self.last_seq = -1.0
@@ -334,8 +338,6 @@ class Server:
             hud = self.hud_message(header, rows)
         drawn = self.drawn(rows)
         for c in list(self.clients):
-            if not c.ready:
-                continue
             if c.pending is not None and not c.pending.done():
                 self.counters["frames_dropped"] += 1
                 if now - c.pending_since > STALLED_S:  # gone quiet for good: hang up
@@ -343,6 +345,9 @@ class Server:
                     c.handler.close()
                 continue
             try:
+                if c.panel is not None:  # held back while the browser was behind
+                    c.handler.write_message(c.panel)
+                    c.panel = None
                 for m in common:
                     c.handler.write_message(m, binary=True)
                 for m in self.camera_commands(c, drawn):
@@ -415,8 +420,6 @@ class Server:
         )
         if struct:
             for c in list(self.clients):
-                if not c.ready:
-                    continue
                 try:
                     for m in struct:
                         c.handler.write_message(m, binary=True)
@@ -538,8 +541,9 @@ class Server:
 
     def _broadcast_text(self, msg):
         for c in list(self.clients):
-            if not c.ready or (c.pending is not None and not c.pending.done()):
-                continue  # a browser that is behind skips this panel too
+            if c.pending is not None and not c.pending.done():
+                c.panel = msg  # a browser that is behind gets the newest panel next
+                continue
             try:
                 c.pending = c.handler.write_message(msg)
             except Exception:  # noqa: BLE001
@@ -549,6 +553,7 @@ class Server:
     def make_app(self):
         import tornado.web
         import tornado.websocket
+        from tornado.websocket import WebSocketClosedError
 
         server = self
 
@@ -589,12 +594,17 @@ class Server:
                 except (AttributeError, OSError):
                     pass
                 self.client = _Client(self)
-                server.clients.add(self.client)
                 server.counters["connections"] += 1
-                for m in server.static + server.remote_objects():
-                    self.write_message(m, binary=True)
-                self.write_message(json.dumps({"type": "scene", "vehicles": len(server.vehicles)}))
-                self.client.ready = True
+                try:
+                    # a page that reconnects keeps its scene: remote vehicles that left
+                    # meanwhile go before those shown now are drawn again
+                    for m in server.static + server.remote_reset + server.remote_objects():
+                        self.write_message(m, binary=True)
+                    scene = {"type": "scene", "vehicles": len(server.vehicles)}
+                    self.write_message(json.dumps(scene))
+                except WebSocketClosedError:
+                    return  # gone while its scene was written: never a client
+                server.clients.add(self.client)
 
             def on_message(self, message):
                 try:
