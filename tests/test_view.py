@@ -272,7 +272,7 @@ def test_frames_at_30_hz_and_browsers_that_misbehave_do_not_disturb_the_loop(liv
     assert stats["connections"] >= 10 and stats["frames_dropped"] > 0  # the stalled one
     # the HUD follows the simulation
     assert good.hud["vehicles"][0]["airspeed_mps"] > 40.0
-    assert abs(good.hud["t_s"] - sim.t_s) < 2.0
+    assert good.frames[-1][1] > t_sim0 and abs(good.hud["t_s"] - good.frames[-1][1]) < 2.0
 
 
 def test_pause_and_lockstep_reach_the_hud(live):
@@ -317,6 +317,14 @@ class Chromium:
         )  # fmt: skip                 wrapper script whose browser may outlive it
         self.loop = asyncio.new_event_loop()
         self.n = 0
+        try:
+            self._attach(url)
+        except BaseException:
+            self.close()  # a browser that never came up is not left running
+            raise
+
+    def _attach(self, url):
+        """Find the DevTools port, connect to the page and open ``url`` in it."""
         port = None
         end = time.monotonic() + 60
         while port is None and time.monotonic() < end:
@@ -419,10 +427,8 @@ class Chromium:
                 time.sleep(0.1)
 
     def close(self):
-        try:
+        if getattr(self, "ws", None) is not None:
             self.ws.close()
-        except Exception:  # noqa: BLE001
-            pass
         self.kill(signal.SIGTERM)
         self.loop.close()
         self.log.close()
