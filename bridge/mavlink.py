@@ -98,6 +98,7 @@ import traceback
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from bridge import mavlink_wire as wire
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
 from sitl.physics import environment as E
@@ -276,6 +277,12 @@ class RxCounters:
         self.received += 1
         self.dropped[reason] += 1
 
+    def drop_bytes(self, reason, n_bytes):
+        """:func:`bridge.mavlink_wire.split_frames`'s count of an item that is no frame."""
+        self.drop(reason)
+        if reason == "garbage":
+            self.garbage_bytes += n_bytes
+
     def accept(self, name):
         self.received += 1
         self.accepted += 1
@@ -294,44 +301,6 @@ class RxCounters:
             "garbage_bytes": self.garbage_bytes,
             "by_type": dict(sorted(self.by_type.items())),
         }
-
-
-def split_frames(buf, rx, stream):
-    """Cut complete frames off the front of ``buf`` (a bytearray, consumed in place).
-
-    Garbage runs are counted in ``rx`` as they are met. With ``stream`` False (a UDP
-    datagram) what is left over is a truncated frame, counted and discarded; with
-    ``stream`` True (TCP) it stays in ``buf`` for more bytes.
-    """
-    frames_out = []
-    p = 0
-    n = len(buf)
-    while p < n:
-        b = buf[p]
-        if b != 0xFD and b != 0xFE:
-            q = n
-            for magic in (b"\xfd", b"\xfe"):
-                j = buf.find(magic, p)
-                if 0 <= j < q:
-                    q = j
-            rx.drop("garbage")
-            rx.garbage_bytes += q - p
-            p = q
-            continue
-        if n - p < 3:
-            break
-        total = (10 if b == 0xFD else 6) + buf[p + 1] + 2
-        if b == 0xFD and buf[p + 2] & mavlink.MAVLINK_IFLAG_SIGNED:
-            total += mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
-        if n - p < total:
-            break
-        frames_out.append(bytes(buf[p : p + total]))
-        p += total
-    del buf[:p]
-    if buf and not stream:
-        rx.drop("truncated")
-        buf.clear()
-    return frames_out
 
 
 # --------------------------------------------------------------------------- links
@@ -710,8 +679,7 @@ class MavlinkBridge:
                 payload = frame[6 : 6 + base]
                 frame = bytearray(frame[:6]) + payload
                 frame[1] = base
-                crc = mavlink.x25crc(bytes(frame[1:]) + bytes([msg.crc_extra])).crc
-                frame += struct.pack("<H", crc)
+                frame = wire.with_crc(frame, msg.crc_extra)
             frame = bytes(frame)
         else:
             if self.key is not None:
@@ -1113,42 +1081,21 @@ class MavlinkBridge:
         if stream:
             buf += data
         self.rx.bytes += len(data)
-        for frame in split_frames(buf, self.rx, stream):
+        for frame in wire.split_frames(buf, self.rx.drop_bytes, stream):
             self._frame(frame, via)
 
     def _frame(self, frame, via):
         rx = self.rx
-        v2 = frame[0] == 0xFD
-        if v2:
-            length, incompat = frame[1], frame[2]
-            sysid, compid = frame[5], frame[6]
-            msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
-            header = 10
-            if incompat & ~mavlink.MAVLINK_IFLAG_SIGNED:
-                rx.drop("incompat_flags")
-                return
-            signed = bool(incompat & mavlink.MAVLINK_IFLAG_SIGNED)
-        else:
-            length, sysid, compid, msgid = frame[1], frame[3], frame[4], frame[5]
-            header = 6
-            signed = False
-        cls = mavlink.mavlink_map.get(msgid)
-        if cls is None:
-            rx.drop("unknown_id")
-            return
-        end = header + length
-        crc = mavlink.x25crc(frame[1:end] + bytes([cls.crc_extra])).crc
-        if crc != frame[end] | (frame[end + 1] << 8):
-            rx.drop("bad_crc")
-            return
-        if length > cls.unpacker.size:
-            rx.drop("bad_length")
+        head = wire.Header(frame)
+        reason = wire.check(frame, head)
+        if reason is not None:
+            rx.drop(reason)
             return
         if self.key is not None:
-            if not signed:
+            if not head.signed:
                 rx.drop("unsigned")
                 return
-            if not self._signature_ok(frame, sysid, compid):
+            if not self._signature_ok(frame, head.sysid, head.compid):
                 rx.drop("bad_signature")
                 return
         try:

@@ -78,7 +78,6 @@ initial condition with ``restart="reset"`` (the default; it boots on the ground 
 first did), or leaves it as it is with ``restart="continue"``.
 """
 
-import binascii
 import math
 import select
 import socket
@@ -88,6 +87,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from bridge import mavlink_wire as wire
 from bridge.autopilot import (
     add_instance_argument,
     home_text,
@@ -151,30 +151,17 @@ DEFAULT_AIRFRAME = "1030_gazebo-classic_plane"
 
 REASONS = (
     "garbage",
+    "incompat_flags",
     "bad_crc",
     "unknown_id",
+    "bad_length",
     "decode_error",
     "nan_controls",
     "time_backwards",
     "second_autopilot",
 )
 
-# ---------------------------------------------------------------- MAVLink framing
-_REV8 = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
-
-
-def x25crc(data, crc=0xFFFF):
-    """MAVLink's CRC-16/MCRF4XX, from binascii's CRC-CCITT on bit-reversed bytes."""
-    r = binascii.crc_hqx(data.translate(_REV8), _REV8_16(crc))
-    return _REV8_16(r)
-
-
-def _REV8_16(v):  # noqa: N802 - bit reversal of a 16-bit value
-    return (_REV8[v & 0xFF] << 8) | _REV8[v >> 8]
-
-
-_CRC_EXTRA = {cls.id: cls.crc_extra for cls in mavlink.mavlink_map.values()}
-_MIN_LEN = {cls.id: cls.unpacker.size for cls in mavlink.mavlink_map.values()}
+# ------------------------------------------------------------- message layouts
 HIL_SENSOR = struct.Struct(mavlink.MAVLink_hil_sensor_message.unpacker.format)
 HIL_GPS = struct.Struct(mavlink.MAVLink_hil_gps_message.unpacker.format)
 HIL_STATE_Q = struct.Struct(mavlink.MAVLink_hil_state_quaternion_message.unpacker.format)
@@ -182,97 +169,7 @@ DISTANCE = struct.Struct(mavlink.MAVLink_distance_sensor_message.unpacker.format
 HIL_ACT = struct.Struct(mavlink.MAVLink_hil_actuator_controls_message.unpacker.format)
 RC_CHANNELS = struct.Struct(mavlink.MAVLink_rc_channels_message.unpacker.format)
 SYSTEM_TIME = struct.Struct(mavlink.MAVLink_system_time_message.unpacker.format)
-HEADER2 = struct.Struct("<BBBBBBBHB")
 ID_HIL_ACT = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
-
-
-class Framer:
-    """Packs MAVLink 2 frames (payload trailing zeros truncated, as the spec wants)."""
-
-    def __init__(self, sysid=SYSTEM_ID, compid=COMPONENT_ID):
-        self.sysid, self.compid = sysid, compid
-        self.seq = 0
-
-    def frame(self, msgid, payload):
-        payload = payload.rstrip(b"\x00") or b"\x00"
-        seq = self.seq
-        self.seq = (seq + 1) & 0xFF
-        head = HEADER2.pack(
-            0xFD, len(payload), 0, 0, seq, self.sysid, self.compid, msgid & 0xFFFF, msgid >> 16
-        )
-        body = head[1:] + payload
-        crc = x25crc(body + bytes((_CRC_EXTRA[msgid],)))
-        return head + payload + struct.pack("<H", crc)
-
-    def message(self, msg):
-        """A pymavlink message object, packed by us."""
-        return self.frame(msg.id, msg.unpacker.pack(*_ordered(msg)))
-
-
-def _ordered(msg):
-    out = []
-    for name in msg.ordered_fieldnames:
-        v = getattr(msg, name)
-        if isinstance(v, (list, tuple)):
-            out.extend(v)
-        elif isinstance(v, str):
-            out.append(v.encode())
-        else:
-            out.append(v)
-    return out
-
-
-def split_frames(buf, counters):
-    """Cut whole MAVLink frames off ``buf`` (bytearray, consumed); returns
-    [(msgid, payload bytes)] of the frames with a good CRC. Garbage, bad CRCs and unknown
-    ids are counted in ``counters``."""
-    frames_out = []
-    p, n = 0, len(buf)
-    while p < n:
-        b = buf[p]
-        if b != 0xFD and b != 0xFE:
-            q = buf.find(b"\xfd", p)
-            q2 = buf.find(b"\xfe", p)
-            q = min(x for x in (q, q2, n) if x >= 0)
-            counters["garbage"] += 1
-            p = q
-            continue
-        if n - p < 3:
-            break
-        length = buf[p + 1]
-        if b == 0xFD:
-            total = 12 + length + (13 if buf[p + 2] & 1 else 0)
-            if n - p < total:
-                break
-            msgid = buf[p + 7] | (buf[p + 8] << 8) | (buf[p + 9] << 16)
-            body_end = p + 10 + length
-            payload = bytes(buf[p + 10 : body_end])
-        else:
-            total = 8 + length
-            if n - p < total:
-                break
-            msgid = buf[p + 5]
-            body_end = p + 6 + length
-            payload = bytes(buf[p + 6 : body_end])
-        extra = _CRC_EXTRA.get(msgid)
-        if extra is None:
-            counters["unknown_id"] += 1
-            p += total
-            continue
-        crc = buf[body_end] | (buf[body_end + 1] << 8)
-        if x25crc(bytes(buf[p + 1 : body_end]) + bytes((extra,))) != crc:
-            counters["bad_crc"] += 1
-            p += 1  # resynchronise on the next start byte
-            continue
-        frames_out.append((msgid, payload))
-        p += total
-    del buf[:p]
-    return frames_out
-
-
-def _pad(payload, msgid):
-    need = _MIN_LEN.get(msgid, len(payload))
-    return payload + bytes(max(0, need - len(payload)))
 
 
 # --------------------------------------------------------------------- instances
@@ -299,7 +196,7 @@ class _Instance:
         self.frozen = {}  # sensor name -> its readings when it froze
         self.hsq_interval_s = None  # HIL_STATE_QUATERNION interval, None: not asked
         self.next_hsq_t = 0.0
-        self.framer = Framer()
+        self.framer = wire.Framer(SYSTEM_ID, COMPONENT_ID)
         self.connects = 0
         self.silent = False
 
@@ -538,12 +435,20 @@ class PX4Bridge:
         inst.last_rx = self.clock()
         inst.silent = False
         inst.rx += data
-        for msgid, payload in split_frames(inst.rx, self.dropped):
+        for frame in wire.split_frames(inst.rx, self._drop_bytes, stream=True):
+            head = wire.Header(frame)
+            reason = wire.check(frame, head)
+            if reason is not None:
+                self.dropped[reason] += 1
+                continue
             self.counters["received"] += 1
-            if msgid == ID_HIL_ACT:
-                self._actuators(inst, _pad(payload, msgid))
-            elif msgid == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
-                self._command(inst, _pad(payload, msgid))
+            if head.msgid == ID_HIL_ACT:
+                self._actuators(inst, wire.padded(head.payload(frame), head.msgid))
+            elif head.msgid == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
+                self._command(inst, wire.padded(head.payload(frame), head.msgid))
+
+    def _drop_bytes(self, reason, n_bytes):
+        self.dropped[reason] += 1
 
     def _actuators(self, inst, payload):
         self.counters["actuator_messages"] += 1

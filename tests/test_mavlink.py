@@ -35,6 +35,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from bridge import mavlink as bm
+from bridge import mavlink_wire as wire
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
 from sitl.physics import environment, frames
@@ -190,17 +191,17 @@ def test_split_frames_counts_every_item_once():
     hb = gcs_frames(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
     rx = bm.RxCounters()
     buf = bytearray(b"\x00\x01junk" + hb + b"xyz" + hb[:5])
-    frames = bm.split_frames(buf, rx, stream=False)
+    frames = wire.split_frames(buf, rx.drop_bytes, stream=False)
     assert frames == [hb]
     assert rx.dropped["garbage"] == 2 and rx.garbage_bytes == 9
     assert rx.dropped["truncated"] == 1 and not buf
     # a stream keeps the incomplete frame for the next bytes
     rx = bm.RxCounters()
     buf = bytearray(hb + hb[:7])
-    assert bm.split_frames(buf, rx, stream=True) == [hb]
+    assert wire.split_frames(buf, rx.drop_bytes, stream=True) == [hb]
     assert bytes(buf) == hb[:7] and rx.received == 0
     buf += hb[7:]
-    assert bm.split_frames(buf, rx, stream=True) == [hb] and not buf
+    assert wire.split_frames(buf, rx.drop_bytes, stream=True) == [hb] and not buf
 
 
 def test_each_bad_frame_is_dropped_for_its_reason(level):

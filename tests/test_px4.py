@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from bridge import mavlink_wire as wire
 from bridge import px4 as PX
 from bridge.autopilot import set_physics_step
 from sitl.physics import controls as C
@@ -266,16 +267,17 @@ def test_framer_crc_matches_pymavlink():
     data = bytes(range(256)) * 2
     from pymavlink.generator import mavcrc
 
-    assert PX.x25crc(data) == mavcrc.x25crc(data).crc
+    assert wire.x25crc(data) == mavcrc.x25crc(data).crc
     msg = mavlink.MAVLink_heartbeat_message(1, 8, 0, 0, 0, 3)
-    mine = PX.Framer(1, 51).message(msg)
+    mine = wire.Framer(1, 51).message(msg)
     mav = mavlink.MAVLink(None)
     decoded = mav.parse_buffer(mine)
     assert decoded and decoded[0].get_type() == "HEARTBEAT" and decoded[0].autopilot == 8
-    counters = dict.fromkeys(PX.REASONS, 0)
+    dropped = dict.fromkeys(PX.REASONS, 0)
     buf = bytearray(b"junk" + mine[:-1] + b"\x00" + mine)
-    frames = PX.split_frames(buf, counters)
-    assert len(frames) == 1 and counters["garbage"] >= 1 and counters["bad_crc"] == 1
+    frames = wire.split_frames(buf, lambda why, n: dropped.__setitem__(why, dropped[why] + 1), True)
+    assert frames == [mine[:-1] + b"\x00", mine] and dropped["garbage"] == 1
+    assert [wire.check(f, wire.Header(f)) for f in frames] == ["bad_crc", None]
 
 
 # ----------------------------------------------------------- closed loop

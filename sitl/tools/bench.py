@@ -121,6 +121,7 @@ PX4_PEER = textwrap.dedent(
     """
     import socket, sys, time
     from pymavlink.dialects.v20 import common as mavlink
+    from bridge.mavlink_wire import Header, split_frames
     port, frames = int(sys.argv[1]), int(sys.argv[2])
     s = socket.create_connection(("127.0.0.1", port), timeout=10.0)
     s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -133,24 +134,14 @@ PX4_PEER = textwrap.dedent(
     t = time.perf_counter()
     while n <= frames:
         buf += s.recv(65536)
-        p = 0
-        while len(buf) - p >= 12:
-            if buf[p] != 0xFD:
-                p += 1
-                continue
-            size = 12 + buf[p + 1] + (13 if buf[p + 2] & 1 else 0)
-            if len(buf) - p < size:
-                break
-            msgid = buf[p + 7] | buf[p + 8] << 8 | buf[p + 9] << 16
-            p += size
-            if msgid == 107:
+        for frame in split_frames(buf, lambda reason, n_bytes: None, True):
+            if Header(frame).msgid == 107:
                 now = time.perf_counter()
                 if n:
                     total += now - t
                 n += 1
                 s.sendall(act)
                 t = time.perf_counter()
-        del buf[:p]
     print(n - 1, total)
     """
 )

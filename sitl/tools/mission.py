@@ -668,8 +668,10 @@ def _fly_all_px4(opt, circuit, log):
             fail = inject if k == 0 else None
             if opt.restart_after_s is not None and k == 0:
                 # PX4 dies in flight; a new one (the same parameters, kept in its
-                # parameters.bson) flies the whole mission from where sitl resets
-                _fly_mission(
+                # parameters.bson) flies the whole mission from where sitl resets. Its
+                # clock starts where the old one stopped (lockstep holds the time) and
+                # it is ready arm_after_s after that start, not after time zero
+                before = _fly_mission(
                     links[k],
                     mavutil,
                     runway,
@@ -686,8 +688,12 @@ def _fly_all_px4(opt, circuit, log):
                 pxs[k] = start_px4(k, "-restarted")
                 say(f"  PX4 {opt.instance + k} killed and started again")
                 links[k] = link_to(k)
+                restart_s = float(before.t_s[-1]) if len(before.t_s) else 0.0
+                ready_s = restart_s + arm_after_s
+            else:
+                ready_s = arm_after_s
             return _fly_mission(
-                links[k], mavutil, runway, items, opt, say, fail, None, "px4", arm_after_s
+                links[k], mavutil, runway, items, opt, say, fail, None, "px4", ready_s
             )
 
         results = _each(len(links), one)
