@@ -1,9 +1,11 @@
 """Cessna 172 (vehicles/c172.toml) against JSBSim's c172p, measured here with JSBSim itself.
 
-- trims at 4000 ft, 80/100/120 KCAS: alpha within 0.5 deg of JSBSim's; the elevator is
-  printed, not asserted (JSBSim's Cmde sees the propeller slipstream, ours free stream);
-- hands-off flight: 60 s from the 100 KCAS trim with the controls fixed;
-- linear modes at 100 KCAS against JSBSim's own numerical linearisation;
+- trims at 4000 ft, 80/100/120 KCAS: alpha within 0.15 deg and the elevator within
+  0.25 deg of JSBSim's (measured: 0.07 and 0.11 deg at most);
+- hands-off flight: 60 s from the 100 KCAS trim with the controls fixed, height within
+  0.5 ft (measured 0.19 ft);
+- linear modes at 100 KCAS against JSBSim's own numerical linearisation: phugoid period
+  and short-period frequency within 3 % (measured -0.7 % and +0.2 %);
 - the pilot sign convention of sitl.physics.controls on this airplane.
 
 Run with ``pytest -s tests/test_c172.py`` to see the comparison tables.
@@ -126,8 +128,8 @@ def test_trim_alpha_matches_jsbsim(c172, kcas):
         f"({j_thrust:.0f} N)"
     )
     assert abs(fdm["velocities/vc-kts"] - kcas) < 1e-6, "JSBSim did not trim at the speed"
-    assert abs(alpha - j_alpha) < 0.5
-    assert abs(elev - j_elev) < 1.0  # with the propeller's slipstream over the tail
+    assert abs(alpha - j_alpha) < 0.15
+    assert abs(elev - j_elev) < 0.25  # with the propeller's slipstream over the tail
 
 
 def test_cli_trim_converges(sitl):
@@ -171,7 +173,7 @@ def test_hands_off_60_s(c172, tmp_path):
     # It really flew: 60 s at the trimmed true airspeed, northward.
     assert abs(o[D.O_N_M] - 60.0 * t.v_tas_mps) < 1.0
     assert sim.t_s == pytest.approx(60.0)
-    assert np.max(np.abs(dh)) < 2.0
+    assert np.max(np.abs(dh)) < 0.5
     assert np.max(np.abs(dv)) < 0.2
     assert np.max(np.abs(dpsi)) < 0.5
 
@@ -191,8 +193,8 @@ def test_modes_match_jsbsim(c172):
         f"{sp.damping_ratio:.3f}), JSBSim {j_sp_wn:.3f} rad/s (damping "
         f"{-j_sp.real / j_sp_wn:.3f}): {sp.natural_frequency_radps / j_sp_wn - 1.0:+.1%}"
     )
-    assert abs(ph.period_s / j_ph_period - 1.0) < 0.15
-    assert abs(sp.natural_frequency_radps / j_sp_wn - 1.0) < 0.20
+    assert abs(ph.period_s / j_ph_period - 1.0) < 0.03
+    assert abs(sp.natural_frequency_radps / j_sp_wn - 1.0) < 0.03
 
 
 @pytest.mark.parametrize(

@@ -5,7 +5,7 @@
   selected terms are the true ones and the coefficients within 3 standard errors;
 - JSBSim c172p flights with 3-2-1-1 inputs (generated here, in-process, with JSBSim's
   own trim): the fit predicts a held-out flight's C_Z and C_m with R^2 > 0.95, and the
-  C172 built from it trims within 1 deg of JSBSim's alpha at 100 KCAS, 4000 ft;
+  C172 built from it trims within 0.05 deg of JSBSim's alpha at 100 KCAS, 4000 ft;
 - the fitted vehicle file loads and flies (`sitl run --manoeuvre`), and a fit of our
   own log (`sitl fit`) recovers c172.toml's pitch derivatives;
 - the multipoint strip form (seed eq. 61-62) fitted to c172_multipoint's own flight;
@@ -330,7 +330,7 @@ def test_jsbsim_held_out_r2_and_derivatives(jsbsim_fit):
         assert cm.get(term) == pytest.approx(want, rel=0.02), (term, cm)
 
 
-def test_fitted_c172_trims_within_1_deg_of_jsbsim(jsbsim_fit, tmp_path):
+def test_fitted_c172_trims_within_0_05_deg_of_jsbsim(jsbsim_fit, tmp_path):
     result, _ = jsbsim_fit
     out = fit.write_vehicle(result, "c172", tmp_path / "c172_fit.toml")
     v = vehicle_file.load(out)
@@ -338,7 +338,7 @@ def test_fitted_c172_trims_within_1_deg_of_jsbsim(jsbsim_fit, tmp_path):
     ours = math.degrees(t.alpha_rad)
     theirs = jsbsim_trim_alpha_deg(100.0)
     print(f"\ntrim alpha at 100 KCAS, 4000 ft: fitted {ours:.4f} deg, JSBSim {theirs:.4f} deg")
-    assert abs(ours - theirs) < 1.0
+    assert abs(ours - theirs) < 0.05  # measured 0.003 deg
 
 
 def test_fitted_vehicle_flies_with_a_manoeuvre(jsbsim_fit, tmp_path):

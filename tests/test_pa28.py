@@ -2,7 +2,7 @@
 
 - the file loads, with its tables, its [initial] trim condition and its domain;
 - trim at 90 KCAS / 4000 ft and 10 s hands-off flight staying near the trim;
-- trim alpha at 80 KCAS / 4000 ft within 0.5 deg of JSBSim's pa28, measured here with
+- trim alpha at 80 KCAS / 4000 ft within 0.15 deg of JSBSim's pa28, measured here with
   JSBSim itself (JSBSim's pa28 trims at 80 KCAS but not at 100 or 120 with its default
   700 rpm governor set-point);
 - the roll-mode half-time near 90 KCAS within 20 % of the seed paper's 0.13 s for a
@@ -127,7 +127,7 @@ def test_trim_alpha_matches_jsbsim_80_kcas(pa28):
         f"{out[D.O_ELEVATOR_DEG]:+.3f} JSBSim {j_elev:+.3f} deg; thrust ours {thrust:.0f} N "
         f"(stand-in) JSBSim {j_thrust:.0f} N"
     )
-    assert abs(alpha - j_alpha) < 0.5
+    assert abs(alpha - j_alpha) < 0.15  # measured 0.03 deg
 
 
 def test_roll_mode_half_time(pa28):
