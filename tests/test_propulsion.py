@@ -240,29 +240,19 @@ def simulate(params, tables, cont, disc, ctl, air, t_end_s, uvw=(0.0, 0.0, 0.0),
     c = dict(CONTROLS, **ctl)
     cont = np.array(cont, float)
     disc = np.array(disc, float)
+    names = ("throttle", "mixture", "propeller", "starter", "magnetos", "fuel_available")
     args = (
-        c["throttle"],
-        c["mixture"],
-        c["propeller"],
-        c["starter"],
-        c["magnetos"],
-        c["fuel_available"],
-        air["rho_kgpm3"],
-        air["p_pa"],
-        air["t_k"],
-        *uvw,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
+        tuple(float(c[k]) for k in names),
+        (float(air["rho_kgpm3"]), float(air["p_pa"]), float(air["t_k"])),
+        tuple(float(v) for v in uvw),
+        (0.0, 0.0, 0.0),
+        (0.0, 0.0, 0.0),
         params,
         tables,
     )
 
     def f(x):
-        o = P.propulsion_evaluate(x, disc, *args[:9], *args[9:])
+        o = P.propulsion_evaluate(x, disc, *args)
         return np.array([o[P.PO_DPM_DT_PAPS], o[P.PO_DOMEGA_DT_RADPS2], o[P.PO_DBLADE_DT_RADPS]])
 
     rpm = []
@@ -877,8 +867,8 @@ for name, text in (("fixed", src["fixed"]), ("cs", src["cs"])):
     params, tables = P.load_engine(Section(json.loads(text), name).section("propulsion"))
     for case in src["cases"]:
         cont = np.array(case["cont"]); disc = np.array(case["disc"])
-        r = P.propulsion_evaluate(cont, disc, *case["ctl"], *case["air"], *case["uvw"],
-                                  *case["pqr"], *case["ref"], params, tables)
+        group = [tuple(float(v) for v in case[k]) for k in ("ctl", "air", "uvw", "pqr", "ref")]
+        r = P.propulsion_evaluate(cont, disc, *group, params, tables)
         m = P.engine_mode_step(cont, disc, case["ctl"][0], case["ctl"][1], case["ctl"][3],
                                case["ctl"][4], case["ctl"][5], case["air"][1], case["air"][2],
                                case["dt"], params, tables)
@@ -945,17 +935,8 @@ def test_compiled_equals_interpreted():
         for case in src["cases"]:
             cont = np.array(case["cont"])
             disc = np.array(case["disc"])
-            r = P.propulsion_evaluate(
-                cont,
-                disc,
-                *case["ctl"],
-                *case["air"],
-                *case["uvw"],
-                *case["pqr"],
-                *case["ref"],
-                params,
-                tables,
-            )
+            group = [tuple(float(v) for v in case[k]) for k in ("ctl", "air", "uvw", "pqr", "ref")]
+            r = P.propulsion_evaluate(cont, disc, *group, params, tables)
             c = case["ctl"]
             m = P.engine_mode_step(
                 cont,

@@ -441,36 +441,18 @@ def kinematics(x, env):
     return c_b2p, c_b2n, n_loc, e_loc, d_loc, h, lat, lon, rx, ry, rz, gx, gy, gz
 
 
-@kernel
-def evaluate(x, ctrl, model, env, dx, out):
-    """Derivatives of one vehicle's continuous state, and optionally its outputs.
+@inline_kernel
+def air_data(x, env, c_b2n, n_m, e_m, h_msl_m):
+    """The air about the airplane and its motion through it.
 
-    x (NX,) state; ctrl (NU,) controls (``sitl.physics.controls``); dx (NX,) receives d/dt of the
-    continuous block [0, N_CONT);
-    out receives the ``O_*`` outputs when out.shape[0] >= N_OUT (pass an empty array
-    to skip them). Returns (status, airspeed_mps, h_msl_m, ua_mps, wa_mps): the
-    ``STATUS_*`` bits raised by this evaluation, the airspeed, the altitude, and the
-    air-relative body velocity components u_a and w_a it found.
+    Inputs: the state ``x``, the environment, the body -> local NED rotation (9-tuple),
+    the CG's local NED north and east (m) and altitude (m). Returns (T_K, p_pa,
+    rho_kgpm3, a_mps, in_range, wind_n, wind_e, wind_d (mean wind plus turbulence, NED,
+    m/s), vn, ve, vd (the CG's velocity, NED, m/s), ua, va, wa (velocity relative to the
+    air, body axes, m/s), airspeed (m/s), alpha, beta (rad)) (seed eq. 5-7).
     """
-    p = model.params
-    ep = env.params
-    status = 0
-    round_earth = ep[E_EARTH] == EARTH_ROUND
-    mass, cgx, cgy, cgz, ixx, iyy, izz, ixy, ixz, iyz = mass_mod.mass_properties(
-        p[VP_MASS_KG : VP_MASS_KG + 10],
-        model.tanks,
-        x[S.FUEL : S.FUEL + mass_mod.MAX_TANKS],
-        ctrl[C.U_PAYLOAD_KG],
-    )
-    omega_e = ep[E_OMEGA_RADPS] if round_earth else 0.0
-
-    (c_b2p, c_b2n, n_loc, e_loc, d_loc, h, lat, lon, rx, ry, rz, gx, gy, gz) = kinematics(x, env)
-
-    # Atmosphere and air-relative velocity (seed eq. 5-7).
-    T_K, p_pa, rho, a_mps, _mu, in_range = environment.air(h, ep)
-    if not in_range:
-        status |= S.STATUS_ATMOSPHERE_RANGE
-    wn, we, wd = environment.mean_wind_ned(n_loc, e_loc, h, x[S.TIME], env)
+    T_K, p_pa, rho, a_mps, _mu, in_range = environment.air(h_msl_m, env.params)
+    wn, we, wd = environment.mean_wind_ned(n_m, e_m, h_msl_m, x[S.TIME], env)
     u, v, w = x[S.VEL], x[S.VEL + 1], x[S.VEL + 2]
     vn, ve, vd = frames.mat_vec(c_b2n, u, v, w)
     tu, tv, tw = wind.dryden_velocity(x[S.TURB : S.TURB + wind.N_TURB_STATES])
@@ -490,57 +472,75 @@ def evaluate(x, ctrl, model, env, dx, out):
     else:
         alpha = 0.0
         beta = 0.0
+    return T_K, p_pa, rho, a_mps, in_range, wn, we, wd, vn, ve, vd, ua, va, wa, v_air, alpha, beta
 
-    # Earth rate in body axes and body rates relative to P.
-    oix, oiy, oiz = x[S.OMEGA], x[S.OMEGA + 1], x[S.OMEGA + 2]
-    ewx, ewy, ewz = frames.mat_t_vec(c_b2p, 0.0, 0.0, omega_e)
-    pr, qr, rr = oix - ewx, oiy - ewy, oiz - ewz
 
-    # Engine and propeller (seed 4.1): force and moment about the CG.
-    qbar = 0.5 * rho * v_air * v_air
-    slipstream = 1.0
-    po = _NO_ENGINE
-    if model.eng_params.shape[0] > 0:
-        ep_ = model.eng_params
-        mask = int(ep_[propulsion.EP_FEED_TANK_MASK])
-        fuel_ok = _fuel_available(x, mask)
-        po = propulsion.propulsion_evaluate(
-            x[S.ENGINE : S.ENGINE + propulsion.N_ENGINE_CONT],
-            x[S.ENGINE_MODE : S.ENGINE_MODE + propulsion.N_ENGINE_DISC],
-            ctrl[C.U_THROTTLE],
-            ctrl[C.U_MIXTURE],
-            ctrl[C.U_PROPELLER],
-            ctrl[C.U_STARTER],
-            ctrl[C.U_MAGNETOS],
-            fuel_ok,
-            rho,
-            p_pa,
-            _intake_t_k(T_K, ctrl),
-            ua,
-            va,
-            wa,
-            oix,
-            oiy,
-            oiz,
-            cgx,
-            cgy,
-            cgz,
-            ep_,
-            model.eng_tables,
-        )
-        if qbar > 0.0:
-            slipstream = po[propulsion.PO_QBAR_INDUCED_PA] / qbar
-        dx[S.ENGINE + propulsion.EC_P_M_PA] = po[propulsion.PO_DPM_DT_PAPS]
-        dx[S.ENGINE + propulsion.EC_OMEGA_RADPS] = po[propulsion.PO_DOMEGA_DT_RADPS2]
-        dx[S.ENGINE + propulsion.EC_BLADE_RAD] = po[propulsion.PO_DBLADE_DT_RADPS]
-        _burn(x, dx, mask, po[propulsion.PO_FUEL_FLOW_KGPS])
-    else:
+@inline_kernel
+def engine_forces(x, ctrl, model, air, vel_air_b_mps, omega_b_radps, cg_b_m, qbar_pa, dx):
+    """Engine and propeller (seed 4.1): writes the engine and fuel derivatives to ``dx``.
+
+    ``air``: (T_K, p_pa, rho_kgpm3); the velocity relative to the air and the inertial
+    body rates, body axes; the CG from the body reference point (m); the dynamic pressure
+    (Pa). Returns (the :func:`sitl.physics.propulsion.propulsion_evaluate` tuple, forces
+    (N) and moments (N m) about the CG, body axes; the slipstream factor qbar_induced /
+    qbar). Without an engine: zeros and a factor of 1.
+    """
+    if model.eng_params.shape[0] == 0:
         for j in range(propulsion.N_ENGINE_CONT):
             dx[S.ENGINE + j] = 0.0
         for j in range(mass_mod.MAX_TANKS):
             dx[S.FUEL + j] = 0.0
+        return _NO_ENGINE, 1.0
+    t_k, p_pa, rho = air
+    ep_ = model.eng_params
+    mask = int(ep_[propulsion.EP_FEED_TANK_MASK])
+    engine_controls = (
+        ctrl[C.U_THROTTLE],
+        ctrl[C.U_MIXTURE],
+        ctrl[C.U_PROPELLER],
+        ctrl[C.U_STARTER],
+        ctrl[C.U_MAGNETOS],
+        _fuel_available(x, mask),
+    )
+    po = propulsion.propulsion_evaluate(
+        x[S.ENGINE : S.ENGINE + propulsion.N_ENGINE_CONT],
+        x[S.ENGINE_MODE : S.ENGINE_MODE + propulsion.N_ENGINE_DISC],
+        engine_controls,
+        (rho, p_pa, _intake_t_k(t_k, ctrl)),
+        vel_air_b_mps,
+        omega_b_radps,
+        cg_b_m,
+        ep_,
+        model.eng_tables,
+    )
+    slipstream = po[propulsion.PO_QBAR_INDUCED_PA] / qbar_pa if qbar_pa > 0.0 else 1.0
+    dx[S.ENGINE + propulsion.EC_P_M_PA] = po[propulsion.PO_DPM_DT_PAPS]
+    dx[S.ENGINE + propulsion.EC_OMEGA_RADPS] = po[propulsion.PO_DOMEGA_DT_RADPS2]
+    dx[S.ENGINE + propulsion.EC_BLADE_RAD] = po[propulsion.PO_DBLADE_DT_RADPS]
+    _burn(x, dx, mask, po[propulsion.PO_FUEL_FLOW_KGPS])
+    return po, slipstream
 
-    # Aerodynamic force and moment, body axes; moments moved to the CG.
+
+@inline_kernel
+def aero_forces(x, ctrl, model, env, flight, omega_i_b_radps, omega_b_radps, cg_b_m, dx):
+    """Aerodynamic force and moment (seed 3): the polynomial / tabular build-up with its
+    corrections (ground effect, Prandtl-Glauert) and the multipoint surfaces; writes the
+    free-elevator and domain-hold derivatives to ``dx``.
+
+    ``flight``: (ua, va, wa (m/s, body axes, relative to the air), airspeed (m/s), alpha,
+    beta (rad), rho (kg/m^3), speed of sound (m/s), qbar (Pa), slipstream factor, height
+    above the ground (m), bank angle (rad)); the inertial and Earth-relative body rates
+    (rad/s); the CG (m, body axes from the reference point). Returns (STATUS_* bits, fx,
+    fy, fz (N), mx, my, mz (N m) about the CG, body axes, and the elevator, aileron and
+    rudder deflections (rad)).
+    """
+    p = model.params
+    ep = env.params
+    ua, va, wa, v_air, alpha, beta, rho, a_mps, qbar, slipstream, h_agl, roll_angle = flight
+    oix, oiy, oiz = omega_i_b_radps
+    pr, qr, rr = omega_b_radps
+    cgx, cgy, cgz = cg_b_m
+    status = 0
     var = np.empty(aero.N_VARS)
     var[aero.VAR_SLIPSTREAM] = slipstream
     var[aero.VAR_GEAR] = x[S.GEAR_POS]
@@ -559,10 +559,8 @@ def evaluate(x, ctrl, model, env, dx, out):
     var[aero.VAR_AILERON] = surface_rad(ctrl[C.U_ROLL] + ctrl[C.U_ROLL_TRIM], p, VP_AILERON)
     var[aero.VAR_RUDDER] = surface_rad(ctrl[C.U_YAW] + ctrl[C.U_YAW_TRIM], p, VP_RUDDER)
     var[aero.VAR_FLAP] = x[S.FLAP_RAD]
-    h_agl = h - ep[environment.E_GROUND_H_M]
     var[aero.VAR_XI] = p[VP_B_M] / max(h_agl, p[VP_B_M] / XI_MAX)
     var[aero.VAR_H_OVER_B] = max(h_agl, 0.0) / p[VP_B_M]
-    roll_angle, _pitch_angle, _yaw_angle = frames.dcm_to_euler(c_b2n)
     var[aero.VAR_PHI] = roll_angle
     k = p[VP_RATE_LENGTH_FACTOR]
     rate_len = np.zeros(aero.N_VARS)
@@ -630,73 +628,71 @@ def evaluate(x, ctrl, model, env, dx, out):
         mx += smx + tx
         my += smy + ty
         mz += smz + tz
-    afx, afy, afz, amx, amy, amz = fx, fy, fz, mx, my, mz
+    surfaces = (var[aero.VAR_ELEVATOR], var[aero.VAR_AILERON], var[aero.VAR_RUDDER])
+    return status, fx, fy, fz, mx, my, mz, surfaces
 
-    # Propulsion, then landing gear (seed 4.2), both about the CG.
-    fx += po[propulsion.PO_FX_N]
-    fy += po[propulsion.PO_FY_N]
-    fz += po[propulsion.PO_FZ_N]
-    mx += po[propulsion.PO_MX_NM]
-    my += po[propulsion.PO_MY_NM]
-    mz += po[propulsion.PO_MZ_NM]
-    n_contacts = active_contacts(x, p)
-    wow = 0
-    scrape = 0
-    if n_contacts > 0 and not gear.clear_of_ground(
-        (n_loc, e_loc, d_loc),
-        (cgx, cgy, cgz),
+
+@inline_kernel
+def gear_forces_at_cg(x, ctrl, model, env, pos_ned_m, c_b2n, vel_b_mps, omega_b_radps, cg_b_m):
+    """Landing gear and other contact points (seed 4.2).
+
+    The CG's local NED position (m), the body -> NED rotation, the body velocity (m/s)
+    and Earth-relative rates (rad/s), the CG (m, body axes from the reference point).
+    Returns (fx, fy, fz (N), mx, my, mz (N m) about the CG, body axes, the weight-on-
+    wheels bits, the scrape bits); zeros while every contact is clear of the ground.
+    """
+    ep = env.params
+    n_contacts = active_contacts(x, model.params)
+    if n_contacts == 0 or gear.clear_of_ground(
+        pos_ned_m, cg_b_m, ep[E_H0_M], env.ground[:n_contacts], model.contacts[:n_contacts]
+    ):
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0
+    gfx, gfy, gfz, gmx, gmy, gmz, wow, scrape, _bottom = gear.gear_forces(
+        pos_ned_m,
+        c_b2n,
+        vel_b_mps,
+        omega_b_radps,
+        cg_b_m,
+        ctrl[C.U_BRAKE_LEFT],
+        ctrl[C.U_BRAKE_RIGHT],
+        ctrl[C.U_PARKING_BRAKE],
+        ctrl[C.U_YAW],
         ep[E_H0_M],
         env.ground[:n_contacts],
         model.contacts[:n_contacts],
-    ):
-        gfx, gfy, gfz, gmx, gmy, gmz, wow, scrape, _bottom = gear.gear_forces(
-            (n_loc, e_loc, d_loc),
-            c_b2n,
-            (u, v, w),
-            (pr, qr, rr),
-            (cgx, cgy, cgz),
-            ctrl[C.U_BRAKE_LEFT],
-            ctrl[C.U_BRAKE_RIGHT],
-            ctrl[C.U_PARKING_BRAKE],
-            ctrl[C.U_YAW],
-            ep[E_H0_M],
-            env.ground[:n_contacts],
-            model.contacts[:n_contacts],
-            x[S.GEAR : S.GEAR + n_contacts * S.N_GEAR_STATE_PER_CONTACT],
-            env.ground[:0, : gear.N_GEAR_OUT],
-        )
-        fx += gfx
-        fy += gfy
-        fz += gfz
-        mx += gmx
-        my += gmy
-        mz += gmz
-        if scrape != 0:
-            status |= S.STATUS_SCRAPE
-    dx[S.WOW] = float(wow)
-    dx[S.SCRAPE] = float(scrape)
+        x[S.GEAR : S.GEAR + n_contacts * S.N_GEAR_STATE_PER_CONTACT],
+        env.ground[:0, : gear.N_GEAR_OUT],
+    )
+    return gfx, gfy, gfz, gmx, gmy, gmz, wow, scrape
 
-    # Thrust stand-in along body x.
-    thrust = p[VP_THRUST_MAX_N] * max(0.0, min(1.0, ctrl[C.U_THROTTLE]))
-    tx = ty = tz = 0.0
-    if thrust != 0.0:
-        fx += thrust
-        tx, ty, tz = frames.cross(
-            p[VP_THRUST_POINT_B_M] - cgx,
-            p[VP_THRUST_POINT_B_M + 1] - cgy,
-            p[VP_THRUST_POINT_B_M + 2] - cgz,
-            thrust,
-            0.0,
-            0.0,
-        )
-        mx += tx
-        my += ty
-        mz += tz
+
+@inline_kernel
+def rigid_body(x, env, mass_kg, inertia, force_b_n, moment_b_nm, c_b2p, gravity_p, dx):
+    """The rigid body (seed 2): writes d/dt of velocity, angular velocity, attitude and
+    position to ``dx``.
+
+    ``inertia``: (ixx, iyy, izz, ixy, ixz, iyz) about the CG (kg m^2); the total force
+    (N) and moment about the CG (N m), body axes; the body -> P rotation; gravity plus
+    the centrifugal term in P (m/s^2). Returns (ax, ay, az (the specific force, body
+    axes, m/s^2), dp, dq, dr (rad/s^2), STATUS_* bits).
+    """
+    ep = env.params
+    round_earth = ep[E_EARTH] == EARTH_ROUND
+    omega_e = ep[E_OMEGA_RADPS] if round_earth else 0.0
+    status = 0
+    ixx, iyy, izz, ixy, ixz, iyz = inertia
+    fx, fy, fz = force_b_n
+    mx, my, mz = moment_b_nm
+    gx, gy, gz = gravity_p
+    u, v, w = x[S.VEL], x[S.VEL + 1], x[S.VEL + 2]
+    oix, oiy, oiz = x[S.OMEGA], x[S.OMEGA + 1], x[S.OMEGA + 2]
+    ewx, ewy, ewz = frames.mat_t_vec(c_b2p, 0.0, 0.0, omega_e)
+    pr, qr, rr = oix - ewx, oiy - ewy, oiz - ewz
 
     # Translational dynamics (body axes).
     gbx, gby, gbz = frames.mat_t_vec(c_b2p, gx, gy, gz)
     cx, cy, cz = frames.cross(oix + ewx, oiy + ewy, oiz + ewz, u, v, w)
-    ax, ay, az = fx / mass, fy / mass, fz / mass
+    ax, ay, az = fx / mass_kg, fy / mass_kg, fz / mass_kg
     dx[S.VEL] = ax + gbx - cx
     dx[S.VEL + 1] = ay + gby - cy
     dx[S.VEL + 2] = az + gbz - cz
@@ -744,6 +740,109 @@ def evaluate(x, ctrl, model, env, dx, out):
         dx[S.POS] = vpx
         dx[S.POS + 1] = vpy
         dx[S.POS + 2] = vpz
+    return ax, ay, az, dpx, dpy, dpz, status
+
+
+@inline_kernel
+def _stand_in_thrust(ctrl, p, cg_b_m):
+    """The thrust stand-in of a vehicle without an engine model: throttle x
+    VP_THRUST_MAX_N along body x at VP_THRUST_POINT_B_M. Returns (thrust (N), its moment
+    about the CG (N m, body axes))."""
+    thrust = p[VP_THRUST_MAX_N] * max(0.0, min(1.0, ctrl[C.U_THROTTLE]))
+    if thrust == 0.0:
+        return 0.0, 0.0, 0.0, 0.0
+    tx, ty, tz = frames.cross(
+        p[VP_THRUST_POINT_B_M] - cg_b_m[0],
+        p[VP_THRUST_POINT_B_M + 1] - cg_b_m[1],
+        p[VP_THRUST_POINT_B_M + 2] - cg_b_m[2],
+        thrust,
+        0.0,
+        0.0,
+    )
+    return thrust, tx, ty, tz
+
+
+@kernel
+def evaluate(x, ctrl, model, env, dx, out):
+    """Derivatives of one vehicle's continuous state, and optionally its outputs.
+
+    The composition of the models: :func:`kinematics`, :func:`air_data`, the force
+    models (:func:`engine_forces`, :func:`aero_forces`, :func:`gear_forces_at_cg` and
+    the thrust stand-in), each about the CG in body axes, then :func:`rigid_body`.
+
+    x (NX,) state; ctrl (NU,) controls (``sitl.physics.controls``); dx (NX,) receives d/dt of the
+    continuous block [0, N_CONT);
+    out receives the ``O_*`` outputs when out.shape[0] >= N_OUT (pass an empty array
+    to skip them). Returns (status, airspeed_mps, h_msl_m, ua_mps, wa_mps): the
+    ``STATUS_*`` bits raised by this evaluation, the airspeed, the altitude, and the
+    air-relative body velocity components u_a and w_a it found.
+    """
+    p = model.params
+    ep = env.params
+    status = 0
+    round_earth = ep[E_EARTH] == EARTH_ROUND
+    mass, cgx, cgy, cgz, ixx, iyy, izz, ixy, ixz, iyz = mass_mod.mass_properties(
+        p[VP_MASS_KG : VP_MASS_KG + 10],
+        model.tanks,
+        x[S.FUEL : S.FUEL + mass_mod.MAX_TANKS],
+        ctrl[C.U_PAYLOAD_KG],
+    )
+    omega_e = ep[E_OMEGA_RADPS] if round_earth else 0.0
+
+    (c_b2p, c_b2n, n_loc, e_loc, d_loc, h, lat, lon, rx, ry, rz, gx, gy, gz) = kinematics(x, env)
+
+    (T_K, p_pa, rho, a_mps, in_range, wn, we, wd, vn, ve, vd, ua, va, wa, v_air, alpha, beta) = (
+        air_data(x, env, c_b2n, n_loc, e_loc, h)
+    )
+    if not in_range:
+        status |= S.STATUS_ATMOSPHERE_RANGE
+    u, v, w = x[S.VEL], x[S.VEL + 1], x[S.VEL + 2]
+
+    # Earth rate in body axes and body rates relative to P.
+    oix, oiy, oiz = x[S.OMEGA], x[S.OMEGA + 1], x[S.OMEGA + 2]
+    ewx, ewy, ewz = frames.mat_t_vec(c_b2p, 0.0, 0.0, omega_e)
+    pr, qr, rr = oix - ewx, oiy - ewy, oiz - ewz
+    cg = (cgx, cgy, cgz)
+
+    # Force models, each about the CG in body axes.
+    qbar = 0.5 * rho * v_air * v_air
+    po, slipstream = engine_forces(
+        x, ctrl, model, (T_K, p_pa, rho), (ua, va, wa), (oix, oiy, oiz), cg, qbar, dx
+    )
+    roll_angle, _pitch_angle, _yaw_angle = frames.dcm_to_euler(c_b2n)
+    h_agl = h - ep[environment.E_GROUND_H_M]
+    flight = (ua, va, wa, v_air, alpha, beta, rho, a_mps, qbar, slipstream, h_agl, roll_angle)
+    a_status, afx, afy, afz, amx, amy, amz, surfaces = aero_forces(
+        x, ctrl, model, env, flight, (oix, oiy, oiz), (pr, qr, rr), cg, dx
+    )
+    status |= a_status
+    gfx, gfy, gfz, gmx, gmy, gmz, wow, scrape = gear_forces_at_cg(
+        x, ctrl, model, env, (n_loc, e_loc, d_loc), c_b2n, (u, v, w), (pr, qr, rr), cg
+    )
+    if scrape != 0:
+        status |= S.STATUS_SCRAPE
+    dx[S.WOW] = float(wow)
+    dx[S.SCRAPE] = float(scrape)
+    thrust, tx, ty, tz = _stand_in_thrust(ctrl, p, cg)
+    fx = afx + po[propulsion.PO_FX_N] + gfx + thrust
+    fy = afy + po[propulsion.PO_FY_N] + gfy
+    fz = afz + po[propulsion.PO_FZ_N] + gfz
+    mx = amx + po[propulsion.PO_MX_NM] + gmx + tx
+    my = amy + po[propulsion.PO_MY_NM] + gmy + ty
+    mz = amz + po[propulsion.PO_MZ_NM] + gmz + tz
+
+    ax, ay, az, dpx, dpy, dpz, rb_status = rigid_body(
+        x,
+        env,
+        mass,
+        (ixx, iyy, izz, ixy, ixz, iyz),
+        (fx, fy, fz),
+        (mx, my, mz),
+        c_b2p,
+        (gx, gy, gz),
+        dx,
+    )
+    status |= rb_status
 
     if out.shape[0] >= N_OUT:
         if round_earth:
@@ -796,9 +895,9 @@ def evaluate(x, ctrl, model, env, dx, out):
         out[O_AX_B_MPS2] = ax
         out[O_AY_B_MPS2] = ay
         out[O_AZ_B_MPS2] = az
-        out[O_ELEVATOR_DEG] = math.degrees(var[aero.VAR_ELEVATOR])
-        out[O_AILERON_DEG] = math.degrees(var[aero.VAR_AILERON])
-        out[O_RUDDER_DEG] = math.degrees(var[aero.VAR_RUDDER])
+        out[O_ELEVATOR_DEG] = math.degrees(surfaces[0])
+        out[O_AILERON_DEG] = math.degrees(surfaces[1])
+        out[O_RUDDER_DEG] = math.degrees(surfaces[2])
         out[O_FLAP_DEG] = math.degrees(x[S.FLAP_RAD])
         out[O_THROTTLE] = ctrl[C.U_THROTTLE]
         out[O_RPM] = po[propulsion.PO_RPM]

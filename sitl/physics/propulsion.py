@@ -671,41 +671,27 @@ def _governor_rate(omega, blade, ctrl_propeller, params):
 
 @inline_kernel
 def propulsion_evaluate(
-    eng_cont,
-    eng_disc,
-    ctrl_throttle,
-    ctrl_mixture,
-    ctrl_propeller,
-    ctrl_starter,
-    ctrl_magnetos,
-    fuel_available,
-    rho_kgpm3,
-    p_amb_pa,
-    t_amb_k,
-    u_mps,
-    v_mps,
-    w_mps,
-    p_radps,
-    q_radps,
-    r_radps,
-    ref_x_m,
-    ref_y_m,
-    ref_z_m,
-    params,
-    tables,
+    eng_cont, eng_disc, controls, air, vel_air_b_mps, omega_b_radps, ref_b_m, params, tables
 ):
     """Forces, moments and state derivatives of one engine + propeller.
 
-    Inputs: the engine states (``eng_cont`` N_ENGINE_CONT, ``eng_disc`` N_ENGINE_DISC);
-    controls throttle, mixture, propeller (RPM lever, 0..1), starter (> 0.5 on),
-    magnetos (0 off, 1 left, 2 right, 3 both); ``fuel_available`` (> 0.5: the feed
-    tanks deliver); air density, static pressure and temperature at the airplane;
-    (u, v, w) the velocity relative to the air of the reference point, body axes, m/s;
-    (p, q, r) the body angular velocity relative to inertial space, rad/s; the reference
-    point (ref_x_m, ref_y_m, ref_z_m), body axes from the body reference point (pass the
-    CG). Forces are body axes, N; moments (body axes, N m) are about that reference
-    point: thrust at the (P-factor shifted) hub, the torque reaction -sense Q_shaft
-    about the shaft and the gyroscopic -omega_b x H.
+    Inputs:
+
+    - ``eng_cont`` (N_ENGINE_CONT), ``eng_disc`` (N_ENGINE_DISC): the engine states;
+    - ``controls``: (throttle, mixture, propeller (RPM lever, 0..1), starter (> 0.5 on),
+      magnetos (0 off, 1 left, 2 right, 3 both), fuel_available (> 0.5: the feed tanks
+      deliver)), floats;
+    - ``air``: (density kg/m^3, static pressure Pa, temperature K) at the airplane;
+    - ``vel_air_b_mps``: (u, v, w) the velocity relative to the air of the reference
+      point, body axes, m/s;
+    - ``omega_b_radps``: (p, q, r) the body angular velocity relative to inertial space;
+    - ``ref_b_m``: (x, y, z) the reference point, body axes from the body reference
+      point, m (pass the CG);
+    - ``params``, ``tables``: from :func:`load_engine`.
+
+    Forces are body axes, N; moments (body axes, N m) are about the reference point:
+    thrust at the (P-factor shifted) hub, the torque reaction -sense Q_shaft about the
+    shaft and the gyroscopic -omega_b x H.
 
     Returns the tuple named by OUTPUT_NAMES (indices PO_*): fx, fy, fz, mx, my, mz,
     dp_m/dt (0 when quasi-static), domega/dt, dblade/dt, fuel flow (kg/s),
@@ -713,6 +699,13 @@ def propulsion_evaluate(
     (Pa; write it back when quasi-static), induced velocity (m/s), shaft torque (N m),
     propeller torque (N m), advance ratio.
     """
+    ctrl_throttle, ctrl_mixture, ctrl_propeller, ctrl_starter, ctrl_magnetos, fuel_available = (
+        controls
+    )
+    rho_kgpm3, p_amb_pa, t_amb_k = air
+    u_mps, v_mps, w_mps = vel_air_b_mps
+    p_radps, q_radps, r_radps = omega_b_radps
+    ref_x_m, ref_y_m, ref_z_m = ref_b_m
     mode = int(eng_disc[ED_MODE])
     omega = max(eng_cont[EC_OMEGA_RADPS], 0.0)
     blade = min(max(eng_cont[EC_BLADE_RAD], params[EP_BLADE_MIN_RAD]), params[EP_BLADE_MAX_RAD])
@@ -961,21 +954,16 @@ def evaluate_named(eng_cont, eng_disc, controls, air, body, params, tables):
     ``controls``: throttle, mixture, propeller, starter, magnetos, fuel_available;
     ``air``: rho_kgpm3, p_pa, t_k; ``body``: uvw_mps, pqr_radps, ref_m (3-sequences).
     """
+    names = (("throttle", 0.0), ("mixture", 1.0), ("propeller", 1.0), ("starter", 0.0))
+    names += (("magnetos", 3.0), ("fuel_available", 1.0))
     out = propulsion_evaluate(
         eng_cont,
         eng_disc,
-        float(controls.get("throttle", 0.0)),
-        float(controls.get("mixture", 1.0)),
-        float(controls.get("propeller", 1.0)),
-        float(controls.get("starter", 0.0)),
-        float(controls.get("magnetos", 3.0)),
-        float(controls.get("fuel_available", 1.0)),
-        float(air["rho_kgpm3"]),
-        float(air["p_pa"]),
-        float(air["t_k"]),
-        *(float(x) for x in body.get("uvw_mps", (0.0, 0.0, 0.0))),
-        *(float(x) for x in body.get("pqr_radps", (0.0, 0.0, 0.0))),
-        *(float(x) for x in body.get("ref_m", (0.0, 0.0, 0.0))),
+        tuple(float(controls.get(k, v)) for k, v in names),
+        (float(air["rho_kgpm3"]), float(air["p_pa"]), float(air["t_k"])),
+        tuple(float(x) for x in body.get("uvw_mps", (0.0, 0.0, 0.0))),
+        tuple(float(x) for x in body.get("pqr_radps", (0.0, 0.0, 0.0))),
+        tuple(float(x) for x in body.get("ref_m", (0.0, 0.0, 0.0))),
         params,
         tables,
     )
