@@ -3,6 +3,7 @@ step fitted to the autopilot's frame, a vehicle put back under a restarted autop
 the home as the autopilots write it, sitl's own MAVLink endpoint quieted while an
 autopilot talks to the ground station, and the ``--instance`` option."""
 
+import argparse
 import math
 
 from sitl.physics import state as S
@@ -62,12 +63,23 @@ def quiet_mavlink_for_autopilot(args):
         args.mavlink_udp_listen = None
 
 
+def _instance(text):
+    """An autopilot instance: an integer from 0 (its ports are the base ports plus it)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: an instance is an integer from 0")
+    return value
+
+
 def add_instance_argument(parser):
     """``--instance I``: the autopilot instance of the first vehicle (once per parser)."""
     if not any(a.dest == "instance" for a in parser._actions):
         parser.add_argument(
             "--instance",
-            type=int,
+            type=_instance,
             default=0,
             metavar="I",
             help="autopilot instance of the first vehicle (ArduPilot -I, PX4 -i)",

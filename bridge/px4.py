@@ -156,6 +156,7 @@ REASONS = (
     "unknown_id",
     "bad_length",
     "decode_error",
+    "bad_value",
     "nan_controls",
     "time_backwards",
     "second_autopilot",
@@ -503,7 +504,10 @@ class PX4Bridge:
         p1, p2 = msg[0], msg[1]
         command = msg[7]
         result = mavlink.MAV_RESULT_UNSUPPORTED
-        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+        if not (math.isfinite(p1) and math.isfinite(p2)):
+            self.dropped["bad_value"] += 1  # refused; the rest of the batch goes on
+            result = mavlink.MAV_RESULT_DENIED
+        elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             if int(p1) == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
                 result = mavlink.MAV_RESULT_ACCEPTED
                 if p2 < 0:

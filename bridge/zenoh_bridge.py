@@ -1355,7 +1355,12 @@ class ZenohBridge:
         if name == "step":
             _only(args, ("n", "n_steps"), name)
             n = args.get("n", args.get("n_steps", 1))
-            if isinstance(n, bool) or not isinstance(n, (int, float)) or n != int(n):
+            if (
+                isinstance(n, bool)
+                or not isinstance(n, (int, float))
+                or not math.isfinite(n)
+                or n != int(n)
+            ):
                 raise BadInput("bad_value", f"step n = {n!r}: not an integer")
             if not 1 <= n <= MAX_STEP_COMMAND:
                 raise BadInput("out_of_range", f"step n = {n}: outside 1..{MAX_STEP_COMMAND}")

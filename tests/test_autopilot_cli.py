@@ -115,3 +115,11 @@ def test_px4_two_vehicles_two_instances_from_the_command_line(sitl_process):
         p.close()
     code, _ = s.stop()
     assert code == 0, s.stderr()
+
+
+@pytest.mark.parametrize("bad", ["-1", "x"])
+def test_a_negative_or_non_integer_instance_is_refused(sitl, bad):
+    """``--instance -1`` would put the autopilot's ports below the base ones."""
+    proc = sitl("run", "--px4", "--instance", bad, "--duration", "1", check=False)
+    assert proc.returncode == 2
+    assert "--instance" in proc.stderr and "an instance is an integer from 0" in proc.stderr

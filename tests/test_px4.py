@@ -211,6 +211,28 @@ def test_actuator_mapping_nan_time_backwards_and_message_interval(rig):
     p.close()
 
 
+def test_a_nan_command_is_refused_and_the_actuators_beside_it_still_step(rig):
+    """A COMMAND_LONG with a NaN parameter is denied and counted; the
+    HIL_ACTUATOR_CONTROLS that came in the same read still steps the simulation."""
+    r = rig(start="air")
+    p = Px4Peer(r.port)
+    u = r.sim.fleets[0].u[0]
+    s = p.recv("HIL_SENSOR")
+    cmd = mavlink.MAVLink_command_long_message(
+        0, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, math.nan, 20000, 0, 0, 0, 0, 0
+    )
+    act = mavlink.MAVLink_hil_actuator_controls_message(
+        s.time_usec, controls_1030(roll=0.6), 129, 1
+    )
+    p.sock.sendall(cmd.pack(p.mav) + act.pack(p.mav))  # one batch
+    ack = p.recv("COMMAND_ACK")
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    s2 = p.recv("HIL_SENSOR")
+    assert s2.time_usec > s.time_usec and u[C.U_ROLL] == pytest.approx(0.6)
+    assert r.bridge.dropped["bad_value"] == 1
+    p.close()
+
+
 def test_second_px4_refused_disconnect_waits_and_resumes(rig, monkeypatch):
     monkeypatch.setattr(PX, "WAIT_REPORT_S", 0.2)
     r = rig(start="air")

@@ -235,6 +235,8 @@ def test_info_params_and_bad_queries(net):
         "sitl/par/c172/cmd/fail?failure=surface;surface=canard": "canard",
         "sitl/par/c172/cmd/fail?failure=sensor;sensor=lidar": "lidar",
         "sitl/par/c172/cmd/step?n=-4": "outside",
+        "sitl/par/c172/cmd/step?n=inf": "not an integer",
+        "sitl/par/c172/cmd/step?n=nan": "not an integer",
     }
     for selector, word in errors.items():
         assert word in raw_get_error(c, selector), selector
