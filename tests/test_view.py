@@ -275,6 +275,32 @@ def test_frames_at_30_hz_and_browsers_that_misbehave_do_not_disturb_the_loop(liv
     assert good.frames[-1][1] > t_sim0 and abs(good.hud["t_s"] - good.frames[-1][1]) < 2.0
 
 
+def test_a_page_of_another_origin_cannot_open_the_socket(live):
+    """The view's WebSocket takes its own page's origin (and clients that send none),
+    never a page from elsewhere: any site a user opens could read it otherwise."""
+    import tornado.httpclient
+    import tornado.websocket
+
+    _sim, _loop, view = live
+    ws_url = view.url.replace("http://", "ws://") + "ws"
+
+    async def opens(origin):
+        req = tornado.httpclient.HTTPRequest(ws_url, headers={"Origin": origin})
+        try:
+            ws = await tornado.websocket.websocket_connect(req)
+        except tornado.httpclient.HTTPClientError as e:
+            return e.code
+        ws.close()
+        return 101
+
+    loop = asyncio.new_event_loop()
+    try:
+        assert loop.run_until_complete(opens("http://evil.example")) == 403
+        assert loop.run_until_complete(opens(view.url.rstrip("/"))) == 101
+    finally:
+        loop.close()
+
+
 def test_pause_and_lockstep_reach_the_hud(live):
     sim, loop, view = live
     ws_url = view.url.replace("http://", "ws://") + "ws"

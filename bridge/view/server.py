@@ -645,8 +645,8 @@ class Server:
             def on_close(self):
                 server.clients.discard(getattr(self, "client", None))
 
-            def check_origin(self, origin):
-                return True
+            # tornado's check_origin: a browser's page from another origin is refused
+            # (403), so no web page a user opens can read the view's socket
 
         return tornado.web.Application(
             [
