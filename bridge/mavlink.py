@@ -113,6 +113,8 @@ DEFAULT_UDP_LISTEN = 5763
 DEFAULT_TCP_LISTEN = 5762
 COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
 PEER_TIMEOUT_S = 30.0
+MAX_UDP_PEERS = 16
+"""A listening UDP port sends to at most this many peers (the first ones heard)."""
 MAX_DATAGRAMS_PER_POLL = 2000
 TCP_OUTBOX_MAX = 1 << 20
 RX_REPORT_S = 5.0
@@ -306,7 +308,9 @@ class RxCounters:
 # --------------------------------------------------------------------------- links
 def _read_datagrams(sock, bridge, senders=None, now=None):
     """Hand the datagrams waiting on ``sock`` (at most MAX_DATAGRAMS_PER_POLL) to the
-    bridge; with ``senders``, note each sender's address there as last heard at ``now``."""
+    bridge; with ``senders``, note there as last heard at ``now`` each sender whose
+    datagram held a frame that passed the checks (CRC and, with a key, the signature),
+    at most MAX_UDP_PEERS of them: garbage, or a spoofed source, earns no telemetry."""
     for _ in range(MAX_DATAGRAMS_PER_POLL):
         try:
             data, addr = sock.recvfrom(65535)
@@ -314,9 +318,9 @@ def _read_datagrams(sock, bridge, senders=None, now=None):
             return
         except OSError:  # ICMP port unreachable from an absent listener, and the like
             continue
-        if senders is not None:
+        valid = bridge._datagram(data, f"udp {addr[0]}:{addr[1]}")
+        if senders is not None and valid and (addr in senders or len(senders) < MAX_UDP_PEERS):
             senders[addr] = now
-        bridge._datagram(data, f"udp {addr[0]}:{addr[1]}")
 
 
 class _UdpOut:
@@ -1073,36 +1077,39 @@ class MavlinkBridge:
             link.receive(self, now)
 
     def _datagram(self, data, via):
+        """Act on one UDP datagram; returns how many of its frames passed the checks."""
         self.rx.datagrams += 1
-        self._bytes(data, bytearray(data), via, stream=False)
+        return self._bytes(data, bytearray(data), via, stream=False)
 
     def _bytes(self, data, buf, via, stream=True):
-        """Frames from ``buf`` (for TCP, ``data`` is appended to the client's buffer)."""
+        """Frames from ``buf`` (for TCP, ``data`` is appended to the client's buffer);
+        returns how many passed the checks."""
         if stream:
             buf += data
         self.rx.bytes += len(data)
-        for frame in wire.split_frames(buf, self.rx.drop_bytes, stream):
-            self._frame(frame, via)
+        return sum(self._frame(f, via) for f in wire.split_frames(buf, self.rx.drop_bytes, stream))
 
     def _frame(self, frame, via):
+        """Check one frame and act on it; returns whether it passed the checks (CRC and,
+        with a key, the signature), whatever became of it after."""
         rx = self.rx
         head = wire.Header(frame)
         reason = wire.check(frame, head)
         if reason is not None:
             rx.drop(reason)
-            return
+            return False
         if self.key is not None:
             if not head.signed:
                 rx.drop("unsigned")
-                return
+                return False
             if not self._signature_ok(frame, head.sysid, head.compid):
                 rx.drop("bad_signature")
-                return
+                return False
         try:
             msg = self._decoder.decode(bytearray(frame))
         except Exception:
             rx.drop("decode_error")
-            return
+            return True
         try:
             reason = self._dispatch(msg, via)
         except (ValueError, OverflowError, struct.error):
@@ -1118,6 +1125,7 @@ class MavlinkBridge:
                 self.tlog.write(frame)
         else:
             rx.drop(reason)
+        return True
 
     def _signature_ok(self, frame, sysid, compid):
         block = frame[-mavlink.MAVLINK_SIGNATURE_BLOCK_LEN :]

@@ -1119,3 +1119,54 @@ def test_highres_imu_magnetometer_is_the_wmm_field_at_the_vehicle(level):
     expected = frames.mat_t_vec(c, n, e, d)
     assert (msg.xmag, msg.ymag, msg.zmag) == pytest.approx(expected, abs=1e-6)
     assert math.hypot(n, e, d) == pytest.approx(0.52, abs=0.03)  # central Pennsylvania
+
+
+def test_the_udp_listener_answers_only_valid_frames_and_caps_its_peers(sitl_process):
+    """A datagram that holds no valid frame (garbage, a bad CRC) earns its sender no
+    telemetry, so a spoofed source cannot turn the simulator into an amplifier; valid
+    senders are served, at most MAX_UDP_PEERS of them."""
+    udp = free_port(socket.SOCK_DGRAM)
+    sitl_process(
+        "--start", "air", "--gcs", "off", "--mavlink-tcp-listen", "off",
+        "--mavlink-udp-listen", udp, "--no-view", "--no-zenoh",
+    ).wait_for(r"sitl: mavlink ")  # fmt: skip
+    target = ("127.0.0.1", udp)
+    hb = gcs_frames(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+    bad_crc = hb[:-1] + bytes([hb[-1] ^ 0xFF])
+
+    def sockets(n):
+        out = []
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            s.setblocking(False)
+            out.append(s)
+        return out
+
+    def heard(socks, seconds=2.0):
+        """Which of ``socks`` received anything within ``seconds``."""
+        got = set()
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and len(got) < len(socks):
+            for k, s in enumerate(socks):
+                try:
+                    if s.recv(65535):
+                        got.add(k)
+                except BlockingIOError:
+                    pass
+            time.sleep(0.02)
+        return got
+
+    quiet = sockets(2)
+    quiet[0].sendto(b"\x00garbage\x01" * 20, target)
+    quiet[1].sendto(bad_crc, target)
+    peers = sockets(bm.MAX_UDP_PEERS + 2)
+    for s in peers:
+        s.sendto(hb, target)
+    try:
+        assert heard(quiet) == set()
+        served = heard(peers, 5.0)
+        assert len(served) == bm.MAX_UDP_PEERS, served
+    finally:
+        for s in quiet + peers:
+            s.close()
