@@ -106,8 +106,11 @@ Every ``cmd/controls`` publication is counted in ``received`` and is either acce
 dropped with one reason of ``REASONS``: ``malformed`` (not JSON / wrong binary size /
 not an object), ``encoding`` (unsupported encoding), ``schema`` (missing or other
 version), ``unknown_vehicle``, ``unknown_control``, ``bad_value`` (NaN, infinite, not a
-number), ``out_of_range``, ``stale``. ``status`` carries the counters and the last
-error; a log line sums them up at most every ``RX_REPORT_S`` while they grow. A bad
+number, a ``client`` id over MAX_CLIENT_ID characters), ``out_of_range``, ``stale``,
+``overflow`` (MAX_INBOX controls already wait for the next frame). The last ``seq`` is
+kept for the MAX_CLIENTS x vehicles most recently heard ``client`` ids. ``status``
+carries the counters and the last error; a log line sums them up at most every
+``RX_REPORT_S`` while they grow. A bad
 query gets an error reply with the same wording. Nothing a client sends can stop the
 simulator: a handler that fails is counted (``handler_errors``) and answered with an
 error.
@@ -237,7 +240,18 @@ REASONS = (
     "bad_value",
     "out_of_range",
     "stale",
+    "overflow",
 )
+
+MAX_CLIENTS = 64
+"""Per vehicle of the simulator, the (vehicle, ``client`` id) pairs whose last ``seq`` is
+remembered (the least recently heard is forgotten first: an id is the sender's to
+choose)."""
+MAX_INBOX = 1000
+"""Controls queued for the loop at most; more before the next frame are dropped
+(``overflow``)."""
+MAX_CLIENT_ID = 64
+"""Characters of a ``client`` id at most."""
 
 _UNIT_SUFFIXES = (
     ("_mps2", "m/s^2"),
@@ -452,6 +466,10 @@ def decode_cmd_controls(data, encoding):
         client = obj.get("client", "")
         if not isinstance(client, str):
             raise BadInput("malformed", f'"client" must be a string, got {client!r}')
+        if len(client) > MAX_CLIENT_ID:
+            raise BadInput(
+                "bad_value", f'"client" is {len(client)} characters long (at most {MAX_CLIENT_ID})'
+            )
         unknown = sorted(set(obj) - {"schema", "seq", "time", "controls", "client"})
         if unknown:
             raise BadInput("malformed", f"unknown field(s) {', '.join(unknown)}")
@@ -717,7 +735,7 @@ class ZenohBridge:
         self._queries = queue.Queue()
         self._pending = []
         self._lock = threading.Lock()
-        self._last_seq = {}
+        self._last_seq = collections.OrderedDict()  # (vehicle, client) -> seq, by recency
         self.applied = [(-1, -1, None)] * len(self.vehicles)  # (seq, step, wall time)
         self.latency_s = collections.deque(maxlen=LATENCY_SAMPLES)
         self.failures = self.arbiter.failures  # sitl.runtime.failures: shared by every bridge
@@ -1033,13 +1051,19 @@ class ZenohBridge:
 
     def _take_controls(self, k, values, seq, t, client):
         with self._lock:
-            last = self._last_seq.get((k, client))
+            if len(self._inbox) >= MAX_INBOX:
+                raise BadInput("overflow", f"{MAX_INBOX} controls already wait for the loop")
+            key = (k, client)
+            last = self._last_seq.get(key)
             if last is not None and seq <= last and seq != 0:
                 raise BadInput("stale", f"seq {seq} not above the last one taken ({last})")
-            self._last_seq[(k, client)] = seq
+            self._last_seq[key] = seq
+            self._last_seq.move_to_end(key)
+            if len(self._last_seq) > MAX_CLIENTS * len(self.names):
+                self._last_seq.popitem(last=False)
             self.received += 1
             self.accepted += 1
-        self._inbox.append((k, values, seq, t))
+            self._inbox.append((k, values, seq, t))
 
     def _vehicle_of(self, key):
         parts = key.split("/")

@@ -119,6 +119,31 @@ def raw_get_error(client, selector, payload=None, encoding=None):
 
 
 # ------------------------------------------------------------------ no network
+def test_what_clients_choose_cannot_grow_without_bound():
+    """The per-client seq memory keeps the most recently heard MAX_CLIENTS ids of a
+    vehicle; more controls than MAX_INBOX before the loop takes them are dropped."""
+    from sitl.runtime import scenario
+    from sitl.runtime.loop import Loop
+    from sitl.runtime.sim import Simulation
+
+    sim = Simulation(scenario.load("default", start="air"))
+    bridge = zb.ZenohBridge(sim, loop=Loop(sim), sim_name="bounds")
+    for j in range(3 * zb.MAX_CLIENTS):
+        bridge._take_controls(0, {}, 5, None, f"client{j}")
+    assert len(bridge._last_seq) == zb.MAX_CLIENTS
+    with pytest.raises(zb.BadInput, match="not above"):  # a recent one is remembered
+        bridge._take_controls(0, {}, 5, None, f"client{3 * zb.MAX_CLIENTS - 1}")
+    bridge._take_controls(0, {}, 5, None, "client0")  # forgotten long ago: taken again
+    bridge._inbox.clear()
+    for j in range(zb.MAX_INBOX):
+        bridge._take_controls(0, {"pitch": 0.1}, j + 1, None, "flood")
+    with pytest.raises(zb.BadInput) as e:
+        bridge._take_controls(0, {"pitch": 0.1}, zb.MAX_INBOX + 1, None, "flood")
+    assert e.value.reason == "overflow"
+    bridge.poll_inbox_now()  # the loop takes them: room again
+    bridge._take_controls(0, {"pitch": 0.1}, zb.MAX_INBOX + 2, None, "flood")
+
+
 def test_codec_round_trips_and_refuses_bad_payloads():
     values = {"pitch": 0.25, "throttle": 0.8, "magnetos": 3.0}
     for enc in ("json", "binary"):
@@ -144,6 +169,8 @@ def test_codec_round_trips_and_refuses_bad_payloads():
     nan = bytearray(nan)
     nan[-8 * C.NU : -8 * C.NU + 8] = np.array([math.nan]).tobytes()  # pitch = NaN
     bad.append((bytes(nan), zb.ENC_BINARY, "bad_value"))
+    long_id = b'{"schema": 1, "seq": 1, "controls": {}, "client": "' + b"x" * 65 + b'"}'
+    bad.append((long_id, zb.ENC_JSON, "bad_value"))
     for data, encoding, reason in bad:
         with pytest.raises(zb.BadInput) as e:
             zb.decode_cmd_controls(data, encoding)
