@@ -1165,7 +1165,8 @@ class ZenohBridge:
         elif what == "params":
             self._safely(query, lambda: self._params_query(query, ks))
         else:
-            self.commands[name] = self.commands.get(name, 0) + 1
+            if name in COMMANDS:  # counted by name only once it names a command
+                self.commands[name] = self.commands.get(name, 0) + 1
             self._safely_pending(query, lambda: self._command(query, name, ks))
 
     def _unknown_vehicle_text(self, parts):

@@ -284,6 +284,9 @@ def test_info_params_and_bad_queries(net):
     assert wind == {"speed_mps": 4.0, "from_deg": 180.0, "up_mps": 0.0}
     assert states.wait(lambda m: abs(m["wind_n_mps"] - 4.0) < 0.01, 10, "wind from the south")
     assert sim.proc.poll() is None
+    _, summary = sim.stop()
+    counted = summary["zenoh"]["commands"]
+    assert "warp" not in counted and counted["wind"] == 2 and counted["step"] == 3, counted
 
 
 def test_reset_pause_step(net):

@@ -661,11 +661,12 @@ class Server:
         )
 
     def render_panel_now(self):
+        """Render the panel at once (for /panel.png before the panel thread has); a
+        failure is printed, as the panel thread prints its own."""
         try:
-            header, rows = self.last
             self.render_panel()
-        except Exception:  # noqa: BLE001
-            pass
+        except Exception as e:  # noqa: BLE001 - the page is still served
+            print(f"panel: {type(e).__name__}: {e}", flush=True)
 
     def run(self):
         import asyncio
