@@ -277,3 +277,23 @@ def test_a_copy_of_the_good_files_passes(tmp_path):
     for f in (scenario, tmp_path / "vehicle.toml"):
         proc = run_sitl("check", f, check=False)
         assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.parametrize(
+    "args, named, key",
+    [
+        (["--vehicle", "pa28"], "vehicles/pa28.toml", "[[gear]] = 0"),
+        (["--scenario", "nesc_01", "--start", "runway"], "nesc_sphere_nodrag.toml", "[[gear]]"),
+        (["--scenario", "nesc_01", "--start", "air"], "nesc_01.toml", "initial.trim_kcas"),
+    ],
+)
+def test_a_start_the_vehicle_or_earth_cannot_take_is_named(args, named, key):
+    """A runway start for a vehicle without gear, or a trimmed start on a round Earth:
+    exit 2 with the file and key, not a traceback."""
+    proc = run_sitl(
+        "run", *args, "--duration", "1", "--no-view", "--no-zenoh", "--no-mavlink",
+        check=False, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stderr.startswith("sitl: error: ")
+    assert named in proc.stderr and key in proc.stderr, proc.stderr

@@ -66,7 +66,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.physics import controls, environment, gear, integrators
+from sitl.physics import controls, dynamics, environment, gear, integrators
 from sitl.physics.environment import Env, atmosphere, geodesy, wind
 from sitl.physics.units import FT_M, G0_MPS2, P0_PA
 from sitl.runtime import vehicle_file
@@ -383,6 +383,21 @@ def load(name_or_path, vehicle=None, start=None, vehicles=None):
             raise vs.error("model", model_name, e.problem) from None
         vehicle = vehicle_file.load(model_name, relative_to=path)
         initial = _initial(vs.section("initial"), params[environment.E_GROUND_H_M])
+        if initial.trim_kcas and params[environment.E_EARTH] != environment.EARTH_FLAT:
+            raise vs.error(
+                "initial.trim_kcas",
+                initial.trim_kcas,
+                "a trimmed start (or --start air) needs a flat Earth; this scenario's "
+                "[earth] is round: give the initial velocity instead",
+            )
+        if initial.on_ground and vehicle.model.params[dynamics.VP_N_CONTACTS] == 0:
+            raise ConfigError(
+                vehicle.file,
+                "[[gear]]",
+                0,
+                f"no contacts, but vehicle {vname!r} of scenario {path.name} starts on the "
+                "ground (initial.on_ground, or --start runway)",
+            )
         initial.controls = _initial_controls(vs.section("controls", {}))
         h = initial.position[3]
         if not lo <= h <= hi:
