@@ -201,3 +201,19 @@ def test_implausible_signs_rejected_unless_declared(tmp_path, needle, replacemen
         )
     )
     vehicle_file.load(meant)
+
+
+def test_the_stop_policy_stops_the_loop(tmp_path):
+    """aero_domain_policy = "stop": the loop ends at the first step outside the domain
+    (the parked C172 in the 89 deg breeze), saying why; the state stays finite."""
+    from sitl.runtime.loop import Loop
+
+    s = sim.Simulation(scenario.load(_breeze_scenario(tmp_path, "stop")))
+    loop = Loop(s, speedup=math.inf)
+    said = []
+    loop.events.append(lambda text, severity, vehicle: said.append(text))
+    loop.run(duration_s=10.0)
+    assert s.t_s < 1.0, s.t_s
+    assert loop.status & S.STATUS_AERO_STOP
+    assert any("stopping" in text for text in said), said
+    assert np.all(np.isfinite(s.fleets[0].x))

@@ -575,6 +575,9 @@ class Loop:
             self._reported_status |= new
             for text in S.status_text(new):
                 self.report(text, SEV_WARNING)
+            if new & S.STATUS_AERO_STOP:  # the scenario's aero_domain_policy = "stop"
+                self.report("stopping: a vehicle left its aerodynamic model's domain", SEV_WARNING)
+                self._stop = True
 
     def advance(self, n_steps=1):
         """Lockstep: advance n_steps now (any thread); returns the steps done."""
