@@ -667,26 +667,28 @@ def gear_forces_at_cg(x, ctrl, model, env, pos_ned_m, c_b2n, vel_b_mps, omega_b_
 
 
 @inline_kernel
-def rigid_body(x, env, mass_kg, inertia, force_b_n, moment_b_nm, c_b2p, gravity_p, dx):
+def rigid_body(
+    x, env, mass_kg, inertia, force_b_n, moment_b_nm, c_b2p, gravity_p, earth_rate_b, dx
+):
     """The rigid body (seed 2): writes d/dt of velocity, angular velocity, attitude and
     position to ``dx``.
 
     ``inertia``: (ixx, iyy, izz, ixy, ixz, iyz) about the CG (kg m^2); the total force
     (N) and moment about the CG (N m), body axes; the body -> P rotation; gravity plus
-    the centrifugal term in P (m/s^2). Returns (ax, ay, az (the specific force, body
-    axes, m/s^2), dp, dq, dr (rad/s^2), STATUS_* bits).
+    the centrifugal term in P (m/s^2); the Earth's rate in body axes (rad/s, zero on a
+    flat Earth). Returns (ax, ay, az (the specific force, body axes, m/s^2), dp, dq, dr
+    (rad/s^2), STATUS_* bits).
     """
     ep = env.params
     round_earth = ep[E_EARTH] == EARTH_ROUND
-    omega_e = ep[E_OMEGA_RADPS] if round_earth else 0.0
     status = 0
     ixx, iyy, izz, ixy, ixz, iyz = inertia
     fx, fy, fz = force_b_n
     mx, my, mz = moment_b_nm
     gx, gy, gz = gravity_p
+    ewx, ewy, ewz = earth_rate_b
     u, v, w = x[S.VEL], x[S.VEL + 1], x[S.VEL + 2]
     oix, oiy, oiz = x[S.OMEGA], x[S.OMEGA + 1], x[S.OMEGA + 2]
-    ewx, ewy, ewz = frames.mat_t_vec(c_b2p, 0.0, 0.0, omega_e)
     pr, qr, rr = oix - ewx, oiy - ewy, oiz - ewz
 
     # Translational dynamics (body axes).
@@ -840,6 +842,7 @@ def evaluate(x, ctrl, model, env, dx, out):
         (mx, my, mz),
         c_b2p,
         (gx, gy, gz),
+        (ewx, ewy, ewz),
         dx,
     )
     status |= rb_status
