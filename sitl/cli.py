@@ -411,6 +411,11 @@ def build_parser():
     b = sub.add_parser("bench", help="print the physics' speed figures (and JSBSim's)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--budget-s", type=_positive, default=1.0, help="seconds per figure")
+    b.add_argument(
+        "--skip-cold",
+        action="store_true",
+        help="leave out the cold start-up (compiles every kernel into an empty cache: minutes)",
+    )
     b.set_defaults(func=_cmd_bench)
     v = sub.add_parser("vehicles", help="list the airplanes")
     v.set_defaults(func=cmd_vehicles)

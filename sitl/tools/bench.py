@@ -13,7 +13,17 @@ Prints, or with ``--json`` one JSON object with:
   subprocess on loopback answering each frame at once): one servo packet and its JSON
   reply at 1200 Hz frames, one physics step each; one HIL_SENSOR and its
   HIL_ACTUATOR_CONTROLS at 4 ms steps; ``bench/bench_lockstep.py`` also runs 10 at once;
-- ``bytes_per_vehicle``: state, controls and integrator memory per vehicle of a fleet.
+- ``bytes_per_vehicle``: state, controls and integrator memory per vehicle of a fleet;
+- ``startup_warm_s``: wall time of a whole ``sitl run`` of 0.1 s simulated time (physics
+  only: no view, Zenoh or MAVLink) with the numba cache and Python's bytecode in place,
+  best of three; ``startup_cold_s`` the same with an empty numba cache (every kernel
+  compiled; minutes; null with ``--skip-cold``);
+- with ``ARDUPLANE`` (the binary) or ``PX4_BUILD`` (a px4_sitl_default folder) in the
+  environment, the real autopilots' lockstep frame rates against sitl and against a
+  constant-state responder, and their ratio (:mod:`sitl.tools.bench_autopilot`):
+  ``arduplane_json_frames_per_s``, ``arduplane_ceiling_frames_per_s``,
+  ``arduplane_vs_ceiling``, ``px4_frames_per_s``, ``px4_ceiling_frames_per_s``,
+  ``px4_vs_ceiling``.
 The figures depend on the machine and its load; they are measurements, not test results.
 """
 
@@ -42,6 +52,14 @@ SCENARIOS = scenario.SCENARIO_DIR
 DT_S = 1.0 / 120.0
 FLEET_SIZES = (1, 10, 100, 1000, 10000)
 BRIDGES = ("ardupilot", "px4")
+AUTOPILOT_KEYS = (
+    "arduplane_json_frames_per_s",
+    "arduplane_ceiling_frames_per_s",
+    "arduplane_vs_ceiling",
+    "px4_frames_per_s",
+    "px4_ceiling_frames_per_s",
+    "px4_vs_ceiling",
+)
 
 
 def _trimmed_c172():
@@ -215,8 +233,36 @@ def lockstep_rate(kind, n, seconds, folder):
     return fps, (sum(rtts) / len(rtts) if rtts else float("nan"))
 
 
-def measure(budget_s=1.0):
-    """Every figure as a dict (see the module docstring)."""
+STARTUP_ARGV = ("run", "--duration", "0.1", "--speedup", "max", "--no-view", "--no-zenoh")
+STARTUP_ARGV += ("--no-mavlink", "--no-progress")
+
+
+def startup_s(cold):
+    """Wall seconds of a whole ``sitl run`` of :data:`STARTUP_ARGV`: with an empty numba
+    cache (``cold``, one run), or warm (numba's cache and Python's bytecode written by a
+    first run; the best of three after it)."""
+    env = dict(os.environ)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    argv = [sys.executable, "-m", "sitl.cli", *STARTUP_ARGV]
+
+    def once():
+        t0 = time.perf_counter()
+        subprocess.run(argv, env=env, check=True, capture_output=True)
+        return time.perf_counter() - t0
+
+    if cold:
+        with tempfile.TemporaryDirectory(prefix="sitl-numba-") as cache:
+            env["NUMBA_CACHE_DIR"] = cache
+            return once()
+    once()
+    return min(once() for _ in range(3))
+
+
+def measure(budget_s=1.0, cold=True):
+    """Every figure as a dict (see the module docstring); ``cold`` False leaves the
+    cold start-up out (null)."""
+    from sitl.tools import bench_autopilot
+
     model, env, t = _trimmed_c172()
     single, _ = _fleet_rate(model, env, t, 1, budget_s)
     fleet = {}
@@ -239,11 +285,15 @@ def measure(budget_s=1.0):
         "json_lockstep_frames_per_s": lockstep["ardupilot"],
         "px4_lockstep_frames_per_s": lockstep["px4"],
         "bytes_per_vehicle": per_vehicle,
-    }
+        "startup_warm_s": startup_s(cold=False),
+        "startup_cold_s": startup_s(cold=True) if cold else None,
+    } | bench_autopilot.measure(
+        max(2.0, 4.0 * budget_s), os.environ.get("ARDUPLANE"), os.environ.get("PX4_BUILD")
+    )
 
 
 def main(args):
-    r = measure(args.budget_s)
+    r = measure(args.budget_s, cold=not args.skip_cold)
     if args.json:
         print(json.dumps(r))
         return 0
@@ -258,4 +308,10 @@ def main(args):
     print(f"json_lockstep_frames_per_s {r['json_lockstep_frames_per_s']:6.0f}")
     print(f"px4_lockstep_frames_per_s  {r['px4_lockstep_frames_per_s']:6.0f}")
     print(f"bytes_per_vehicle    {r['bytes_per_vehicle']:12.0f}")
+    print(f"startup_warm_s       {r['startup_warm_s']:12.2f}")
+    cold = r["startup_cold_s"]
+    print(f"startup_cold_s       {'skipped' if cold is None else f'{cold:.1f}':>12}")
+    for key in AUTOPILOT_KEYS:
+        if key in r:
+            print(f"{key:31s} {r[key]:8.{2 if key.endswith('_vs_ceiling') else 0}f}")
     return 0

@@ -1,0 +1,366 @@
+"""Frame rates of the real autopilots in lockstep, for `sitl bench`.
+
+Each autopilot is measured twice in one run: against sitl (one trimmed C172, the bridge
+and the physics, as ``sitl run --ardupilot`` / ``--px4`` serve it), and against a
+constant-state responder (the least a simulator can do per frame: answer at once with
+readings that never change). The second is the autopilot's own ceiling on this machine;
+their ratio is how much of it sitl leaves to the autopilot.
+
+- ArduPlane: ``--model JSON --speedup 100`` with the C172's parameter file; a frame is
+  one servo packet and its JSON reply (ArduPlane's SIM_RATE_HZ frames per simulated
+  second).
+- PX4: a ``px4_sitl_default`` build, airframe 1030, stock parameters; a frame is one
+  HIL_SENSOR (4 ms) and its HIL_ACTUATOR_CONTROLS, with HIL_GPS at 10 Hz and
+  SYSTEM_TIME and HEARTBEAT at 1 Hz.
+
+The autopilots run as instance :data:`INSTANCE` (ArduPlane UDP 9072, TCP 5830; PX4
+TCP 4567), clear of a simulator a user runs on the default instance. Frames are counted
+over ``seconds`` of wall time after ``WARM_S`` from the first frame (boot).
+"""
+
+import math
+import os
+import signal
+import socket
+import subprocess
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from bridge import ardupilot as AP
+from bridge import mavlink_wire as wire
+from bridge import px4 as PX
+from bridge.autopilot import set_physics_step
+from sitl.physics import sensors as SN
+from sitl.runtime import loop as L
+from sitl.runtime import scenario, vehicle_file
+from sitl.runtime.sim import Simulation
+
+INSTANCE = 7
+WARM_S = 2.0
+"""Wall seconds after the first frame before frames are counted (the autopilot boots)."""
+BOOT_TIMEOUT_S = 60.0
+
+
+class _Autopilot:
+    """One autopilot process (its own folder and session), ended with its group."""
+
+    def __init__(self, argv, cwd, env=None):
+        self.log_path = Path(cwd) / "autopilot.log"
+        self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in close()
+        self.proc = subprocess.Popen(
+            argv,
+            cwd=cwd,
+            env=env,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+
+    def check(self):
+        if self.proc.poll() is not None:
+            raise RuntimeError(
+                f"{self.proc.args[0]} exited ({self.proc.returncode}); see {self.log_path}"
+            )
+
+    def close(self):
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        self.proc.wait()
+        self._log.close()
+
+
+def _drain_tcp(port, stop):
+    """Connect to ArduPlane's SERIAL0 (TCP ``port``; it waits for a connection before it
+    runs) and read and discard what it sends until ``stop`` is set."""
+    end = time.monotonic() + BOOT_TIMEOUT_S
+    while not stop.is_set() and time.monotonic() < end:
+        try:
+            s = socket.create_connection(("127.0.0.1", port), timeout=0.5)
+            break
+        except OSError:
+            time.sleep(0.2)
+    else:
+        return
+    with s:
+        s.settimeout(0.2)
+        while not stop.is_set():
+            try:
+                if not s.recv(65536):
+                    return
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+
+
+class _Counter:
+    """Frames counted from WARM_S after the first one, for ``seconds`` of wall time."""
+
+    def __init__(self, seconds):
+        self.seconds = seconds
+        self.first = self.t0 = None
+        self.n0 = 0
+
+    def done(self, frames, now):
+        """True once the window is over; ``frames`` is the running frame count."""
+        if frames == 0:
+            return False
+        if self.first is None:
+            self.first = now
+        if self.t0 is None and now - self.first >= WARM_S:
+            self.t0, self.n0 = now, frames
+        if self.t0 is not None and now - self.t0 >= self.seconds:
+            self.rate = (frames - self.n0) / (now - self.t0)
+            return True
+        return False
+
+
+def _scenario(folder):
+    from sitl.tools.bench import fleet_scenario
+
+    return Simulation(scenario.load(str(fleet_scenario(1, folder))))
+
+
+# ----------------------------------------------------------------------- ArduPlane
+def _arduplane(binary, folder, tag, home, params):
+    cwd = Path(folder) / f"arduplane-{tag}"
+    cwd.mkdir()
+    argv = [binary, "--model", "JSON:127.0.0.1", f"-I{INSTANCE}", "--home", home]
+    argv += ["--defaults", str(params), "--speedup", "100", "-w"]
+    ap = _Autopilot(argv, cwd)
+    stop = threading.Event()
+    port = 5760 + AP.PORT_STRIDE * INSTANCE
+    threading.Thread(target=_drain_tcp, args=(port, stop), daemon=True).start()
+    return ap, stop
+
+
+def arduplane_on_sitl(binary, seconds, folder):
+    """Frames per second of the real ArduPlane against sitl (one C172, in flight), its
+    last JSON reply and the home it was started from."""
+    sim = _scenario(folder)
+    loop = L.Loop(sim, lockstep=True)
+    set_physics_step(sim, loop, 1.0 / AP.DEFAULT_RATE_HZ)
+    bridge = AP.ArduPilotBridge(sim, loop, instance=INSTANCE, log=lambda text: None)
+    bridge.open()
+    home = AP.home_text(AP.home_of(sim))
+    params = vehicle_file.load("c172").autopilot_params("arduplane")
+    ap, stop = _arduplane(binary, folder, "sitl", home, params)
+    counter = _Counter(seconds)
+    end = time.monotonic() + BOOT_TIMEOUT_S + WARM_S + seconds
+    try:
+        while not counter.done(bridge.counters["frames"], time.monotonic()):
+            ap.check()
+            if time.monotonic() > end:
+                raise TimeoutError(f"ArduPlane sent no frames; see {ap.log_path}")
+            bridge.serve(0.05)
+        return counter.rate, bridge.instances[0].reply, home
+    finally:
+        stop.set()
+        ap.close()
+        bridge.close()
+
+
+def arduplane_ceiling(binary, seconds, folder, reply, home):
+    """Frames per second of the same ArduPlane (from ``home``) against a constant-state
+    responder: each servo packet answered at once with ``reply`` (a JSON reply of
+    sitl's), only its timestamp advanced by one frame."""
+    rest = reply[reply.index(b',"imu"') :]
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", AP.DEFAULT_PORT + AP.PORT_STRIDE * INSTANCE))
+    sock.settimeout(0.05)
+    params = vehicle_file.load("c172").autopilot_params("arduplane")
+    ap, stop = _arduplane(binary, folder, "ceiling", home, params)
+    counter = _Counter(seconds)
+    frames, last, t_s = 0, None, 0.0
+    end = time.monotonic() + BOOT_TIMEOUT_S + WARM_S + seconds
+    try:
+        while not counter.done(frames, time.monotonic()):
+            ap.check()
+            if time.monotonic() > end:
+                raise TimeoutError(f"ArduPlane sent no frames; see {ap.log_path}")
+            try:
+                data, addr = sock.recvfrom(2048)
+            except TimeoutError:
+                continue
+            _magic, rate, count = AP.HEADER.unpack_from(data, 0)
+            if count != last:
+                last = count
+                frames += 1
+                t_s += 1.0 / rate
+            sock.sendto(b'\n{"timestamp":%.6f' % t_s + rest, addr)
+        return counter.rate
+    finally:
+        stop.set()
+        ap.close()
+        sock.close()
+
+
+# ----------------------------------------------------------------------------- PX4
+def _px4(build, folder, tag):
+    cwd = Path(folder) / f"px4-{tag}"
+    cwd.mkdir()
+    autostart, model = PX.airframe_of(vehicle_file.load("c172"))
+    env = dict(os.environ, PX4_SYS_AUTOSTART=str(autostart), PX4_SIM_MODEL=model)
+    build = Path(build)
+    argv = [str(build / "bin" / "px4"), "-i", str(INSTANCE), "-d", str(build / "etc")]
+    return _Autopilot(argv, cwd, env)
+
+
+def px4_on_sitl(build, seconds, folder):
+    """Frames per second of the real PX4 against sitl (one C172, in flight), counted
+    from lockstep on; also returns one step's readings (for the ceiling)."""
+    sim = _scenario(folder)
+    loop = L.Loop(sim, lockstep=True)
+    set_physics_step(sim, loop, PX.STEP_S)
+    bridge = PX.PX4Bridge(sim, loop, instance=INSTANCE, log=lambda text: None)
+    bridge.open()
+    ap = _px4(build, folder, "sitl")
+    counter = _Counter(seconds)
+    end = time.monotonic() + BOOT_TIMEOUT_S + WARM_S + seconds
+    try:
+        while not counter.done(bridge.counters["steps"], time.monotonic()):
+            ap.check()
+            if time.monotonic() > end:
+                raise TimeoutError(f"PX4 reached no lockstep; see {ap.log_path}")
+            bridge.serve(0.05)
+        return counter.rate, bridge.sensors.ys[0][0].tolist()
+    finally:
+        ap.close()
+        bridge.close()
+
+
+def _px4_frames(framer, y, t_us, step):
+    """The frames a constant-state simulator sends PX4 at step ``step`` (time t_us):
+    HIL_SENSOR (magnetometer and barometer every 5th), HIL_GPS every 25th, SYSTEM_TIME
+    and HEARTBEAT every 250th, the readings always ``y``."""
+    fields = PX.ACCEL_BITS | PX.GYRO_BITS
+    if step % 5 == 0:
+        fields |= PX.MAG_BITS | PX.BARO_BITS | PX.DIFF_PRESS_BIT
+    sensor = PX.HIL_SENSOR.pack(
+        t_us,
+        *y[SN.Y_ACC : SN.Y_ACC + 3],
+        *y[SN.Y_GYRO : SN.Y_GYRO + 3],
+        *y[SN.Y_MAG : SN.Y_MAG + 3],
+        y[SN.Y_BARO_PA] * 0.01,
+        y[SN.Y_DIFF_PA] * 0.01,
+        y[SN.Y_BARO_ALT_M],
+        y[SN.Y_BARO_T_K] - 273.15,
+        fields,
+        0,
+    )
+    out = [framer.frame(mavlink.MAVLINK_MSG_ID_HIL_SENSOR, sensor)]
+    if step % 25 == 0:
+        gps = PX.HIL_GPS.pack(
+            PX.EPOCH_UNIX_S * 1_000_000 + t_us,
+            round(y[SN.Y_GPS_LAT_DEG] * 1e7),
+            round(y[SN.Y_GPS_LON_DEG] * 1e7),
+            round(y[SN.Y_GPS_ALT_M] * 1000.0),
+            80,
+            120,
+            0,
+            0,
+            0,
+            0,
+            65535,
+            3,
+            10,
+            0,
+            0,
+        )
+        out.append(framer.frame(mavlink.MAVLINK_MSG_ID_HIL_GPS, gps))
+    if step % 250 == 0:
+        t_s = (t_us - PX.T0_US) * 1e-6
+        system_time = PX.SYSTEM_TIME.pack(
+            int((PX.EPOCH_UNIX_S + t_s) * 1e6), int(t_s * 1000) & 0xFFFFFFFF
+        )
+        out.append(framer.frame(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, system_time))
+        heartbeat = mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+        )
+        out.append(framer.message(heartbeat))
+    return b"".join(out)
+
+
+def px4_ceiling(build, seconds, folder, y):
+    """Frames per second of the same PX4 against a constant-state responder: readings
+    ``y`` (one step of sitl's) at every step, the next step sent as soon as PX4's
+    HIL_ACTUATOR_CONTROLS for the last one arrives (before that, while PX4 boots, at
+    4 ms of wall time per step)."""
+    listener = socket.socket()
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    listener.bind(("127.0.0.1", PX.DEFAULT_PORT + INSTANCE))
+    listener.listen(1)
+    listener.settimeout(0.05)
+    ap = _px4(build, folder, "ceiling")
+    framer = wire.Framer(PX.SYSTEM_ID, PX.COMPONENT_ID)
+    step_us = round(PX.STEP_S * 1e6)
+    counter = _Counter(seconds)
+    end = time.monotonic() + BOOT_TIMEOUT_S + WARM_S + seconds
+    conn = None
+    try:
+        while conn is None:
+            ap.check()
+            if time.monotonic() > end:
+                raise TimeoutError(f"PX4 did not connect; see {ap.log_path}")
+            try:
+                conn, _ = listener.accept()
+            except TimeoutError:
+                continue
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn.settimeout(PX.STEP_S)
+        buf = bytearray()
+        step, lockstep, frames = 0, False, 0
+        conn.sendall(_px4_frames(framer, y, PX.T0_US, step))
+        while not counter.done(frames, time.monotonic()):
+            ap.check()
+            if time.monotonic() > end:
+                raise TimeoutError(f"PX4 reached no lockstep; see {ap.log_path}")
+            answered = False
+            try:
+                data = conn.recv(65536)
+                if not data:
+                    raise RuntimeError(f"PX4 closed its simulator link; see {ap.log_path}")
+                buf += data
+                for frame in wire.split_frames(buf, lambda reason, n_bytes: None, True):
+                    if wire.Header(frame).msgid == PX.ID_HIL_ACT:
+                        answered = True
+            except TimeoutError:
+                pass
+            lockstep = lockstep or answered
+            if answered or not lockstep:
+                step += 1
+                frames += lockstep
+                conn.sendall(_px4_frames(framer, y, PX.T0_US + step * step_us, step))
+        return counter.rate
+    finally:
+        if conn is not None:
+            conn.close()
+        listener.close()
+        ap.close()
+
+
+def measure(seconds, arduplane=None, px4_build=None):
+    """The real autopilots' figures (see the module docstring) as a dict: for each of
+    ``arduplane`` (a binary) and ``px4_build`` (a px4_sitl_default folder) that is
+    given, frames per second against sitl, against the constant-state responder, and
+    their ratio."""
+    out = {}
+    with tempfile.TemporaryDirectory(prefix="sitl-bench-") as folder:
+        if arduplane:
+            on_sitl, reply, home = arduplane_on_sitl(arduplane, seconds, folder)
+            ceiling = arduplane_ceiling(arduplane, seconds, folder, reply, home)
+            out["arduplane_json_frames_per_s"] = on_sitl
+            out["arduplane_ceiling_frames_per_s"] = ceiling
+            out["arduplane_vs_ceiling"] = on_sitl / ceiling if ceiling > 0 else math.nan
+        if px4_build:
+            on_sitl, y = px4_on_sitl(px4_build, seconds, folder)
+            ceiling = px4_ceiling(px4_build, seconds, folder, y)
+            out["px4_frames_per_s"] = on_sitl
+            out["px4_ceiling_frames_per_s"] = ceiling
+            out["px4_vs_ceiling"] = on_sitl / ceiling if ceiling > 0 else math.nan
+    return out
