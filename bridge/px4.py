@@ -583,7 +583,7 @@ class PX4Bridge:
         step = self.sim.steps
         per_s = round(1.0 / self.sim.dt_s)
         if step % max(1, per_s // 20) == 0:
-            out.append(inst.framer.frame(132, self._distance(y, t)))
+            out.append(inst.framer.frame(132, self._distance(inst, y, t)))
             self.counters["distance_sensor"] += 1
         if step % max(1, per_s // 50) == 0:
             rc = self._rc(inst, t)
@@ -670,8 +670,8 @@ class PX4Bridge:
             _i16(o[D.O_AZ_B_MPS2] / g * 1000.0),
         )
 
-    def _distance(self, y, t):
-        p = self.sensors.configs[0]
+    def _distance(self, inst, y, t):
+        p = self.sensors.configs[inst.fleet_index]  # its own rangefinder's range
         lo, hi = round(p.rng_min_m * 100), round(p.rng_max_m * 100)
         r = y[SN.Y_RNG_M]
         cur = hi + 1 if r < 0.0 else round(r * 100)

@@ -517,3 +517,48 @@ def test_a_restarted_px4_gets_its_airplane_back_at_the_start(rig):
     assert np.linalg.norm(r.sim.fleets[0].x[0, :3] - x0[:3]) < 1.0
     assert any("PX4 restarted" in e for e in r.events)
     q.close()
+
+
+def test_each_instance_reports_its_own_rangefinder_range(close_after, tmp_path):
+    """Two airplanes of different models (two fleets), each with its own rangefinder:
+    each PX4's DISTANCE_SENSOR carries its own airplane's range, not the first's."""
+    from sitl.physics import sensors as SN
+    from sitl.tools.bench import fleet_scenario
+
+    path = fleet_scenario(2, tmp_path)
+    text = path.read_text().replace('model = "c172"', 'model = "skywalker_2013"', 1)
+    path.write_text(text.replace("trim_kcas = 105.0", "trim_kcas = 35.0", 1))
+    sim = Simulation(scenario.load(str(path)))
+    assert len(sim.fleets) == 2
+    loop = L.Loop(sim, lockstep=True)
+    set_physics_step(sim, loop, PX.STEP_S)
+    ranges_m = [(0.2, 40.0), (0.1, 12.0)]
+    configs = [SN.SensorConfig(rng_min_m=lo, rng_max_m=hi) for lo, hi in ranges_m]
+    bridge = close_after(PX.PX4Bridge(sim, loop, base_port=0, sensors=SN.Sensors(sim, configs)))
+    bridge.open()
+    peers = [Px4Peer(inst.port, sysid=k + 1) for k, inst in enumerate(bridge.instances)]
+    stop = threading.Event()
+
+    def serve():
+        while not stop.is_set():
+            bridge.serve(0.02)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        seen = [[] for _ in peers]
+        while sim.t_s < 0.5:
+            for k, p in enumerate(peers):
+                m = p.recv()
+                if m.get_type() == "DISTANCE_SENSOR":
+                    seen[k].append((m.min_distance, m.max_distance))
+                if m.get_type() == "HIL_SENSOR":
+                    p.actuators(controls_1030(), m.time_usec)
+        for k, inst in enumerate(bridge.instances):
+            lo, hi = ranges_m[inst.fleet_index]
+            assert seen[k] and set(seen[k]) == {(round(lo * 100), round(hi * 100))}, seen[k]
+    finally:
+        stop.set()
+        thread.join()
+        for p in peers:
+            p.close()
