@@ -19,6 +19,8 @@ from sitl.physics import controls as C
 from sitl.runtime import scenario
 from sitl.runtime.loop import (
     PRIORITIES,
+    SEV_ERROR,
+    SEV_NOTICE,
     SOURCE_AUTOPILOT,
     SOURCE_MAVLINK,
     SOURCE_SCRIPT,
@@ -281,6 +283,39 @@ def test_hook_errors_are_counted_not_raised(sim):
     loop.run(duration_s=0.5)
     assert loop.counters["hook_errors"] >= 2 * loop.counters["frames"]
     assert finite_state(sim)
+
+
+def test_a_hook_failing_every_frame_is_reported_until_it_works_again(sim, capsys):
+    """Not silenced after its first traceback: an error event at once, another every
+    HOOK_REPORT_S with the count while it keeps failing, a notice once it has worked
+    that long again, and the loop's stats name it until then."""
+
+    class Flaky:
+        broken = True
+
+        def on_frame(self, sim, t_s):
+            if self.broken:
+                raise RuntimeError("socket gone")
+
+    clock = FakeClock()
+    flaky = Flaky()
+    loop = make_loop(sim, clock, rate_hz=50.0, outputs=[flaky])
+    events = []
+    loop.events.append(lambda text, sev, k: events.append((text, sev)))
+    loop.run(duration_s=35.0)  # real time on the fake clock: 35 s of wall time
+    errors = [t for t, sev in events if sev == SEV_ERROR]
+    assert errors[0] == "Flaky.on_frame failed: RuntimeError('socket gone')"
+    assert len(errors) == 1 + 3, errors  # then at 10, 20 and 30 s
+    assert "still failing" in errors[-1] and "socket gone" in errors[-1]
+    assert capsys.readouterr().err.count("Traceback") == 1
+    failing = loop.stats()["failing_hooks"]
+    assert failing["Flaky.on_frame"]["errors"] == loop.counters["hook_errors"] > 1000
+    flaky.broken = False
+    loop.run(duration_s=1.0)
+    assert "Flaky.on_frame" in loop.stats()["failing_hooks"]  # not yet: 1 s of work
+    loop.run(duration_s=10.0)
+    assert events[-1][1] == SEV_NOTICE and "works again" in events[-1][0]
+    assert loop.stats()["failing_hooks"] == {}
 
 
 # ------------------------------------------------------------------------ arbiter

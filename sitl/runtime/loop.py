@@ -37,8 +37,11 @@ CSV log, whose rows are then the same at any speed. ``inputs`` are objects with
 ``poll(sim)``, called after the outputs; they submit controls to the
 :class:`ControlArbiter`, which writes the winning source's controls into the fleets.
 Optional hook methods: ``on_reset(sim)``, ``on_finish(sim)``. An exception in a hook is
-caught, counted in ``hook_errors`` and reported (with its traceback, once per hook); the
-loop goes on.
+caught and counted in ``hook_errors``; the loop goes on. The first one of a hook is
+reported (an error event, and its traceback on stderr); while the hook keeps failing it
+is reported again every :data:`HOOK_REPORT_S` of wall time with its count, and once
+when it has worked that long since its last error. ``stats()["failing_hooks"]`` names
+the hooks failing (those that have not worked that long since).
 
 Commands
 --------
@@ -109,6 +112,7 @@ SAFE_NEUTRAL = (controls.U_PITCH, controls.U_ROLL, controls.U_YAW)
 """Controls set to 0 on the loss of the active source; all others are held."""
 
 # Severities of reported events: those of MAVLink's MAV_SEVERITY.
+SEV_ERROR = 3
 SEV_WARNING = 4
 SEV_NOTICE = 5
 SEV_INFO = 6
@@ -259,6 +263,19 @@ EWMA = 0.2
 A_WINDOW = 9
 """Frames over which the median output time is taken: one slow frame (a stall) does not
 change the steps per frame, a sustained load does within a few frames."""
+HOOK_REPORT_S = 10.0
+"""A hook that keeps failing is reported again this often (wall time); one that has
+worked this long since its last error works again."""
+
+
+class _HookFailure:
+    """A hook method failing: its errors, the last one's text, and when (wall) the first
+    and the last came and it was last reported."""
+
+    def __init__(self, now):
+        self.errors = 0
+        self.last = ""
+        self.since = self.reported_at = self.last_at = now
 
 
 class LockstepWait:
@@ -355,7 +372,7 @@ class Loop:
         vehicle's state from its own thread holds it too."""
         self._stop = False
         self._stopped = threading.Event()
-        self._hook_failed = set()
+        self._failing = {}  # "Type.method" -> _HookFailure, while it fails
         self._last_output_wall = -math.inf
         self._a_s = 0.0  # median of the recent outputs + inputs times per frame, s
         self._a_recent = collections.deque(maxlen=A_WINDOW)
@@ -513,15 +530,36 @@ class Loop:
         fn = getattr(hook, method, None)
         if fn is None:
             return
+        name = f"{type(hook).__name__}.{method}"
         try:
             fn(*args)
-        except Exception:
+        except Exception as exc:
             self.counters["hook_errors"] += 1
-            key = (id(hook), method)
-            if key not in self._hook_failed:
-                self._hook_failed.add(key)
-                print(f"sitl: error in {type(hook).__name__}.{method}:", file=sys.stderr)
-                traceback.print_exc(file=sys.stderr)
+            self._hook_failed(name, exc)
+            return
+        if self._failing and name in self._failing:
+            f = self._failing[name]
+            if self.clock() - f.last_at >= HOOK_REPORT_S:
+                del self._failing[name]
+                self.report(f"{name} works again after {f.errors} error(s)", SEV_NOTICE)
+
+    def _hook_failed(self, name, exc):
+        now = self.clock()
+        f = self._failing.get(name)
+        if f is None:
+            f = self._failing[name] = _HookFailure(now)
+            print(f"sitl: error in {name}:", file=sys.stderr)
+            traceback.print_exc(file=sys.stderr)
+            self.report(f"{name} failed: {exc!r}", SEV_ERROR)
+        f.errors += 1
+        f.last = repr(exc)
+        f.last_at = now
+        if now - f.reported_at >= HOOK_REPORT_S:
+            f.reported_at = now
+            self.report(
+                f"{name} still failing: {f.errors} errors in {now - f.since:.0f} s; last {f.last}",
+                SEV_ERROR,
+            )
 
     def _hooks(self):
         """Every output and input once (an object may be both)."""
@@ -724,6 +762,9 @@ class Loop:
                 "status": S.status_text(self.status),
                 "finite": finite_state(self.sim),
                 "controls": self.arbiter.stats(),
+                "failing_hooks": {
+                    name: {"errors": f.errors, "last": f.last} for name, f in self._failing.items()
+                },
             }
         )
         return out
