@@ -148,11 +148,9 @@ import zenoh
 
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
-from sitl.physics import environment as E
 from sitl.physics import frames
 from sitl.physics import sensors as SN
 from sitl.physics import state as S
-from sitl.physics.environment import atmosphere
 from sitl.runtime.failures import SENSOR_MODES, SURFACES, FailureError
 from sitl.runtime.loop import PRIORITIES, SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_ZENOH
 
@@ -577,59 +575,9 @@ def _quaternions(out):
     return np.array([frames.euler_to_quat(*a) for a in att]).reshape(-1, 4)
 
 
-class _TruthSensors:
-    """Sensor messages from the true state when ``sitl.physics.sensors`` is not available."""
-
-    def __init__(self, sim, gps_rate_hz=5.0):
-        self.sim = sim
-        self.gps_period_s = 1.0 / gps_rate_hz
-        self.next_fix_s = 0.0
-        self.field = SN.EarthField()
-
-    def reset(self):
-        self.next_fix_s = 0.0
-
-    def readings(self, out, t_s):
-        """{sensor: (N, fields) array} from the outputs (N, N_OUT) in vehicle order."""
-        n = out.shape[0]
-        r = {}
-        r["imu"] = np.concatenate(
-            (
-                out[:, D.O_AX_B_MPS2 : D.O_AZ_B_MPS2 + 1],
-                out[:, D.O_P_I_RADPS : D.O_R_I_RADPS + 1],
-            ),
-            axis=1,
-        )
-        att = np.radians(out[:, D.O_ROLL_DEG : D.O_YAW_DEG + 1])
-        r["mag"] = np.array(
-            [
-                frames.mat_t_vec(frames.euler_to_dcm(*att[i]), *self.field.at(i, out[i]))
-                for i in range(n)
-            ]
-        ).reshape(n, 3)
-        p = out[:, D.O_P_STATIC_PA]
-        alt = np.array([atmosphere.pressure_altitude_m(v) for v in p])
-        r["baro"] = np.stack((p, out[:, D.O_T_K], alt), axis=1)
-        q = np.maximum(out[:, D.O_QBAR_PA], 0.0)
-        r["airspeed"] = np.stack((q, np.sqrt(2.0 * q / 1.225)), axis=1)
-        agl = out[:, D.O_H_MSL_M] - self.sim.env.params[E.E_GROUND_H_M]
-        tilt = np.cos(att[:, 1]) * np.cos(att[:, 0])
-        dist = np.where(tilt > math.cos(math.radians(45.0)), agl / np.maximum(tilt, 1e-6), -1.0)
-        r["rangefinder"] = np.where((dist >= 0.1) & (dist <= 40.0), dist, -1.0)[:, None]
-        if t_s + 1e-9 >= self.next_fix_s:
-            self.next_fix_s = (math.floor(t_s / self.gps_period_s) + 1) * self.gps_period_s
-            g = np.empty((n, len(SENSOR_FIELDS["gps"])))
-            g[:, 0] = 3.0
-            g[:, 1:4] = out[:, D.O_LAT_DEG : D.O_H_MSL_M + 1]
-            g[:, 4:7] = out[:, D.O_VN_MPS : D.O_VD_MPS + 1]
-            g[:, 7:10] = (12.0, 0.8, 1.2)
-            g[:, 10] = t_s
-            r["gps"] = g
-        return r
-
-
 class _ModelSensors:
-    """Sensor messages from ``sitl.physics.sensors.Sensors`` (noise, lags, GPS latency)."""
+    """Sensor messages from ``sitl.physics.sensors.Sensors`` (noise, lags, GPS latency):
+    the only sensors Zenoh publishes (never the truth in their place)."""
 
     def __init__(self, sim, rows):
         self.sensors = SN.Sensors(sim)
@@ -638,7 +586,8 @@ class _ModelSensors:
     def reset(self):
         self.sensors.reset()
 
-    def readings(self, out, t_s):
+    def readings(self):
+        """{sensor: (N, fields) array} in vehicle order, sampled now."""
         ys = self.sensors.sample()
         y = np.stack([ys[f][i] for f, i in self.rows])
         r = {
@@ -690,7 +639,6 @@ class ZenohBridge:
         config=None,
         rates_hz=None,
         encoding="json",
-        sensors="auto",
         wall_clock=time.time,
         clock=time.monotonic,
     ):
@@ -724,8 +672,7 @@ class ZenohBridge:
         self._due = dict.fromkeys(self.streams, -math.inf)
         fleet_index = {id(f): j for j, f in enumerate(sim.fleets)}
         self._rows = [(fleet_index[id(f)], i) for _, f, i in self.vehicles]
-        self._sensor_mode = sensors
-        self._sensors = None
+        self._sensors = _ModelSensors(sim, self._rows)
         self._frozen = {}
         self.session = None
         self._pubs = {}
@@ -819,8 +766,7 @@ class ZenohBridge:
 
     def on_reset(self, sim):
         self._frozen.clear()
-        if self._sensors is not None:
-            self._sensors.reset()
+        self._sensors.reset()
         self._due = dict.fromkeys(self.streams, -math.inf)
 
     def on_event(self, text, severity=SEV_INFO, vehicle=None):
@@ -847,25 +793,8 @@ class ZenohBridge:
     def _outputs(self, fresh=True):
         """The true outputs (N, N_OUT) in vehicle order (those the sensor models have just
         evaluated when not ``fresh``)."""
-        if isinstance(self._sensors, _ModelSensors):
-            outs = self._sensors.sensors.truth() if fresh else self._sensors.sensors.outs
-        else:
-            outs = [o for _, o in self.sim.outputs()]
+        outs = self._sensors.sensors.truth() if fresh else self._sensors.sensors.outs
         return np.stack([outs[f][i] for f, i in self._rows])
-
-    def _sensor_source(self):
-        if self._sensors is None:
-            if self._sensor_mode in ("auto", "model"):
-                try:
-                    self._sensors = _ModelSensors(self.sim, self._rows)
-                except Exception as e:  # sitl.physics.sensors missing or broken: the truth
-                    if self._sensor_mode == "model":
-                        raise
-                    self._log(f"sensor models unavailable ({e}); sensors are the truth")
-                    self._sensors = _TruthSensors(self.sim)
-            else:
-                self._sensors = _TruthSensors(self.sim)
-        return self._sensors
 
     def on_frame(self, sim, t_s):
         """Loop output: publish what is due."""
@@ -876,19 +805,12 @@ class ZenohBridge:
         if not due:
             return
         sensors = [s[8:] for s in due if s.startswith("sensors/")]
-        readings = {}
+        readings, failed = {}, None
         if sensors:
-            src = self._sensor_source()
             try:
-                out = self._outputs() if isinstance(src, _TruthSensors) else None
-                readings = src.readings(out, sim.t_s)
-            except Exception:
-                if isinstance(src, _TruthSensors):
-                    raise
-                self._log("sensor models failed; sensors are the truth from now on", SEV_WARNING)
-                traceback.print_exc(file=sys.stderr)
-                self._sensors = _TruthSensors(self.sim)
-                readings = self._sensors.readings(self._outputs(), sim.t_s)
+                readings = self._sensors.readings()
+            except Exception as exc:  # raised below, once the state is out
+                failed = exc
         out = self._outputs(fresh=not readings) if "state" in due else None
         wall = self.wall_clock()
         frame = self.loop.counters["frames"]
@@ -902,6 +824,8 @@ class ZenohBridge:
         if "status" in due:
             self._publish_status(frame)
         self._report_rx()
+        if failed is not None:  # the loop reports it (first, then while it goes on)
+            raise RuntimeError("sensor models failed: no sensor samples this frame") from failed
 
     def _put(self, k, stream, payload):
         try:
@@ -1224,8 +1148,6 @@ class ZenohBridge:
             file = getattr(spec.vehicle, "file", None)
             vehicle_file = os.path.splitext(os.path.basename(file))[0] if file else None
         table = self.loop.params
-        src = self._sensor_source()
-        sensor_kind = "sitl.physics.sensors" if isinstance(src, _ModelSensors) else "truth"
         return {
             "sim": self.name,
             "vehicle": self.names[k],
@@ -1274,7 +1196,7 @@ class ZenohBridge:
                 "surface": list(SURFACES),
                 "sensor": {"sensors": list(SENSORS), "modes": list(SENSOR_MODES)},
             },
-            "sensors": sensor_kind,
+            "sensors": "sitl.physics.sensors",
             "params": [p.name for p in table.params],
         }
 

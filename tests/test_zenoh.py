@@ -481,3 +481,49 @@ def test_compose_file_validates():
         for service in ("zenoh", "sim1", "sim2", "view"):
             assert f"{service}:" in proc.stdout
     assert "eclipse/zenoh" in proc.stdout and "example/autopilot:latest" in proc.stdout
+
+
+def test_failing_sensor_models_publish_nothing_in_their_place_and_are_reported():
+    """When the sensor models raise, no sensor sample goes out (not the truth in their
+    place, silently); the state still does, and the loop reports the failure."""
+    from sitl.runtime import scenario
+    from sitl.runtime.loop import SEV_ERROR, Loop
+    from sitl.runtime.sim import Simulation
+
+    sim = Simulation(scenario.load("default", start="air"))
+    loop = Loop(sim, speedup=4.0)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    conf = zb.make_config(listen=[endpoint])
+    bridge = zb.ZenohBridge(sim, loop=loop, sim_name="sensorfail", config=conf)
+    bridge.open()
+    loop.outputs.append(bridge)
+    events = []
+    loop.events.append(lambda text, sev, k: events.append((text, sev)))
+    client = zenoh.open(zb.make_config(listen=[], connect=[endpoint]))
+    imu, state = Inbox(), Inbox()
+    subs = [
+        client.declare_subscriber(bridge.key(0, "sensors/imu"), imu),
+        client.declare_subscriber(bridge.key(0, "state"), state),
+    ]
+    thread = threading.Thread(target=loop.run, daemon=True)
+    thread.start()
+    try:
+        imu.wait(lambda m: True, 30.0, "an IMU sample")
+
+        def broken():
+            raise FloatingPointError("sensor model")
+
+        bridge._sensors.sensors.sample = broken
+        wait_until(lambda: loop.stats()["failing_hooks"], 10.0, "the failure reported")
+        time.sleep(0.5)  # what was on its way arrives
+        n_imu, n_state = len(imu.msgs), len(state.msgs)
+        wait_until(lambda: len(state.msgs) > n_state + 5, 20.0, "more state samples")
+        assert len(imu.msgs) == n_imu
+        assert any(sev == SEV_ERROR and "ZenohBridge.on_frame" in t for t, sev in events)
+    finally:
+        loop.stop()
+        thread.join(10.0)
+        for s in subs:
+            s.undeclare()
+        client.close()
+        bridge.close()
