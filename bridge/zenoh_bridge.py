@@ -127,11 +127,20 @@ loopback port, so several simulators on one machine form one network with no opt
 from the options given on the command line: TLS (``transport/link/tls``) and
 user/password authentication (``transport/auth/usrpwd``) go there, or one key at a time
 with ``--zenoh-option KEY=JSON5``. ``--no-zenoh`` turns the endpoint off.
+
+A listener reachable from other machines (an address that is not loopback) needs a
+lock: a ``tls/`` (or ``quic/``) endpoint, whose certificate Zenoh's TLS settings give,
+or user/password authentication with a dictionary of accepted users
+(``transport/auth/usrpwd/dictionary_file``). Without one the endpoint refuses to start
+unless ``--insecure`` is given. ``docker/make_secrets.sh`` makes both (keys never
+committed).
 """
 
 import argparse
 import atexit
 import collections
+import ipaddress
+import json
 import math
 import os
 import queue
@@ -559,6 +568,41 @@ def make_config(
         except zenoh.ZError as e:
             raise ValueError(f"--zenoh-option {key}={text}: {_clean_error(e)}") from None
     return conf
+
+
+LOCAL_PROTOCOLS = ("unixsock-stream", "unixpipe", "vsock")
+"""Zenoh link protocols that never leave the machine."""
+LOCKED_PROTOCOLS = ("tls", "quic")
+"""Zenoh link protocols that carry TLS (the certificate is Zenoh's TLS settings)."""
+
+
+def _loopback(host):
+    host = host.strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name: it may resolve to anything
+        return False
+
+
+def exposed_listeners(conf):
+    """The listen endpoints of ``conf`` that other machines can reach without a lock:
+    not loopback, not TLS, and no user/password dictionary to check peers against."""
+    if json.loads(conf.get_json("transport/auth/usrpwd/dictionary_file")):
+        return []
+    listen = json.loads(conf.get_json("listen/endpoints")) or []
+    if isinstance(listen, dict):  # per mode: {"router": [...], "peer": [...]}
+        listen = [e for endpoints in listen.values() for e in endpoints or []]
+    exposed = []
+    for endpoint in listen:
+        proto, _, address = endpoint.partition("/")
+        if proto in LOCAL_PROTOCOLS or proto in LOCKED_PROTOCOLS:
+            continue
+        host = address.split("#")[0].split("?")[0].rpartition(":")[0]
+        if not _loopback(host):
+            exposed.append(endpoint)
+    return exposed
 
 
 def open_session(conf):
@@ -1521,6 +1565,12 @@ def add_arguments(parser):
         help="one Zenoh configuration key, e.g. transport/auth/usrpwd/user='\"sim\"' (repeatable)",
     )
     g.add_argument(
+        "--insecure",
+        action="store_true",
+        help="let a Zenoh listener on an address other machines reach run without TLS or "
+        "user/password (anyone who reaches it can command the vehicles)",
+    )
+    g.add_argument(
         "--zenoh-rate",
         action="append",
         type=_rate_arg,
@@ -1553,6 +1603,21 @@ def attach(args, loop, sim):
 
     try:
         conf = config(listen, connect)
+        exposed = exposed_listeners(conf)
+        if exposed and not getattr(args, "insecure", False):
+            raise ValueError(
+                f"listen {', '.join(exposed)}: reachable from other machines without a lock; "
+                "use a tls/ endpoint (transport/link/tls) or user/password with a dictionary "
+                "(transport/auth/usrpwd/dictionary_file) in --zenoh-config (docker/"
+                "make_secrets.sh makes both), or say --insecure to listen openly"
+            )
+        if exposed:
+            print(
+                f"sitl: warning: zenoh: --insecure: anyone who reaches {', '.join(exposed)} "
+                "can read every vehicle and command it",
+                file=sys.stderr,
+                flush=True,
+            )
         bridge = ZenohBridge(
             sim,
             loop=loop,

@@ -1,7 +1,10 @@
 # The simulator as a container image. From the repository root:
 #   docker build -f docker/Dockerfile -t sitl .
-#   docker run --rm -p 127.0.0.1:7447:7447 sitl            # Zenoh on the host's loopback
-#   docker run --rm sitl run --scenario c172_five --start air --zenoh-connect tcp/ROUTER:7447
+#   docker/make_secrets.sh                                  # TLS and user/password, once
+#   docker run --rm -v $PWD/docker/secrets:/secrets:ro -p 127.0.0.1:7447:7447 sitl
+#   sitl remote --connect tls/localhost:7447 --zenoh-config docker/secrets/zenoh-host.json5 list
+#   docker run --rm -v $PWD/docker/secrets:/secrets:ro sitl run --scenario c172_five \
+#       --start air --zenoh-config /secrets/zenoh.json5 --zenoh-connect tls/ROUTER:7447
 # docker/compose.yaml runs a whole stack (a Zenoh router, two simulators, the view).
 FROM python:3.11-slim
 
@@ -30,5 +33,7 @@ USER sitl
 # 7447 Zenoh, 5762/5763 MAVLink (TCP/UDP), 7000 the browser view
 EXPOSE 7447 5762 5763/udp 7000
 ENTRYPOINT ["sitl"]
-# In a container the endpoints must listen on every interface to be reachable.
-CMD ["run", "--start", "air", "--mavlink-bind", "0.0.0.0", "--zenoh-listen", "tcp/0.0.0.0:7447"]
+# In a container the endpoints must listen on every interface to be reachable; Zenoh
+# there only with TLS and user/password (a listener other machines reach refuses to
+# start without a lock unless told --insecure).
+CMD ["run", "--start", "air", "--mavlink-bind", "0.0.0.0", "--zenoh-listen", "tls/0.0.0.0:7447", "--zenoh-config", "/secrets/zenoh.json5"]

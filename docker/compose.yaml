@@ -1,9 +1,12 @@
 # A Zenoh network of simulators: a Zenoh router (Eclipse's image), two simulators
 # (five C172s and one C172) that join it, and a browser view; optionally an autopilot.
+# The network is locked: TLS and user/password, made once by docker/make_secrets.sh
+# into docker/secrets (never committed), mounted read-only at /secrets.
 #
+#   docker/make_secrets.sh
 #   docker-compose -f docker/compose.yaml up --build
-#   sitl remote --connect tcp/127.0.0.1:7447 list          # from the host: all 6 vehicles
-#   sitl remote --connect tcp/127.0.0.1:7447 watch sim2/c172
+#   # from the host (all 6 vehicles):
+#   sitl remote --connect tls/localhost:7447 --zenoh-config docker/secrets/zenoh-host.json5 list
 #   browser: http://127.0.0.1:7000                          # the view
 #
 # The autopilot (profile "autopilot", off unless asked for) is an image you name; it runs
@@ -14,8 +17,7 @@
 #   AUTOPILOT_COMMAND="arduplane --model JSON:127.0.0.1 --speedup 1 -I0" \
 #   docker-compose -f docker/compose.yaml --profile autopilot up
 #
-# Everything published on the host binds 127.0.0.1 only. TLS or user/password for the
-# router: give zenohd a config file (-c) and the simulators --zenoh-config FILE (mounted).
+# Everything published on the host binds 127.0.0.1 only.
 
 x-sitl: &sitl
   build:
@@ -24,12 +26,16 @@ x-sitl: &sitl
   image: sitl:latest
   depends_on:
     - zenoh
+  volumes:
+    - ./secrets:/secrets:ro
   restart: unless-stopped
 
 services:
   zenoh:
     image: ${ZENOH_IMAGE:-eclipse/zenoh:1.10.2}
-    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    command: ["-c", "/secrets/zenoh.json5", "--listen", "tls/0.0.0.0:7447", "--no-multicast-scouting"]
+    volumes:
+      - ./secrets:/secrets:ro
     ports:
       - "127.0.0.1:7447:7447"
     restart: unless-stopped
@@ -48,8 +54,10 @@ services:
       - --no-view
       - --zenoh-listen
       - "off"
+      - --zenoh-config
+      - /secrets/zenoh.json5
       - --zenoh-connect
-      - tcp/zenoh:7447
+      - tls/zenoh:7447
 
   sim2:
     <<: *sitl
@@ -63,8 +71,10 @@ services:
       - --no-view
       - --zenoh-listen
       - "off"
+      - --zenoh-config
+      - /secrets/zenoh.json5
       - --zenoh-connect
-      - tcp/zenoh:7447
+      - tls/zenoh:7447
 
   # The browser view of a simulator on the same network: its own C172 and, from Zenoh,
   # the other simulators' vehicles.
@@ -83,8 +93,10 @@ services:
       - "7000"
       - --zenoh-listen
       - "off"
+      - --zenoh-config
+      - /secrets/zenoh.json5
       - --zenoh-connect
-      - tcp/zenoh:7447
+      - tls/zenoh:7447
     ports:
       - "127.0.0.1:7000:7000"
 
@@ -101,8 +113,10 @@ services:
       - --no-view
       - --zenoh-listen
       - "off"
+      - --zenoh-config
+      - /secrets/zenoh.json5
       - --zenoh-connect
-      - tcp/zenoh:7447
+      - tls/zenoh:7447
 
   autopilot:
     image: ${AUTOPILOT_IMAGE:-set-AUTOPILOT_IMAGE-to-your-autopilot-image}

@@ -481,6 +481,9 @@ def test_compose_file_validates():
         for service in ("zenoh", "sim1", "sim2", "view"):
             assert f"{service}:" in proc.stdout
     assert "eclipse/zenoh" in proc.stdout and "example/autopilot:latest" in proc.stdout
+    # locked: every Zenoh link is TLS, every service has the secrets, none plain tcp
+    assert proc.stdout.count("tls/zenoh:7447") == 4 and "tcp/zenoh" not in proc.stdout
+    assert "tls/0.0.0.0:7447" in proc.stdout and "/secrets/zenoh.json5" in proc.stdout
 
 
 def test_failing_sensor_models_publish_nothing_in_their_place_and_are_reported():
@@ -527,3 +530,60 @@ def test_failing_sensor_models_publish_nothing_in_their_place_and_are_reported()
             s.undeclare()
         client.close()
         bridge.close()
+
+
+def test_a_listener_other_machines_reach_needs_a_lock(sitl, sitl_process, tmp_path):
+    """tcp on every interface is refused (before anything is bound) unless --insecure;
+    the TLS and user/password setup docker/make_secrets.sh makes is taken, and only a
+    client with the CA and the credentials it made gets in."""
+    open_port = free_port()
+    proc = sitl(
+        "run", "--no-view", "--no-mavlink", "--duration", "1", "--zenoh-listen",
+        f"tcp/0.0.0.0:{open_port}", check=False, timeout=240,
+    )  # fmt: skip
+    assert proc.returncode != 0
+    assert f"tcp/0.0.0.0:{open_port}" in proc.stderr and "--insecure" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+    secrets = tmp_path / "secrets"
+    subprocess.run(
+        [ROOT / "docker" / "make_secrets.sh", secrets, secrets], check=True, capture_output=True
+    )
+    config = secrets / "zenoh-host.json5"
+    port = free_port()
+    sim = sitl_process(
+        "--start", "air", "--no-mavlink", *_run_options(), "--sim-name", "locked",
+        "--zenoh-listen", f"tls/127.0.0.1:{port}", "--zenoh-config", config,
+        name="locked", stop_signal=signal.SIGTERM, stop_timeout=20.0,
+    )  # fmt: skip
+    sim.wait_for("sitl: zenoh ", timeout=START_TIMEOUT_S)
+    with Client([f"tls/localhost:{port}"], config_file=str(config)) as c:
+        assert c.vehicles("locked") == [("locked", "c172")]
+    # without the credentials (the CA only), or plain tcp: no session with the simulator
+    without = secrets / "ca-only.json5"
+    without.write_text(
+        f'{{transport: {{link: {{tls: {{root_ca_certificate: "{secrets / "ca.pem"}"}}}}}}}}'
+    )
+    with pytest.raises(RemoteError, match="Unable to connect"):
+        Client([f"tls/localhost:{port}"], config_file=str(without))
+    with pytest.raises(RemoteError, match="Unable to connect"):
+        Client([f"tcp/127.0.0.1:{port}"])
+
+
+def test_which_listeners_count_as_exposed():
+    dictionary = [("transport/auth/usrpwd/dictionary_file", '"/etc/sitl/users.txt"')]
+    cases = {
+        ("tcp/127.0.0.1:7447",): [],
+        ("tcp/[::1]:7447", "udp/localhost:7447#iface=lo"): [],
+        ("unixsock-stream//tmp/sitl.sock",): [],
+        ("tls/0.0.0.0:7447", "quic/[::]:7447"): [],
+        ("tcp/0.0.0.0:7447", "tcp/127.0.0.1:7448"): ["tcp/0.0.0.0:7447"],
+        ("tcp/[::]:7447",): ["tcp/[::]:7447"],
+        ("ws/sim.example.org:8000",): ["ws/sim.example.org:8000"],  # a name: anything
+    }
+    for listen, exposed in cases.items():
+        assert zb.exposed_listeners(zb.make_config(listen=list(listen))) == exposed, listen
+        conf = zb.make_config(listen=list(listen), options=dictionary)
+        assert zb.exposed_listeners(conf) == [], listen  # user/password locks them all
+    per_mode = [("listen/endpoints", '{router: ["tcp/0.0.0.0:1"], peer: ["tcp/127.0.0.1:2"]}')]
+    assert zb.exposed_listeners(zb.make_config(options=per_mode)) == ["tcp/0.0.0.0:1"]
