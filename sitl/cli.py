@@ -88,7 +88,8 @@ def cmd_run(args):
     # --- end flight-test manoeuvres ---
     log = None
     if args.log:
-        log = CsvLog(args.log, sim, every_steps=max(1, round(1.0 / (args.log_rate * dt))))
+        every = max(1, round(1.0 / (args.log_rate * dt)))
+        log = CsvLog(args.log, sim, every_steps=every, report=loop.report)
         loop.outputs.append(log)
     bridge = tlog = None
     if args.no_mavlink:

@@ -119,6 +119,7 @@ import numpy as np
 from bridge.view.remote import zenoh_join
 from bridge.view.scene import SCENERY_RADIUS_M, _vehicle_specs, scenery_for
 from bridge.view.shm import FIELDS, HEADER, HEADER_LEN, Snapshot
+from sitl.runtime.loop import SEV_WARNING
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 7000
@@ -168,6 +169,8 @@ class View:
         self.proc = None
         self.resets = 0
         self._closed = False
+        self.ended = None
+        """The view process's exit status once it has ended while the simulation runs."""
         self._remote_scan = bool(remote)
         self.remote_join = None
         self._cols = [getattr(D, f"O_{f.upper()}") for f in FIELDS]
@@ -259,6 +262,8 @@ class View:
         """Loop output: copy the current state into the snapshot (never blocks)."""
         if self.snapshot is None:
             return
+        if self.proc is not None and self.ended is None and self.proc.poll() is not None:
+            self._process_ended(self.proc.returncode)
         if self._remote_scan and self.proc is not None:
             self._remote_scan = False
             self._tell_remote()
@@ -278,6 +283,17 @@ class View:
         h[6] = time.time()
         h[7] = self.resets
         self.snapshot.write(h[: len(HEADER)], rows)
+
+    def _process_ended(self, rc):
+        """Say once that the view process is gone (killed, or crashed) while the
+        simulation, which needs nothing from it, goes on."""
+        self.ended = rc
+        how = f"signal {-rc}" if rc < 0 else f"exit status {rc}"
+        text = f"view: the view process ended ({how}): no browser view; the simulation goes on"
+        if self.loop is not None:
+            self.loop.report(text, SEV_WARNING)
+        else:
+            print(f"sitl: {text}", file=sys.stderr, flush=True)
 
     def _tell_remote(self):
         """Once, from the loop's first frame: give the view process what it needs to

@@ -15,6 +15,7 @@ import sys
 import time
 
 from sitl.physics import controls, dynamics
+from sitl.runtime.loop import SEV_ERROR
 
 CONTROL_COLUMNS = ("stick_pitch", "stick_roll", "pedal_yaw")
 """Pilot inputs logged after the outputs: U_PITCH, U_ROLL, U_YAW (-1..1)."""
@@ -26,9 +27,15 @@ class CsvLog:
 
     As a loop output it is *sampled* (``every_steps``): one row per vehicle every
     ``every_steps`` physics steps, at any speed, and a last row at the end of the run.
+    When the file cannot be written (a full disk, a vanished drive) the log says so once
+    (``self.error``; on stderr and through ``report(text, severity)``, e.g. the loop's
+    events) and stops; the flight goes on.
     """
 
-    def __init__(self, path, simulation, every_steps=1):
+    def __init__(self, path, simulation, every_steps=1, report=None):
+        self.path = path
+        self.error = None
+        self.report = report
         self.file = open(path, "w", newline="")  # noqa: SIM115 - closed in close()
         self.writer = csv.writer(self.file)
         self.every_steps = max(1, int(every_steps))
@@ -39,14 +46,26 @@ class CsvLog:
 
     def write(self, simulation):
         """Append one row per vehicle for the simulation's current state."""
+        if self.error is not None:
+            return
         t = f"{simulation.t_s:.6f}"
-        for fleet, out in simulation.outputs():
-            for i, name in enumerate(fleet.names):
-                row = [t] + ([name] if self.multi else [])
-                row += [f"{v:.12g}" for v in out[i]]
-                row += [f"{fleet.u[i, j]:.12g}" for j in _CONTROL_INDEX]
-                self.writer.writerow(row)
+        try:
+            for fleet, out in simulation.outputs():
+                for i, name in enumerate(fleet.names):
+                    row = [t] + ([name] if self.multi else [])
+                    row += [f"{v:.12g}" for v in out[i]]
+                    row += [f"{fleet.u[i, j]:.12g}" for j in _CONTROL_INDEX]
+                    self.writer.writerow(row)
+        except OSError as e:
+            self._failed(e, simulation.t_s)
         self.last_step = simulation.steps
+
+    def _failed(self, e, t_s):
+        self.error = f"log {self.path}: {e.strerror or e} at t = {t_s:.3f} s"
+        text = f"{self.error}: logging stopped, the flight goes on"
+        print(f"sitl: error: {text}", file=sys.stderr, flush=True)
+        if self.report is not None:
+            self.report(text, SEV_ERROR)
 
     def on_frame(self, simulation, _t_s):
         self.write(simulation)
@@ -54,10 +73,18 @@ class CsvLog:
     def on_finish(self, simulation):
         if self.last_step != simulation.steps:
             self.write(simulation)
-        self.file.flush()
+        if self.error is None:
+            try:
+                self.file.flush()
+            except OSError as e:
+                self._failed(e, simulation.t_s)
 
     def close(self):
-        self.file.close()
+        try:
+            self.file.close()
+        except OSError as e:
+            if self.error is None:
+                self._failed(e, math.nan)
 
     def __enter__(self):
         return self

@@ -1,0 +1,120 @@
+"""Faults a simulator must survive, each against a real ``sitl run`` process on loopback:
+a log on a full disk, SIGTERM while the log is being written, the view process killed.
+(The autopilots killed and restarted are in test_arduplane.py, test_px4_missions.py and
+test_ardupilot.py; a Zenoh peer killed in test_zenoh.py.)"""
+
+import csv
+import os
+import signal
+import subprocess
+import time
+
+from conftest import free_port, wait_until
+from pymavlink import mavutil
+
+
+def test_a_log_on_a_full_disk_is_an_error_and_the_flight_goes_on(sitl_process):
+    """/dev/full fails every write: one clear error (stderr and a STATUSTEXT to the
+    ground station), no traceback, and the simulator keeps flying and talking. (One row a
+    second: the first write, when the file's buffer fills, comes seconds after the
+    ground station is connected.)"""
+    tcp = free_port()
+    sim = sitl_process(
+        "--start", "air", "--no-view", "--no-zenoh", "--gcs", "off",
+        "--mavlink-udp-listen", "off", "--mavlink-tcp-listen", tcp, "--log", "/dev/full",
+        "--log-rate", "1", name="full", stop_signal=signal.SIGINT,
+    )  # fmt: skip
+    sim.wait_for("sitl: mavlink tcp")
+    m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{tcp}", source_system=255)
+    try:
+        assert m.wait_heartbeat(timeout=60) is not None
+        texts = []
+
+        def logged_error():
+            msg = m.recv_match(type=["STATUSTEXT"], blocking=True, timeout=1)
+            if msg is not None:
+                texts.append(msg.text)
+            return any("/dev/full" in t for t in texts)
+
+        wait_until(logged_error, 30.0, "the log error as a STATUSTEXT", period_s=0.0)
+        boot_ms, end = [], time.monotonic() + 3.0
+        while time.monotonic() < end:  # still flying, in real time
+            msg = m.recv_match(type="ATTITUDE", blocking=True, timeout=1)
+            if msg is not None:
+                boot_ms.append(msg.time_boot_ms)
+        assert max(boot_ms) - min(boot_ms) > 2000, boot_ms
+    finally:
+        m.close()
+    rc, summary = sim.stop()
+    err = sim.stderr()
+    assert rc == 0, err
+    assert err.count("sitl: error: log /dev/full: No space left on device") == 1, err
+    assert "Traceback" not in err
+    assert summary["loop"]["finite"] and summary["loop"]["t_s"] > 3.0
+
+
+def test_sigterm_while_logging_leaves_a_readable_csv(sitl_process, tmp_path):
+    """At full speed, logging every step, SIGTERM stops the run cleanly: every row of the
+    CSV is complete, and the last one is the simulator's last time."""
+    path = tmp_path / "run.csv"
+    sim = sitl_process(
+        "--start", "air", "--speedup", "max", "--no-view", "--no-zenoh",
+        "--no-mavlink", "--no-progress", "--log", path, "--log-rate", "120",
+        name="term", stop_signal=signal.SIGTERM,
+    )  # fmt: skip
+    wait_until(lambda: path.exists() and path.stat().st_size > 2_000_000, 120.0, "a long log")
+    rc, summary = sim.stop()
+    assert rc == 0, sim.stderr()
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    head, body = rows[0], rows[1:]
+    assert len(body) > 1000 and all(len(r) == len(head) for r in body)
+    times = [float(r[0]) for r in body]
+    assert times == sorted(times)
+    assert abs(times[-1] - summary["loop"]["t_s"]) < 1e-6
+
+
+def test_the_view_process_killed_leaves_physics_and_mavlink_flying(sitl_process):
+    """SIGKILL to the view's process: reported once (stderr and STATUSTEXT), and the
+    simulation and its MAVLink link go on in real time."""
+    tcp = free_port()
+    sim = sitl_process(
+        "--start", "air", "--no-zenoh", "--view-port", "0", "--gcs", "off",
+        "--mavlink-udp-listen", "off", "--mavlink-tcp-listen", tcp,
+        name="viewkill", stop_signal=signal.SIGINT,
+    )  # fmt: skip
+    sim.wait_for("sitl: mavlink tcp")
+    sim.wait_for("http://127.0.0.1:")
+    m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{tcp}", source_system=255)
+    try:
+        assert m.wait_heartbeat(timeout=60) is not None
+        out = subprocess.run(
+            ["pgrep", "-f", "-P", str(sim.proc.pid), "bridge.view --serve"],
+            capture_output=True,
+            text=True,
+        )
+        pids = [int(p) for p in out.stdout.split()]
+        assert len(pids) == 1, out
+        os.kill(pids[0], signal.SIGKILL)
+        texts = []
+
+        def reported():
+            msg = m.recv_match(type="STATUSTEXT", blocking=True, timeout=1)
+            if msg is not None:
+                texts.append(msg.text)
+            return any("view process ended" in t for t in texts)
+
+        wait_until(reported, 30.0, "the view's end as a STATUSTEXT", period_s=0.0)
+        boot_ms, end = [], time.monotonic() + 3.0
+        while time.monotonic() < end:
+            msg = m.recv_match(type="ATTITUDE", blocking=True, timeout=1)
+            if msg is not None:
+                boot_ms.append(msg.time_boot_ms)
+        assert max(boot_ms) - min(boot_ms) > 2000, boot_ms
+    finally:
+        m.close()
+    rc, summary = sim.stop()
+    err = sim.stderr()
+    assert rc == 0, err
+    assert err.count("view process ended (signal 9)") == 1, err
+    assert "Traceback" not in err and summary["loop"]["finite"]
