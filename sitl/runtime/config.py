@@ -25,7 +25,7 @@ _MISSING = object()
 
 
 def load_toml(path):
-    """Parse a TOML file; syntax errors become ConfigError naming the file."""
+    """Parse a TOML file; syntax and encoding errors become ConfigError naming the file."""
     path = Path(path)
     try:
         with open(path, "rb") as f:
@@ -34,6 +34,8 @@ def load_toml(path):
         raise ConfigError(path, "(file)", str(path), "no such file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(path, "(syntax)", str(path), f"not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(path, "(encoding)", str(path), f"not UTF-8 text: {e}") from None
 
 
 class Section:

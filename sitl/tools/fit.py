@@ -229,14 +229,22 @@ def read_log(path, vehicle_name=None):
     (required when the log holds several). Raises FitError naming file and column."""
     path = str(path)
     try:
-        with open(path, newline="") as f:
+        with open(path, newline="", encoding="utf-8") as f:
             rows = list(csv.reader(f))
     except OSError as e:
         raise FitError(f"{path}: cannot read: {e.strerror}") from None
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise FitError(f"{path}: not a CSV text file: {e}") from None
     if not rows:
         raise FitError(f"{path}: empty file (expected a header row of column names)")
     head = [h.strip() for h in rows[0]]
-    body = [r for r in rows[1:] if r]
+    body = []
+    for n, r in enumerate(rows[1:], 2):
+        if not r:
+            continue
+        if len(r) != len(head):
+            raise FitError(f"{path}: row {n} has {len(r)} fields, the header {len(head)}")
+        body.append(r)
     if "vehicle" in head:
         j = head.index("vehicle")
         names = sorted({r[j] for r in body})
@@ -256,10 +264,9 @@ def read_log(path, vehicle_name=None):
         for i, r in enumerate(body):
             try:
                 values[i] = float(r[j])
-            except (ValueError, IndexError):
-                text = r[j] if j < len(r) else "(missing)"
+            except ValueError:
                 raise FitError(
-                    f"{path}: column {name} = {text!r} at row {i + 2}: not a number"
+                    f"{path}: column {name} = {r[j]!r} at row {i + 2}: not a number"
                 ) from None
         cols[name] = values
     return Log(path, cols)
@@ -470,6 +477,8 @@ def samples_from_log(log, frame, smooth_s=SMOOTH_S):
     _missing(log, ["t_s"], "")
     t = log.columns["t_s"]
     n = t.shape[0]
+    if n < 3:
+        raise FitError(f"{path}: {n} data row(s): too few to fit (at least 3)")
     for name, values in log.columns.items():
         if name.split("_")[0] in _USED_PREFIXES:
             bad = _first_bad(values)
