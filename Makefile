@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint format bench venv clean arduplane px4 test-autopilots
+.PHONY: run test lint format bench fuzz venv clean arduplane px4 test-autopilots
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -55,6 +55,13 @@ test-autopilots: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/sitl bench
+
+# Every input fuzzed at length (tests/fuzz/run.py; RUNS inputs per target, default 10^6):
+# prints per target the inputs, crashes, NaN states and outcomes; crashes land in
+# tests/fuzz/crashes/.
+RUNS ?= 1000000
+fuzz: $(STAMP)
+	$(BIN)/python tests/fuzz/run.py all --runs $(RUNS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info
