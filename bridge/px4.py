@@ -118,6 +118,10 @@ EPOCH_UNIX_S = 1751328000  # 2025-07-01 00:00:00 UTC, the sensors' default date
 PEER_TIMEOUT_S = 10.0
 WAIT_REPORT_S = 2.0
 SERVE_WINDOW_S = 0.05
+TX_MAX_BYTES = 1 << 20
+"""Bytes that may wait for a PX4 that does not read (its socket full) before the link is
+dropped as dead: the loop never waits on a write (lockstep sends nothing new to a PX4
+that does not answer; booting, this is ~40 s of sensor messages)."""
 SYSTEM_ID = 1
 COMPONENT_ID = 51  # MAV_COMP_ID_... a simulator component (jMAVSim uses 51)
 
@@ -187,6 +191,7 @@ class _Instance:
         self.conn = None
         self.peer = None
         self.rx = bytearray()
+        self.tx = bytearray()  # bytes the socket had no room for yet, in order
         self.state = DISCONNECTED
         self.pending = False
         self.last_rx = -math.inf
@@ -308,6 +313,7 @@ class PX4Bridge:
         inst.state = DISCONNECTED
         inst.pending = False
         inst.rx.clear()
+        inst.tx.clear()
 
     def _accept(self, inst):
         try:
@@ -391,12 +397,18 @@ class PX4Bridge:
                 timeout = min(left, due)
             elif self._free_wall0 is not None:
                 self._free_wall0 = None
-            socks = []
+            socks, full = [], []
             for inst in self.instances:
                 socks.append(inst.listener)
                 if inst.conn is not None:
                     socks.append(inst.conn)
-            ready = select.select(socks, (), (), timeout)[0]
+                    if inst.tx:
+                        full.append(inst.conn)
+            ready, room, _ = select.select(socks, full, (), timeout)
+            for s in room:
+                for inst in self.instances:
+                    if s is inst.conn:
+                        self._flush(inst)
             for s in ready:
                 for inst in self.instances:
                     if s is inst.listener:
@@ -723,27 +735,39 @@ class PX4Bridge:
             self._write(inst, frame)
 
     def _write(self, inst, data):
-        conn = inst.conn
-        if conn is None:
+        """Send ``data`` without waiting: what the socket has no room for waits in
+        ``inst.tx`` (sent first, when select says there is room); more than
+        TX_MAX_BYTES waiting drops the link."""
+        if inst.conn is None:
             return
-        try:
-            conn.sendall(data)
-        except BlockingIOError:
-            # PX4 is not reading: wait for room briefly rather than lose a frame
+        if inst.tx:
+            inst.tx += data
+        else:
             try:
-                conn.setblocking(True)
-                conn.settimeout(1.0)
-                conn.sendall(data)
+                sent = inst.conn.send(data)
+            except (BlockingIOError, InterruptedError):
+                sent = 0
             except OSError as e:
                 self.counters["send_errors"] += 1
                 self._disconnect(inst, f"send failed: {e}")
                 return
-            finally:
-                if inst.conn is not None:
-                    inst.conn.setblocking(False)
+            if sent < len(data):
+                inst.tx += data[sent:]
+        if len(inst.tx) > TX_MAX_BYTES:
+            self.counters["send_errors"] += 1
+            self._disconnect(inst, f"reads nothing: {len(inst.tx)} bytes wait to be sent")
+
+    def _flush(self, inst):
+        """Send what waits in ``inst.tx`` as far as the socket takes it."""
+        try:
+            sent = inst.conn.send(inst.tx)
+        except (BlockingIOError, InterruptedError):
+            return
         except OSError as e:
             self.counters["send_errors"] += 1
             self._disconnect(inst, f"send failed: {e}")
+            return
+        del inst.tx[:sent]
 
     # ---------------------------------------------------------------- waiting
     def _check_waiting(self):

@@ -562,3 +562,32 @@ def test_each_instance_reports_its_own_rangefinder_range(close_after, tmp_path):
         thread.join()
         for p in peers:
             p.close()
+
+
+def test_a_px4_that_reads_nothing_never_blocks_the_loop(close_after):
+    """A PX4 that connects and never reads: the bridge's writes never wait (the loop
+    keeps its pace); once TX_MAX_BYTES wait, the link is dropped and said why."""
+    sim = Simulation(scenario.load("default", start="air"))
+    loop = L.Loop(sim, lockstep=True)
+    set_physics_step(sim, loop, PX.STEP_S)
+    events = []
+    loop.events.append(lambda text, sev, k: events.append(text))
+    bridge = close_after(
+        PX.PX4Bridge(sim, loop, base_port=0, lockstep=False, free_speedup=math.inf)
+    )
+    bridge.open()
+    mute = socket.socket()
+    mute.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    mute.connect(("127.0.0.1", bridge.instances[0].port))
+    try:
+        longest, end = 0.0, time.monotonic() + 60.0
+        while not any("reads nothing" in e for e in events):
+            assert time.monotonic() < end, events
+            t0 = time.monotonic()
+            bridge.serve(0.05)
+            longest = max(longest, time.monotonic() - t0)
+        assert longest < 0.5, longest  # a blocked write took 1 s
+        assert bridge.counters["free_steps"] > 1000
+        assert bridge.instances[0].conn is None and not bridge.instances[0].tx
+    finally:
+        mute.close()
