@@ -1,5 +1,6 @@
 """Faults a simulator must survive, each against a real ``sitl run`` process on loopback:
-a log on a full disk, SIGTERM while the log is being written, the view process killed.
+a log on a full disk, SIGTERM while the log is being written, the view process killed, a
+ground station vanishing and coming back, a Zenoh router restarted under two simulators.
 (The autopilots killed and restarted are in test_arduplane.py, test_px4_missions.py and
 test_ardupilot.py; a Zenoh peer killed in test_zenoh.py.)"""
 
@@ -7,6 +8,7 @@ import csv
 import os
 import signal
 import subprocess
+import sys
 import time
 
 from conftest import free_port, wait_until
@@ -118,3 +120,133 @@ def test_the_view_process_killed_leaves_physics_and_mavlink_flying(sitl_process)
     assert rc == 0, err
     assert err.count("view process ended (signal 9)") == 1, err
     assert "Traceback" not in err and summary["loop"]["finite"]
+
+
+GCS_SCRIPT = """
+import sys, time
+from pymavlink import mavutil
+m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sys.argv[1]}", source_system=255)
+m.wait_heartbeat(timeout=30)
+while True:
+    m.mav.manual_control_send(1, 0, 0, 700, 0, 0)
+    time.sleep(0.05)
+"""
+
+
+def test_a_ground_station_vanishing_and_coming_back(sitl_process, tmp_path):
+    """A ground station flying the airplane is killed: its controls are lost (stick and
+    pedals neutral, throttle held) and the simulator flies on; a ground station that
+    comes back takes the controls again."""
+    tcp = free_port()
+    sim = sitl_process(
+        "--start", "air", "--no-view", "--no-zenoh", "--gcs", "off",
+        "--mavlink-udp-listen", "off", "--mavlink-tcp-listen", tcp,
+        name="gcs", stop_signal=signal.SIGINT,
+    )  # fmt: skip
+    sim.wait_for("sitl: mavlink tcp")
+    watcher = mavutil.mavlink_connection(f"tcp:127.0.0.1:{tcp}", source_system=254)
+    texts = []
+
+    def said(words, after=0):
+        def check():
+            msg = watcher.recv_match(type="STATUSTEXT", blocking=True, timeout=1)
+            if msg is not None:
+                texts.append(msg.text)
+            return any(words in t for t in texts[after:])
+
+        wait_until(check, 30.0, repr(words), period_s=0.0)
+        return len(texts)
+
+    def gcs():
+        return subprocess.Popen([sys.executable, "-c", GCS_SCRIPT, str(tcp)])
+
+    first = gcs()
+    try:
+        assert watcher.wait_heartbeat(timeout=60) is not None
+        n = said("controls from mavlink")
+        first.kill()
+        first.wait()
+        n = said("mavlink controls lost", n)
+        again = gcs()
+        try:
+            said("controls from mavlink", n)
+        finally:
+            again.kill()
+            again.wait()
+    finally:
+        if first.poll() is None:
+            first.kill()
+        watcher.close()
+    rc, summary = sim.stop()
+    assert rc == 0, sim.stderr()
+    assert summary["loop"]["finite"] and summary["loop"]["controls"]["losses"] >= 1
+
+
+ROUTER_SCRIPT = """
+import sys, time, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"router"')
+c.insert_json5("listen/endpoints", f'["tcp/127.0.0.1:{sys.argv[1]}"]')
+c.insert_json5("scouting/multicast/enabled", "false")
+s = zenoh.open(c)
+print("router up", flush=True)
+while True:
+    time.sleep(1)
+"""
+
+
+def test_a_zenoh_router_restarted_under_two_simulators(sitl_process):
+    """Two simulators join a Zenoh router (a separate process, router mode); the router
+    is killed and started again on its port: both simulators join it again by
+    themselves and their vehicles are heard again through it."""
+    from bridge.zenoh_client import Client
+
+    port = free_port()
+    router_at = f"tcp/127.0.0.1:{port}"
+
+    def router():
+        p = subprocess.Popen(
+            [sys.executable, "-c", ROUTER_SCRIPT, str(port)], stdout=subprocess.PIPE, text=True
+        )
+        assert p.stdout.readline().strip() == "router up"
+        return p
+
+    r = router()
+    sims = [
+        sitl_process(
+            "--start",
+            "air",
+            "--no-view",
+            "--no-mavlink",
+            "--sim-name",
+            name,
+            "--zenoh-listen",
+            "off",
+            "--zenoh-connect",
+            router_at,
+            name=name,
+            stop_signal=signal.SIGTERM,
+            stop_timeout=20.0,
+        )  # fmt: skip
+        for name in ("left", "right")
+    ]
+    try:
+        for s in sims:
+            s.wait_for("sitl: zenoh ")
+
+        def heard():
+            with Client([router_at], timeout_s=2.0) as c:
+                return sorted(sim for sim, _ in c.vehicles()) == ["left", "right"]
+
+        wait_until(heard, 30.0, "both simulators through the router")
+        r.kill()
+        r.wait()
+        r = router()
+        wait_until(heard, 60.0, "both simulators through the restarted router", period_s=1.0)
+    finally:
+        r.kill()
+        r.wait()
+    for s in sims:
+        rc, summary = s.stop()
+        assert rc == 0, s.stderr()
+        assert summary["loop"]["finite"]
