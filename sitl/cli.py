@@ -91,6 +91,16 @@ def cmd_run(args):
         every = max(1, round(1.0 / (args.log_rate * dt)))
         log = CsvLog(args.log, sim, every_steps=every, report=loop.report)
         loop.outputs.append(log)
+    recorder = None
+    if args.record:
+        from sitl.runtime.replay import Recorder
+
+        scenario_args = {"name_or_path": str(sc.file), "vehicle": args.vehicle}
+        scenario_args |= {"start": args.start, "vehicles": args.vehicles}
+        every = log.every_steps if log else None
+        recorder = Recorder(args.record, sim, scenario_args, every_steps=every)
+        sim.recorder = recorder
+        loop.outputs.append(recorder)
     bridge = tlog = None
     if args.no_mavlink:
         if args.tlog:
@@ -148,7 +158,7 @@ def cmd_run(args):
         zenoh_bridge.attach(args, loop, sim)
     except zenoh_bridge.ZenohError as e:
         print(f"sitl: error: zenoh: {e}", file=sys.stderr)
-        for opened in (log, bridge):
+        for opened in (log, recorder, bridge):
             if opened:
                 opened.close()
         return 2
@@ -173,6 +183,8 @@ def cmd_run(args):
             signal.signal(s, handler)
         if log:
             log.close()
+        if recorder:
+            recorder.close()
         if bridge:
             bridge.close()
         if tlog:
@@ -265,6 +277,16 @@ def cmd_trim(args):
     return 0
 
 
+def cmd_replay(args):
+    from sitl.runtime.loop import finite_state
+    from sitl.runtime.replay import replay
+
+    sim = replay(args.file, args.log, args.log_rate)
+    finite = finite_state(sim)
+    print(f"sitl: replayed {args.file}: t = {sim.t_s:.6f} s, {sim.steps} steps, finite {finite}")
+    return 0 if finite else 1
+
+
 def _cmd_bench(args):
     from sitl.tools import bench
 
@@ -309,6 +331,11 @@ def build_parser():
         "decimated from it, the physics step is the scenario's",
     )
     r.add_argument("--log", help="write a CSV log to this file")
+    r.add_argument(
+        "--record",
+        metavar="FILE",
+        help="record every input of the run (controls, environment, resets) for sitl replay",
+    )
     r.add_argument(
         "--log-rate",
         type=_positive,
@@ -418,6 +445,15 @@ def build_parser():
         help="leave out the cold start-up (compiles every kernel into an empty cache: minutes)",
     )
     b.set_defaults(func=_cmd_bench)
+    rp = sub.add_parser("replay", help="replay a run recorded with sitl run --record")
+    rp.add_argument("file", help="the recording")
+    rp.add_argument("--log", help="write the replayed run's CSV log to this file")
+    rp.add_argument(
+        "--log-rate",
+        type=_positive,
+        help="log rows per simulated second (default: the recorded run's)",
+    )
+    rp.set_defaults(func=cmd_replay)
     v = sub.add_parser("vehicles", help="list the airplanes")
     v.set_defaults(func=cmd_vehicles)
     c = sub.add_parser("check", help="validate a vehicle or scenario file")

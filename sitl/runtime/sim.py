@@ -257,6 +257,8 @@ class Simulation:
             self.fleets.append(Fleet(model, names, rows, u0))
         self.steps = 0
         self._env_seen = None  # copies of the environment the last outputs were evaluated in
+        self.recorder = None
+        """A :class:`sitl.runtime.replay.Recorder` told of every step call, or None."""
         self.failures = [{} for _ in scenario.vehicles]
         """Per vehicle k (:meth:`vehicles` order): the failures injected (the Zenoh
         bridge's ``cmd/fail``; ``{"engine": True, "surface": {...}, "sensor": {name:
@@ -268,6 +270,8 @@ class Simulation:
 
     def step(self, n_steps=1):
         """Advance every vehicle by n_steps physics steps; returns the OR of status bits."""
+        if self.recorder is not None:
+            self.recorder.before_step(self, n_steps)
         status = 0
         args = (
             self.env,
@@ -285,6 +289,8 @@ class Simulation:
                 )
             status |= fleet.advance(fleet.x, fleet.u, fleet.dx_prev, fleet.model, *args)
         self.steps += n_steps
+        if self.recorder is not None:
+            self.recorder.after_step(self)
         return status
 
     def reset(self):
