@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint format bench fuzz venv clean arduplane px4 test-autopilots
+.PHONY: run test lint format bench fuzz soak venv clean arduplane px4 test-autopilots
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -55,6 +55,11 @@ test-autopilots: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/sitl bench
+
+# An hour of simulated time at full speed with every kind of client attached, memory and
+# file descriptors watched (bench/bench_soak.py; ARGS="--speedup 30" for a longer wall soak).
+soak: $(STAMP)
+	$(BIN)/python bench/bench_soak.py $(ARGS)
 
 # Every input fuzzed at length (tests/fuzz/run.py; RUNS inputs per target, default 10^6):
 # prints per target the inputs, crashes, NaN states and outcomes; crashes land in

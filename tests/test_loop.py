@@ -473,3 +473,16 @@ def test_outputs_are_evaluated_once_per_state():
     sim.env.wind[:] = sim.env.wind + 1.0
     (_, windy), *_ = sim.outputs()
     assert windy is not pedal
+
+
+def test_frame_start_errors_are_kept_for_real_time_runs_only(sim):
+    clock = FakeClock()
+    slow = SlowOutput(clock, 0.030)  # every frame late by its output at first
+    loop = make_loop(sim, clock, rate_hz=50.0, outputs=[slow])
+    loop.run(duration_s=4.0)
+    e = loop.stats()["frame_error_s"]
+    assert e["frames"] == loop.counters["frames"]
+    assert e["p50"] <= e["p99"] <= e["max"] and e["max"] > 0.0
+    fast = make_loop(sim, FakeClock(), speedup=math.inf)
+    fast.run(duration_s=1.0)
+    assert fast.stats()["frame_error_s"] is None

@@ -263,6 +263,8 @@ EWMA = 0.2
 A_WINDOW = 9
 """Frames over which the median output time is taken: one slow frame (a stall) does not
 change the steps per frame, a sustained load does within a few frames."""
+FRAME_ERRORS = 10000
+"""Real-time frames whose start error (wall start minus schedule) the statistics keep."""
 HOOK_REPORT_S = 10.0
 """A hook that keeps failing is reported again this often (wall time); one that has
 worked this long since its last error works again."""
@@ -397,6 +399,7 @@ class Loop:
         self.slip_s = 0.0
         self.paused_s = 0.0
         self.max_late_s = 0.0
+        self._errors = collections.deque(maxlen=FRAME_ERRORS)
         self.n_max_seen = 0
         self._set_speedup(speedup)
         self._rebase()
@@ -665,6 +668,8 @@ class Loop:
             fast = math.isinf(self.speedup)
             start = self.clock()
             lag = 0.0 if fast else start - self.deadline()
+            if not fast:
+                self._errors.append(lag)
             if lag > self.max_lag_s:
                 self.counters["slips"] += 1
                 self.slip_s += lag
@@ -701,6 +706,18 @@ class Loop:
             self.max_late_s = max(self.max_late_s, late)
         else:
             self.sleep(-late)
+
+    def _frame_errors(self):
+        """{p50, p99, max}: how late (s; negative: early) the last FRAME_ERRORS real-time
+        frames started against their schedule; None at full speed (no schedule)."""
+        if not self._errors:
+            return None
+        e = np.sort(np.fromiter(self._errors, float))
+
+        def at(q):
+            return float(e[min(len(e) - 1, int(q * len(e)))])
+
+        return {"p50": at(0.50), "p99": at(0.99), "max": float(e[-1]), "frames": len(e)}
 
     def _adapt(self, a_s, b_s, behind):
         """Choose the steps per frame from the measured output and physics times."""
@@ -756,6 +773,7 @@ class Loop:
                 "slip_s": self.slip_s,
                 "paused_s": self.paused_s,
                 "max_late_s": self.max_late_s,
+                "frame_error_s": self._frame_errors(),
                 "lag_s": 0.0 if math.isinf(self.speedup) else self.lag_s(),
                 "output_s": self._a_s,
                 "step_s": self._b_s,
