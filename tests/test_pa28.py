@@ -203,3 +203,37 @@ def test_ground_effect_is_jsbsim_kclge(pa28):
     cl_high, cl_low = high / (qbar_high * s), low / (qbar_low * s)
     print(f"\npa28 C_L at h = 2 b: {cl_high:.5f}, at h = 0.3 b: {cl_low:.5f} (flaps up)")
     assert cl_low - cl_high == pytest.approx(0.046 * cl_alpha, rel=1e-6)
+
+
+def test_parked_on_its_gear_as_jsbsim():
+    """The PA-28 on JSBSim's nine contacts, parked with the brakes on: attitude and CG
+    height as JSBSim's pa28 parked the same way (both settled for 20 s)."""
+    import jsbsim
+
+    from sitl.runtime import scenario
+    from sitl.runtime.sim import Simulation
+
+    fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
+    fdm.set_debug_level(0)
+    fdm.load_model("pa28")
+    fdm.set_dt(1.0 / 120.0)
+    fdm["ic/h-agl-ft"] = 4.5
+    fdm["ic/vc-kts"] = 0.0
+    fdm["ic/theta-deg"] = 3.0
+    fdm.run_ic()
+    fdm["fcs/left-brake-cmd-norm"] = fdm["fcs/right-brake-cmd-norm"] = 1.0
+    for _ in range(120 * 20):
+        fdm.run()
+    sim = Simulation(scenario.load("default", vehicle="pa28", start="runway"))
+    sim.step(120 * 20)
+    out = sim.outputs()[0][1][0]
+    h_agl_m = out[D.O_H_MSL_M] - sim.env.params[environment.E_GROUND_H_M]
+    print(
+        f"parked: pitch {out[D.O_PITCH_DEG]:.4f} deg (JSBSim {fdm['attitude/theta-deg']:.4f}), "
+        f"roll {out[D.O_ROLL_DEG]:.4f} ({fdm['attitude/phi-deg']:.4f}), CG height "
+        f"{h_agl_m:.4f} m ({fdm['position/h-agl-ft'] * 0.3048:.4f})"
+    )
+    assert abs(out[D.O_PITCH_DEG] - fdm["attitude/theta-deg"]) < 0.05
+    assert abs(out[D.O_ROLL_DEG] - fdm["attitude/phi-deg"]) < 0.01
+    assert abs(h_agl_m - fdm["position/h-agl-ft"] * 0.3048) < 0.005
+    assert np.linalg.norm(out[[D.O_VN_MPS, D.O_VE_MPS, D.O_VD_MPS]]) < 1e-3

@@ -282,7 +282,7 @@ def test_a_copy_of_the_good_files_passes(tmp_path):
 @pytest.mark.parametrize(
     "args, named, key",
     [
-        (["--vehicle", "pa28"], "vehicles/pa28.toml", "[[gear]] = 0"),
+        (["--vehicle", "nesc_brick"], "vehicles/nesc_brick.toml", "[[gear]] = 0"),
         (["--scenario", "nesc_01", "--start", "runway"], "nesc_sphere_nodrag.toml", "[[gear]]"),
         (["--scenario", "nesc_01", "--start", "air"], "nesc_01.toml", "initial.trim_kcas"),
     ],
