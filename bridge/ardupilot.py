@@ -77,12 +77,14 @@ written by a compiled kernel (:func:`write_reply`, fixed decimals per number as 
 """
 
 import math
+import re
 import select
 import socket
 import struct
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -354,6 +356,46 @@ def home_of(sim, k=0):
     )
 
 
+PARAM_NAME = re.compile(r"[A-Z][A-Z0-9_]{0,15}")
+"""An ArduPilot parameter name: upper case, digits and underscores, at most 16."""
+
+
+def read_params(path):
+    """{NAME: value} of an ArduPilot parameter file (``NAME VALUE`` or ``NAME,VALUE`` per
+    line, an optional ``@READONLY`` after it, ``#`` comments), as ArduPilot reads
+    ``--defaults``. Raises ValueError naming the file, the line and what is wrong."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: cannot read: {e}") from None
+    out, seen = {}, {}
+    for n, line in enumerate(text.splitlines(), 1):
+        fields = line.split("#", 1)[0].replace(",", " ").split()
+        if not fields:
+            continue
+        where = f"{path}:{n}"
+        if len(fields) == 3 and fields[2] == "@READONLY":
+            fields = fields[:2]
+        if len(fields) != 2:
+            raise ValueError(f"{where}: expected NAME VALUE: {line.strip()!r}")
+        name, value = fields
+        if not PARAM_NAME.fullmatch(name):
+            raise ValueError(f"{where}: {name!r} is not a parameter name (A-Z, 0-9, _; 16)")
+        if name in seen:
+            raise ValueError(f"{where}: {name} is set twice (first on line {seen[name]})")
+        try:
+            v = float(value)
+        except ValueError:
+            raise ValueError(f"{where}: {name}: {value!r} is not a number") from None
+        if not math.isfinite(v):
+            raise ValueError(f"{where}: {name}: {value!r} is not finite")
+        seen[name] = n
+        out[name] = v
+    if not out:
+        raise ValueError(f"{path}: no parameters in it")
+    return out
+
+
 def start_lines(host, instance, home, vehicle):
     """The two ways to start ArduPlane for one instance: the binary's own arguments, and
     ``sim_vehicle.py``'s equivalent. ``home`` is (lat, lon, alt, heading); the
@@ -361,6 +403,8 @@ def start_lines(host, instance, home, vehicle):
     plane.parm when the vehicle has none."""
     loc = home_text(home)
     params = vehicle.autopilot_params("arduplane")
+    if params is not None:
+        read_params(params)  # a broken file is named here, not by ArduPlane at boot
     common = f"--model JSON:{host} -I{instance}"
     if params is None:
         return [

@@ -204,3 +204,25 @@ def test_a_failure_injected_through_zenoh_reaches_arduplane(tmp_path, what, afte
         h = flight.h_m - flight.h_m[0]
         assert h[before].max() > 100.0
         assert h[-1] < h[before].max() - 50.0, "the engine-out airplane did not come down"
+
+
+def test_a_broken_parameter_file_is_named_before_arduplane_sees_it(tmp_path):
+    from bridge import ardupilot as AP
+
+    own = vehicle_file.load("c172").autopilot_params("arduplane")
+    assert AP.read_params(own)["EK2_ENABLE"] == 1.0
+    cases = {
+        "ARSPD_FBW_MIN 30\nARSPD_FBW_MIN 31\n": ":2: ARSPD_FBW_MIN is set twice",
+        "TRIM_ARSPD_CM fast\n": ":1: TRIM_ARSPD_CM: 'fast' is not a number",
+        "lower_case 1\n": ":1: 'lower_case' is not a parameter name",
+        "A B C\n": ":1: expected NAME VALUE",
+        "WP_RADIUS nan\n": ":1: WP_RADIUS: 'nan' is not finite",
+        "# nothing\n": ": no parameters in it",
+    }
+    for text, message in cases.items():
+        path = tmp_path / "x.parm"
+        path.write_text(text)
+        with pytest.raises(ValueError, match=re.escape(f"{path}{message}")):
+            AP.read_params(path)
+    path.write_text("EK2_ENABLE,1\nBATT_MONITOR  4 @READONLY  # a comment\n")
+    assert AP.read_params(path) == {"EK2_ENABLE": 1.0, "BATT_MONITOR": 4.0}

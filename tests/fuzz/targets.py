@@ -429,6 +429,7 @@ SEEDS["vehicle_toml"] = _file_seeds(*sorted(VEHICLES.glob("*.toml")))
 SEEDS["scenario_toml"] = _file_seeds(*sorted((ROOT / "sitl" / "scenarios").glob("*.toml")))
 SEEDS["scenery_toml"] = _file_seeds(*sorted((ROOT / "scenery").glob("*.toml")))
 SEEDS["px4_params"] = _file_seeds(*sorted(VEHICLES.glob("*.px4.params")))
+SEEDS["arduplane_params"] = _file_seeds(*sorted(VEHICLES.glob("*.arduplane.parm")))
 
 
 @target("vehicle_toml")
@@ -463,6 +464,13 @@ def px4_params():
     from bridge import px4_params as pp
 
     return _loader(".params", pp.read, [])
+
+
+@target("arduplane_params")
+def arduplane_params():
+    from bridge import ardupilot as AP
+
+    return _loader(".parm", AP.read_params, [])
 
 
 def _fit_seed():
