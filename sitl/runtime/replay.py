@@ -66,7 +66,6 @@ class Recorder:
         self.scenario_args = scenario_args
         self.every_steps = every_steps
         self.started = False
-        self.calls = 0
         self._end = None  # sim.steps where the last call ended
 
     def _write(self, obj):
@@ -126,7 +125,6 @@ class Recorder:
             if changed:
                 rec[key] = changed
         self._write(rec)
-        self.calls += 1
 
     def after_step(self, sim):
         """Called by :meth:`Simulation.step` after it stepped."""
