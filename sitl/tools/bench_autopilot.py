@@ -20,9 +20,7 @@ over ``seconds`` of wall time after ``WARM_S`` from the first frame (boot).
 
 import math
 import os
-import signal
 import socket
-import subprocess
 import tempfile
 import threading
 import time
@@ -38,6 +36,7 @@ from sitl.physics import sensors as SN
 from sitl.runtime import loop as L
 from sitl.runtime import scenario, vehicle_file
 from sitl.runtime.sim import Simulation
+from sitl.tools.mission import Procs
 
 INSTANCE = 7
 WARM_S = 2.0
@@ -46,32 +45,28 @@ BOOT_TIMEOUT_S = 60.0
 
 
 class _Autopilot:
-    """One autopilot process (its own folder and session), ended with its group."""
+    """One autopilot process (:class:`sitl.tools.mission.Procs`: its own folder, session
+    and log), watched while its frames are counted: it must not exit, and the count must
+    be over within BOOT_TIMEOUT_S + WARM_S + ``seconds`` of its start."""
 
-    def __init__(self, argv, cwd, env=None):
+    def __init__(self, argv, cwd, seconds, env=None):
         self.log_path = Path(cwd) / "autopilot.log"
-        self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in close()
-        self.proc = subprocess.Popen(
-            argv,
-            cwd=cwd,
-            env=env,
-            stdout=self._log,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            start_new_session=True,
-        )
+        self._procs = Procs()
+        self.proc = self._procs.start(argv, self.log_path, cwd=cwd, env=env)
+        self.end = time.monotonic() + BOOT_TIMEOUT_S + WARM_S + seconds
 
-    def check(self):
+    def check(self, waiting_for):
+        """Raise if the process has exited, or (TimeoutError, ``waiting_for``) if the
+        time is up."""
         if self.proc.poll() is not None:
             raise RuntimeError(
                 f"{self.proc.args[0]} exited ({self.proc.returncode}); see {self.log_path}"
             )
+        if time.monotonic() > self.end:
+            raise TimeoutError(f"{waiting_for}; see {self.log_path}")
 
     def close(self):
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-        self.proc.wait()
-        self._log.close()
+        self._procs.kill(self.proc)
 
 
 def _drain_tcp(port, stop):
@@ -127,12 +122,12 @@ def _scenario(folder):
 
 
 # ----------------------------------------------------------------------- ArduPlane
-def _arduplane(binary, folder, tag, home, params):
+def _arduplane(binary, folder, tag, home, params, seconds):
     cwd = Path(folder) / f"arduplane-{tag}"
     cwd.mkdir()
     argv = [binary, "--model", "JSON:127.0.0.1", f"-I{INSTANCE}", "--home", home]
     argv += ["--defaults", str(params), "--speedup", "100", "-w"]
-    ap = _Autopilot(argv, cwd)
+    ap = _Autopilot(argv, cwd, seconds)
     stop = threading.Event()
     port = 5760 + AP.PORT_STRIDE * INSTANCE
     threading.Thread(target=_drain_tcp, args=(port, stop), daemon=True).start()
@@ -149,14 +144,11 @@ def arduplane_on_sitl(binary, seconds, folder):
     bridge.open()
     home = AP.home_text(AP.home_of(sim))
     params = vehicle_file.load("c172").autopilot_params("arduplane")
-    ap, stop = _arduplane(binary, folder, "sitl", home, params)
+    ap, stop = _arduplane(binary, folder, "sitl", home, params, seconds)
     counter = _Counter(seconds)
-    end = time.monotonic() + BOOT_TIMEOUT_S + WARM_S + seconds
     try:
         while not counter.done(bridge.counters["frames"], time.monotonic()):
-            ap.check()
-            if time.monotonic() > end:
-                raise TimeoutError(f"ArduPlane sent no frames; see {ap.log_path}")
+            ap.check("ArduPlane sent no frames")
             bridge.serve(0.05)
         return counter.rate, bridge.instances[0].reply, home
     finally:
@@ -174,15 +166,12 @@ def arduplane_ceiling(binary, seconds, folder, reply, home):
     sock.bind(("127.0.0.1", AP.DEFAULT_PORT + AP.PORT_STRIDE * INSTANCE))
     sock.settimeout(0.05)
     params = vehicle_file.load("c172").autopilot_params("arduplane")
-    ap, stop = _arduplane(binary, folder, "ceiling", home, params)
+    ap, stop = _arduplane(binary, folder, "ceiling", home, params, seconds)
     counter = _Counter(seconds)
     frames, last, t_s = 0, None, 0.0
-    end = time.monotonic() + BOOT_TIMEOUT_S + WARM_S + seconds
     try:
         while not counter.done(frames, time.monotonic()):
-            ap.check()
-            if time.monotonic() > end:
-                raise TimeoutError(f"ArduPlane sent no frames; see {ap.log_path}")
+            ap.check("ArduPlane sent no frames")
             try:
                 data, addr = sock.recvfrom(2048)
             except TimeoutError:
@@ -201,14 +190,14 @@ def arduplane_ceiling(binary, seconds, folder, reply, home):
 
 
 # ----------------------------------------------------------------------------- PX4
-def _px4(build, folder, tag):
+def _px4(build, folder, tag, seconds):
     cwd = Path(folder) / f"px4-{tag}"
     cwd.mkdir()
     autostart, model = PX.airframe_of(vehicle_file.load("c172"))
     env = dict(os.environ, PX4_SYS_AUTOSTART=str(autostart), PX4_SIM_MODEL=model)
     build = Path(build)
     argv = [str(build / "bin" / "px4"), "-i", str(INSTANCE), "-d", str(build / "etc")]
-    return _Autopilot(argv, cwd, env)
+    return _Autopilot(argv, cwd, seconds, env)
 
 
 def px4_on_sitl(build, seconds, folder):
@@ -219,14 +208,11 @@ def px4_on_sitl(build, seconds, folder):
     set_physics_step(sim, loop, PX.STEP_S)
     bridge = PX.PX4Bridge(sim, loop, instance=INSTANCE, log=lambda text: None)
     bridge.open()
-    ap = _px4(build, folder, "sitl")
+    ap = _px4(build, folder, "sitl", seconds)
     counter = _Counter(seconds)
-    end = time.monotonic() + BOOT_TIMEOUT_S + WARM_S + seconds
     try:
         while not counter.done(bridge.counters["steps"], time.monotonic()):
-            ap.check()
-            if time.monotonic() > end:
-                raise TimeoutError(f"PX4 reached no lockstep; see {ap.log_path}")
+            ap.check("PX4 reached no lockstep")
             bridge.serve(0.05)
         return counter.rate, bridge.sensors.ys[0][0].tolist()
     finally:
@@ -296,17 +282,14 @@ def px4_ceiling(build, seconds, folder, y):
     listener.bind(("127.0.0.1", PX.DEFAULT_PORT + INSTANCE))
     listener.listen(1)
     listener.settimeout(0.05)
-    ap = _px4(build, folder, "ceiling")
+    ap = _px4(build, folder, "ceiling", seconds)
     framer = wire.Framer(PX.SYSTEM_ID, PX.COMPONENT_ID)
     step_us = round(PX.STEP_S * 1e6)
     counter = _Counter(seconds)
-    end = time.monotonic() + BOOT_TIMEOUT_S + WARM_S + seconds
     conn = None
     try:
         while conn is None:
-            ap.check()
-            if time.monotonic() > end:
-                raise TimeoutError(f"PX4 did not connect; see {ap.log_path}")
+            ap.check("PX4 did not connect")
             try:
                 conn, _ = listener.accept()
             except TimeoutError:
@@ -317,9 +300,7 @@ def px4_ceiling(build, seconds, folder, y):
         step, lockstep, frames = 0, False, 0
         conn.sendall(_px4_frames(framer, y, PX.T0_US, step))
         while not counter.done(frames, time.monotonic()):
-            ap.check()
-            if time.monotonic() > end:
-                raise TimeoutError(f"PX4 reached no lockstep; see {ap.log_path}")
+            ap.check("PX4 reached no lockstep")
             answered = False
             try:
                 data = conn.recv(65536)
