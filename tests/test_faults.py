@@ -15,6 +15,31 @@ from conftest import free_port, wait_until
 from pymavlink import mavutil
 
 
+def said(m, texts, words, after=0):
+    """Read link m until a STATUSTEXT since ``texts[after]`` holds ``words`` (30 s at
+    most); ``texts`` keeps every one read. Returns how many have been read."""
+
+    def check():
+        msg = m.recv_match(type="STATUSTEXT", blocking=True, timeout=1)
+        if msg is not None:
+            texts.append(msg.text)
+        return any(words in t for t in texts[after:])
+
+    wait_until(check, 30.0, f"a STATUSTEXT with {words!r}", period_s=0.0)
+    return len(texts)
+
+
+def assert_flying_in_real_time(m, seconds=3.0):
+    """Over ``seconds`` of wall time, link m's ATTITUDE clock advances by at least 2/3
+    of it: the simulator still flies, in real time."""
+    boot_ms, end = [], time.monotonic() + seconds
+    while time.monotonic() < end:
+        msg = m.recv_match(type="ATTITUDE", blocking=True, timeout=1)
+        if msg is not None:
+            boot_ms.append(msg.time_boot_ms)
+    assert max(boot_ms) - min(boot_ms) > 2000 * seconds / 3.0, boot_ms
+
+
 def test_a_log_on_a_full_disk_is_an_error_and_the_flight_goes_on(sitl_process):
     """/dev/full fails every write: one clear error (stderr and a STATUSTEXT to the
     ground station), no traceback, and the simulator keeps flying and talking. (One row a
@@ -30,21 +55,8 @@ def test_a_log_on_a_full_disk_is_an_error_and_the_flight_goes_on(sitl_process):
     m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{tcp}", source_system=255)
     try:
         assert m.wait_heartbeat(timeout=60) is not None
-        texts = []
-
-        def logged_error():
-            msg = m.recv_match(type=["STATUSTEXT"], blocking=True, timeout=1)
-            if msg is not None:
-                texts.append(msg.text)
-            return any("/dev/full" in t for t in texts)
-
-        wait_until(logged_error, 30.0, "the log error as a STATUSTEXT", period_s=0.0)
-        boot_ms, end = [], time.monotonic() + 3.0
-        while time.monotonic() < end:  # still flying, in real time
-            msg = m.recv_match(type="ATTITUDE", blocking=True, timeout=1)
-            if msg is not None:
-                boot_ms.append(msg.time_boot_ms)
-        assert max(boot_ms) - min(boot_ms) > 2000, boot_ms
+        said(m, [], "/dev/full")
+        assert_flying_in_real_time(m)
     finally:
         m.close()
     rc, summary = sim.stop()
@@ -98,21 +110,8 @@ def test_the_view_process_killed_leaves_physics_and_mavlink_flying(sitl_process)
         pids = [int(p) for p in out.stdout.split()]
         assert len(pids) == 1, out
         os.kill(pids[0], signal.SIGKILL)
-        texts = []
-
-        def reported():
-            msg = m.recv_match(type="STATUSTEXT", blocking=True, timeout=1)
-            if msg is not None:
-                texts.append(msg.text)
-            return any("view process ended" in t for t in texts)
-
-        wait_until(reported, 30.0, "the view's end as a STATUSTEXT", period_s=0.0)
-        boot_ms, end = [], time.monotonic() + 3.0
-        while time.monotonic() < end:
-            msg = m.recv_match(type="ATTITUDE", blocking=True, timeout=1)
-            if msg is not None:
-                boot_ms.append(msg.time_boot_ms)
-        assert max(boot_ms) - min(boot_ms) > 2000, boot_ms
+        said(m, [], "view process ended")
+        assert_flying_in_real_time(m)
     finally:
         m.close()
     rc, summary = sim.stop()
@@ -147,29 +146,19 @@ def test_a_ground_station_vanishing_and_coming_back(sitl_process, tmp_path):
     watcher = mavutil.mavlink_connection(f"tcp:127.0.0.1:{tcp}", source_system=254)
     texts = []
 
-    def said(words, after=0):
-        def check():
-            msg = watcher.recv_match(type="STATUSTEXT", blocking=True, timeout=1)
-            if msg is not None:
-                texts.append(msg.text)
-            return any(words in t for t in texts[after:])
-
-        wait_until(check, 30.0, repr(words), period_s=0.0)
-        return len(texts)
-
     def gcs():
         return subprocess.Popen([sys.executable, "-c", GCS_SCRIPT, str(tcp)])
 
     first = gcs()
     try:
         assert watcher.wait_heartbeat(timeout=60) is not None
-        n = said("controls from mavlink")
+        n = said(watcher, texts, "controls from mavlink")
         first.kill()
         first.wait()
-        n = said("mavlink controls lost", n)
+        n = said(watcher, texts, "mavlink controls lost", n)
         again = gcs()
         try:
-            said("controls from mavlink", n)
+            said(watcher, texts, "controls from mavlink", n)
         finally:
             again.kill()
             again.wait()
