@@ -533,14 +533,16 @@ class Loop:
         fn = getattr(hook, method, None)
         if fn is None:
             return
-        name = f"{type(hook).__name__}.{method}"
         try:
             fn(*args)
         except Exception as exc:
             self.counters["hook_errors"] += 1
-            self._hook_failed(name, exc)
+            self._hook_failed(f"{type(hook).__name__}.{method}", exc)
             return
-        if self._failing and name in self._failing:
+        if not self._failing:  # the hot path: nothing is failing
+            return
+        name = f"{type(hook).__name__}.{method}"
+        if name in self._failing:
             f = self._failing[name]
             if self.clock() - f.last_at >= HOOK_REPORT_S:
                 del self._failing[name]
