@@ -492,6 +492,9 @@ def build_parser():
     from sitl.tools import mission as mission_mod
 
     mission_mod.add_command(sub)
+    from sitl.tools import sweep as sweep_mod
+
+    sweep_mod.add_command(sub)
     return p
 
 

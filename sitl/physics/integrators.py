@@ -27,7 +27,7 @@ from sitl.physics import controls, dynamics, environment, frames
 from sitl.physics import state as S
 from sitl.physics.dynamics import evaluate
 from sitl.physics.environment import E_ATTITUDE, E_GROUND_H_M, E_SEED, wind
-from sitl.physics.jit import kernel, parallel_kernel
+from sitl.physics.jit import inline_kernel, kernel, parallel_kernel
 
 EULER = 0
 AB2 = 1
@@ -55,16 +55,18 @@ def _finite(a):
 
 
 @kernel
-def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work):
+def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work, out):
     """Advance one vehicle by dt (s) in place.
 
     x (NX,) state; u (NU,) controls; dx_prev (NX,) the previous step's derivative (AB2
-    memory, valid when x[HAS_PREV] == 1); work (6, NX) scratch. Returns the status bits.
+    memory, valid when x[HAS_PREV] == 1); work (6, NX) scratch; out (N_OUT,) receives the
+    ``dynamics.O_*`` outputs of the state the step starts from (its first evaluation,
+    so they cost nothing), or is empty. Returns the status bits.
     """
     k1, k2, k3, k4, tmp, new = work[0], work[1], work[2], work[3], work[4], work[5]
     no_out = work[0, :0]
     dynamics.gear_update(x, u, model, env)
-    status, v_air_mps, h_m, ua, wa = evaluate(x, u, model, env, k1, no_out)
+    status, v_air_mps, h_m, ua, wa = evaluate(x, u, model, env, k1, out)
     new[:] = x
     if method == EULER:
         for j in range(S.N_CONT):
@@ -167,7 +169,7 @@ def advance(xs, us, dx_prev, model, env, dt, n_steps, method, normalize):
     for i in range(xs.shape[0]):
         for _ in range(n_steps):
             status |= step_vehicle(
-                xs[i], us[i], dx_prev[i], model, env, dt, method, normalize, work
+                xs[i], us[i], dx_prev[i], model, env, dt, method, normalize, work, work[0, :0]
             )
     return status
 
@@ -185,7 +187,9 @@ def advance_parallel(xs, us, dx_prev, model, env, dt, n_steps, method, normalize
         work = np.empty((6, S.NX))
         st = 0
         for _ in range(n_steps):
-            st |= step_vehicle(xs[i], us[i], dx_prev[i], model, env, dt, method, normalize, work)
+            st |= step_vehicle(
+                xs[i], us[i], dx_prev[i], model, env, dt, method, normalize, work, work[0, :0]
+            )
         statuses[i] = st
     status = 0
     for i in range(n):
@@ -203,3 +207,75 @@ def outputs(xs, us, model, env, out):
     dx = np.empty(S.NX)
     for i in range(xs.shape[0]):
         evaluate(xs[i], us[i], model, env, dx, out[i])
+
+
+@inline_kernel
+def lane_model(model, lane_vp, i):
+    """Lane i's Model: the fleet's arrays with lane i's parameters ``lane_vp[i]`` (VP_*)."""
+    m = model
+    return dynamics.Model(
+        lane_vp[i],
+        m.aero_factors,
+        m.aero_coef,
+        m.aero_out,
+        m.tab_meta,
+        m.tab_bp,
+        m.tab_val,
+        m.tab_terms,
+        m.tab_scale,
+        m.tab_out,
+        m.aero_domain,
+        m.surfaces,
+        m.tanks,
+        m.eng_params,
+        m.eng_tables,
+        m.contacts,
+    )
+
+
+@inline_kernel
+def lane_env(env, lane_params, lane_wind, lane_ground, i):
+    """Lane i's Env: its own parameters (E_*), mean wind and ground, the shared thermals."""
+    return environment.Env(lane_params[i], lane_wind[i], env.thermals, lane_ground[i])
+
+
+@parallel_kernel
+def advance_lanes(xs, us, dx_prev, model, lanes, env, active, dt, n_steps, method, normalize, out):
+    """Advance independent runs ("lanes") of one vehicle model, each in its own world.
+
+    As :func:`advance_parallel`, but lane i flies with its own vehicle parameters and
+    environment: ``lanes`` = (vp (N, N_VP), env params (N, N_ENV), mean wind (N, NW),
+    ground (N, MAX_CONTACTS, N_GROUND_FIELDS)); the model's other arrays and the thermals
+    are shared. Only lanes with ``active[i]`` (N,) true move. ``out`` (N, N_OUT) receives
+    the outputs of the state each lane's last step started from (or is (N, 0)). Lane i's
+    arithmetic is that of :func:`step_vehicle` alone, so a run is bit for bit the same
+    in any batch. Returns the OR of the status bits of the lanes that moved.
+    """
+    lane_vp, lane_params, lane_wind, lane_ground = lanes
+    n = xs.shape[0]
+    statuses = np.zeros(n, dtype=np.int64)
+    for i in numba.prange(n):
+        if not active[i]:
+            continue
+        m = lane_model(model, lane_vp, i)
+        e = lane_env(env, lane_params, lane_wind, lane_ground, i)
+        work = np.empty((6, S.NX))
+        st = 0
+        for _ in range(n_steps):
+            st |= step_vehicle(xs[i], us[i], dx_prev[i], m, e, dt, method, normalize, work, out[i])
+        statuses[i] = st
+    status = 0
+    for i in range(n):
+        status |= statuses[i]
+    return status
+
+
+@parallel_kernel
+def outputs_lanes(xs, us, model, lanes, env, out):
+    """:func:`outputs` for the lanes of :func:`advance_lanes`: out (N, N_OUT)."""
+    lane_vp, lane_params, lane_wind, lane_ground = lanes
+    for i in numba.prange(xs.shape[0]):
+        dx = np.empty(S.NX)
+        m = lane_model(model, lane_vp, i)
+        e = lane_env(env, lane_params, lane_wind, lane_ground, i)
+        evaluate(xs[i], us[i], m, e, dx, out[i])

@@ -142,3 +142,35 @@ class Section:
         unknown = sorted(set(self.data) - self.used)
         if unknown:
             raise self.error(unknown[0], self.data[unknown[0]], "unknown key")
+
+
+def set_key(data, dotted, value, file):
+    """Set ``dotted`` (``a.b.c``; ``a.b[1]`` for an element of a vector; every table of
+    an array of tables such as ``vehicle.initial.yaw_deg``) in the parsed TOML ``data``
+    to ``value``, making missing tables. Raises ConfigError naming file, key and value
+    when the path runs through something that is not a table or a vector."""
+    *path, last = dotted.split(".")
+    index = None
+    if last.endswith("]") and "[" in last:
+        last, _, tail = last.partition("[")
+        try:
+            index = int(tail[:-1])
+        except ValueError:
+            raise ConfigError(file, dotted, value, "expected key[integer]") from None
+    tables = [data]
+    for part in path:
+        nxt = []
+        for t in tables:
+            child = t.setdefault(part, {})
+            nxt.extend(child if isinstance(child, list) else [child])
+        if not nxt or not all(isinstance(t, dict) for t in nxt):
+            raise ConfigError(file, dotted, value, f"{part!r} is not a table")
+        tables = nxt
+    for t in tables:
+        if index is None:
+            t[last] = value
+            continue
+        vec = t.get(last)
+        if not isinstance(vec, list) or not 0 <= index < len(vec):
+            raise ConfigError(file, dotted, value, f"{last!r} has no element {index}")
+        vec[index] = value

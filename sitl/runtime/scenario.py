@@ -70,7 +70,7 @@ from sitl.physics import controls, dynamics, environment, gear, integrators
 from sitl.physics.environment import Env, atmosphere, geodesy, wind
 from sitl.physics.units import FT_M, G0_MPS2, P0_PA
 from sitl.runtime import vehicle_file
-from sitl.runtime.config import ConfigError, Section, load_toml
+from sitl.runtime.config import ConfigError, Section, load_toml, set_key
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 
@@ -310,20 +310,26 @@ def _initial_controls(sec):
     return values
 
 
-def load(name_or_path, vehicle=None, start=None, vehicles=None):
+def load(name_or_path, vehicle=None, start=None, vehicles=None, overrides=None, load_vehicle=None):
     """Load and validate a scenario file; raises ConfigError naming file, key and value.
 
     ``vehicles`` (N) replaces the vehicles by N copies of the first (:func:`_copies`);
     ``vehicle`` replaces every vehicle's model (a vehicle name or file); ``start``
     replaces every initial condition: "runway" (at rest on the gear where the scenario
     puts it) or "air" (trimmed level flight at the vehicle file's [initial] KCAS, at
-    its altitude or 1000 m above the scenario's ground, whichever is higher)."""
+    its altitude or 1000 m above the scenario's ground, whichever is higher).
+    ``overrides`` {dotted key: value} then replace the file's values (``config.set_key``;
+    ``vehicle.initial.yaw_deg`` sets every vehicle's). ``load_vehicle(name, relative_to)``
+    replaces ``vehicle_file.load`` (a sweep's cache of vehicle files)."""
+    load_vehicle = load_vehicle or vehicle_file.load
     path = resolve(name_or_path)
     data = load_toml(path)
     if vehicles is not None:
         data = _copies(data, path, vehicles)
     if vehicle is not None or start is not None:
         data = _override(data, path, vehicle, start)
+    for key, value in (overrides or {}).items():
+        set_key(data, key, value, path)
     top = Section(data, path)
     name = top.string("name", path.stem)
     top.raw("description", "")
@@ -381,7 +387,7 @@ def load(name_or_path, vehicle=None, start=None, vehicles=None):
             vehicle_file.resolve(model_name, relative_to=path)
         except ConfigError as e:
             raise vs.error("model", model_name, e.problem) from None
-        vehicle = vehicle_file.load(model_name, relative_to=path)
+        vehicle = load_vehicle(model_name, relative_to=path)
         initial = _initial(vs.section("initial"), params[environment.E_GROUND_H_M])
         if initial.trim_kcas and params[environment.E_EARTH] != environment.EARTH_FLAT:
             raise vs.error(

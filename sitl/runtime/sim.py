@@ -91,6 +91,14 @@ def initial_state(initial, env_params, vehicle_id, vehicle=None, throttle=0.0):
     return x
 
 
+def initial_controls(spec):
+    """Controls (NU,) a ``scenario.VehicleSpec`` starts with: the defaults and its
+    ``[vehicle.controls]``."""
+    u = controls.DEFAULTS.copy()
+    controls.sanitize(u, spec.initial.controls, controls.Counters())
+    return u
+
+
 def _initial_systems(x, initial, ep, vehicle, throttle):
     x[S.FUEL : S.FUEL + mass.MAX_TANKS] = vehicle.model.tanks[:, mass.T_INITIAL_KG]
     eng, tables = vehicle.model.eng_params, vehicle.model.eng_tables
@@ -136,24 +144,50 @@ def settle_on_ground(x, u, model, env, dt_s):
     controls u but the parking brake on, settled for SETTLE_S (the engine, if running,
     settles to its speed at u's throttle), then put back at its horizontal position and
     heading with zero velocity, time 0 and its fuel as it was."""
-    keep = x.copy()
+    drop = settle_drop(x, u, model, env)
+    xs, us = drop.x[None, :].copy(), drop.u[None, :].copy()
+    dx_prev = np.zeros_like(xs)
+    integrators.advance(xs, us, dx_prev, model, env, dt_s, settle_steps(dt_s), integrators.RK4, 1)
+    return settle_finish(xs[0], drop, env)
+
+
+def settle_steps(dt_s):
+    """Steps of dt_s the settling of :func:`settle_on_ground` takes (RK4)."""
+    return round(SETTLE_S / dt_s)
+
+
+class Drop:
+    """A state row about to settle on its gear: ``x`` dropped 2 cm above the ground,
+    ``u`` the controls with the parking brake on, ``keep`` the row as given, and where
+    it was (``n0_m``, ``e0_m``, the body -> NED matrix ``c_b2n``), for :func:`settle_finish`."""
+
+    def __init__(self, x, u, keep, n0_m, e0_m, c_b2n, n_contacts):
+        self.x, self.u, self.keep = x, u, keep
+        self.n0_m, self.e0_m, self.c_b2n, self.n_contacts = n0_m, e0_m, c_b2n, n_contacts
+
+
+def settle_drop(x, u, model, env):
+    """First part of :func:`settle_on_ground`: the :class:`Drop` of row x, controls u."""
     n_contacts = int(model.params[dynamics.VP_N_CONTACTS])
     if n_contacts == 0:
         raise ValueError("on_ground needs a vehicle with [[gear]] contacts")
-    xs = x[None, :].copy()
+    keep = x.copy()
+    dropped = x.copy()
     # Lowest point of the gear at the attitude given, 2 cm above the ground.
-    _, c_b2n, n0, e0, d0, *_ = dynamics.kinematics(xs[0], env)
+    _, c_b2n, n0, e0, d0, *_ = dynamics.kinematics(dropped, env)
     cg = model.params[dynamics.VP_CG_B_M : dynamics.VP_CG_B_M + 3]
     lowest = max(frames.mat_vec(c_b2n, *(model.contacts[k, :3] - cg))[2] for k in range(n_contacts))
     ground_d = env.params[environment.E_H0_M] - env.params[environment.E_GROUND_H_M]
-    _shift_down(xs[0], env, ground_d - lowest - 0.02 - d0)
-    us = np.array(u, dtype=np.float64)[None, :]
-    us[0, controls.U_PARKING_BRAKE] = 1.0
-    dx_prev = np.zeros_like(xs)
-    integrators.advance(
-        xs, us, dx_prev, model, env, dt_s, round(SETTLE_S / dt_s), integrators.RK4, 1
-    )
-    out = xs[0]
+    _shift_down(dropped, env, ground_d - lowest - 0.02 - d0)
+    braked = np.array(u, dtype=np.float64)
+    braked[controls.U_PARKING_BRAKE] = 1.0
+    return Drop(dropped, braked, keep, n0, e0, c_b2n, n_contacts)
+
+
+def settle_finish(out, drop, env):
+    """Last part of :func:`settle_on_ground`: the settled row ``out`` (changed in place
+    and returned) put back where ``drop`` was, at rest, at time 0."""
+    keep, n0, e0, c_b2n = drop.keep, drop.n0_m, drop.e0_m, drop.c_b2n
     c_b2p1, c_b2n1, n1, e1, _d1, *_ = dynamics.kinematics(out, env)
     _shift_horizontal(out, env, n0 - n1, e0 - e1)
     # The heading back where it was asked (on a side slope settling turns it a little).
@@ -172,7 +206,7 @@ def settle_on_ground(x, u, model, env, dt_s):
         out[j] = keep[j]
     # Anchors re-centred under the moved contacts, their preload kept: the state is
     # shifted rigidly, so each anchor moves with it.
-    n_state = n_contacts * S.N_GEAR_STATE_PER_CONTACT
+    n_state = drop.n_contacts * S.N_GEAR_STATE_PER_CONTACT
     for k in range(0, n_state, S.N_GEAR_STATE_PER_CONTACT):
         out[S.GEAR + k] += n0 - n1
         out[S.GEAR + k + 1] += e0 - e1
@@ -241,8 +275,7 @@ class Simulation:
             vid = index if spec.vehicle_id is None else spec.vehicle_id
             key = str(spec.vehicle.file)
             groups.setdefault(key, (spec.vehicle.model, [], [], []))
-            u0 = controls.DEFAULTS.copy()
-            controls.sanitize(u0, spec.initial.controls, controls.Counters())
+            u0 = initial_controls(spec)
             groups[key][1].append(spec.name)
             x0 = initial_state(
                 spec.initial, self.env.params, vid, spec.vehicle, u0[controls.U_THROTTLE]

@@ -89,7 +89,7 @@ from sitl.physics.aero import multipoint, tables
 from sitl.physics.aero import polynomial as aero
 from sitl.physics.environment.atmosphere import H_MAX_M, H_MIN_M
 from sitl.physics.units import FT_M
-from sitl.runtime.config import ConfigError, Section, load_toml
+from sitl.runtime.config import ConfigError, Section, load_toml, set_key
 
 VEHICLE_DIR = vehicles.FOLDER
 
@@ -594,10 +594,16 @@ def _controls(sec, params):
     sec.close()
 
 
-def load(name_or_path, relative_to=None):
-    """Load and validate a vehicle file; raises ConfigError naming file, key and value."""
+def load(name_or_path, relative_to=None, overrides=None):
+    """Load and validate a vehicle file; raises ConfigError naming file, key and value.
+
+    ``overrides`` {dotted key: value} replace the file's values before it is checked
+    (``config.set_key``), as if the file said them."""
     path = resolve(name_or_path, relative_to)
-    top = Section(load_toml(path), path)
+    data = load_toml(path)
+    for key, value in (overrides or {}).items():
+        set_key(data, key, value, path)
+    top = Section(data, path)
     name = top.string("name")
     top.raw("description", "")
     params = np.zeros(dynamics.N_VP)
