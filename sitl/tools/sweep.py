@@ -207,8 +207,8 @@ def _vary(sec, k):
             raise sec.error("high", args["high"], f"below low = {args['low']}")
     elif dist == "normal":
         args = {"mean": sec.number("mean"), "std": sec.number("std", lo=0.0)}
-        args["min"] = sec.number("min", -math.inf)
-        args["max"] = sec.number("max", math.inf)
+        args["min"] = sec.number("min") if sec.has("min") else -math.inf
+        args["max"] = sec.number("max") if sec.has("max") else math.inf
         if not args["min"] < args["max"]:
             raise sec.error("max", args["max"], f"not above min = {args['min']}")
     else:
