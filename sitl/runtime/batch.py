@@ -80,7 +80,6 @@ class Batch:
         self.dt_s = float(first.scenario.dt_s)
         self.method = int(integrators.METHODS[first.scenario.integrator])
         self.normalize = int(first.scenario.normalize_every)
-        n = len(starts)
         self.vp = np.array([s.model.params for s in starts])
         self.env_params = np.array([s.env.params for s in starts])
         self.wind = np.array([s.env.wind for s in starts])
@@ -88,14 +87,30 @@ class Batch:
         self.lanes = (self.vp, self.env_params, self.wind, self.ground)
         self.u0 = np.array([s.u for s in starts])
         self.x0 = np.array([s.x for s in starts])
-        self.active = np.ones(n, dtype=np.bool_)
-        self._advance = None
-        self._outputs = None
         self._settle_on_ground()
+        self._fresh()
+
+    def _fresh(self):
+        """State, controls and scratch from x0 and u0; every lane active."""
+        n = self.x0.shape[0]
+        self.lanes = (self.vp, self.env_params, self.wind, self.ground)
+        self.active = np.ones(n, dtype=np.bool_)
         self.x = self.x0.copy()
         self.u = self.u0.copy()
         self.dx_prev = np.zeros_like(self.x)
         self.out = np.empty((n, dynamics.N_OUT))
+        self._advance = None
+        self._outputs = None
+
+    @classmethod
+    def tiled(cls, start, n):
+        """n lanes that all start as ``start`` (settled on the ground once)."""
+        b = cls([start])
+        b.starts = [start] * n
+        for name in ("vp", "env_params", "wind", "ground", "u0", "x0"):
+            setattr(b, name, np.repeat(getattr(b, name), n, axis=0))
+        b._fresh()
+        return b
 
     def __len__(self):
         return self.x0.shape[0]
