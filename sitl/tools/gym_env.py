@@ -37,9 +37,9 @@ rates in rad/s, speeds m/s, distances m):
   distance right of the centre line (m), p, q, r (rad/s), on the ground (0/1), distance
   along the runway (m). Reward per step: the climb toward the target height (the change
   of min(height, 50 m) / 50 m, so 1 in all) - 0.002 (|cross| / 10 m on the ground +
-  |bank| / 30 deg) per step; +1 and terminated on reaching 50 m; -1 and terminated on a scrape (a part
-  other than a wheel touches), a bank over 60 deg, off the runway (on the ground 30 m
-  from the centre line), or a state that is not finite.
+  |bank| / 30 deg) per step; +1 and terminated on reaching 50 m; -1 and terminated on a
+  scrape (a part other than a wheel touches), a bank over 60 deg, off the runway (on
+  the ground 30 m from the centre line), or a state that is not finite.
 """
 
 import math
