@@ -427,6 +427,7 @@ def _loader(suffix, load, neighbours):
 VEHICLES = ROOT / "vehicles"
 SEEDS["vehicle_toml"] = _file_seeds(*sorted(VEHICLES.glob("*.toml")))
 SEEDS["scenario_toml"] = _file_seeds(*sorted((ROOT / "sitl" / "scenarios").glob("*.toml")))
+SEEDS["sweep_toml"] = _file_seeds(*sorted((ROOT / "sitl" / "sweeps").glob("*.toml")))
 SEEDS["scenery_toml"] = _file_seeds(*sorted((ROOT / "scenery").glob("*.toml")))
 SEEDS["px4_params"] = _file_seeds(*sorted(VEHICLES.glob("*.px4.params")))
 SEEDS["arduplane_params"] = _file_seeds(*sorted(VEHICLES.glob("*.arduplane.parm")))
@@ -447,6 +448,18 @@ def scenario_toml():
 
     def load(path):
         Simulation(scenario.load(str(path)))
+
+    return _loader(".toml", load, [])
+
+
+@target("sweep_toml")
+def sweep_toml():
+    from sitl.tools import sweep
+
+    def load(path):
+        sw = sweep.load(path)
+        for k in range(min(sw.runs, 3)):
+            sweep.plan(sw, k)
 
     return _loader(".toml", load, [])
 
