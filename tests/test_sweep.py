@@ -294,6 +294,49 @@ max = "thrust_n"
     assert failed["thrust_max"] > 300.0 and failed["thrust_end"] < 0.0  # windmilling
 
 
+def test_manoeuvres_are_added_to_the_controls_at_their_times(tmp_path):
+    """A throttle doublet (+-0.2 for 1 s each) on a throttle of 0.5, its start varied:
+    the throttle the model saw (the log's column) steps exactly at the pulses' edges."""
+    text = """
+name = "doublet"
+scenario = "default"
+start = "air"
+runs = 2
+duration_s = 6.0
+manoeuvres = ["doublet-throttle,amplitude=0.2,pulse_s=1.0,start_s=2.0"]
+[controls]
+throttle = 0.5
+[[vary]]
+key = "manoeuvre[0].start_s"
+dist = "grid"
+values = [2.0, 3.5]
+[[metric]]
+name = "up_s"
+event = "throttle > 0.6"
+[[metric]]
+name = "down_s"
+event = "throttle < 0.4"
+[[metric]]
+name = "max"
+max = "throttle"
+[[metric]]
+name = "min"
+min = "throttle"
+[[metric]]
+name = "end"
+end = "throttle"
+"""
+    rows = sweep.run_local(sweep.load(_write(tmp_path, text)))
+    dt = 1.0 / 120.0
+    for r, t0 in zip(rows, (2.0, 3.5), strict=True):
+        assert r["manoeuvre[0].start_s"] == t0
+        # The first state at or after the edge: within a step of it (the time is summed
+        # step by step, so 240 steps of 1/120 s may fall a rounding short of 2 s).
+        assert t0 - 1e-9 <= r["up_s"] <= t0 + dt + 1e-9
+        assert r["down_s"] - r["up_s"] == pytest.approx(1.0, abs=dt + 1e-9)
+        assert (r["max"], r["min"], r["end"]) == pytest.approx((0.7, 0.3, 0.5), abs=1e-12)
+
+
 def test_the_parquet_file_has_one_typed_row_per_run_with_its_inputs(tmp_path):
     sw = sweep.load(_write(tmp_path))
     rows = sweep.run_local(sw)
@@ -322,6 +365,7 @@ def test_the_parquet_file_has_one_typed_row_per_run_with_its_inputs(tmp_path):
         ('key = "vehicle.initial.h_msl_m"', 'key = "wind.speed"', "wind.speed"),
         ('key = "vehicle.initial.h_msl_m"', 'key = "model.mass.mass"', "mass.mass"),
         ('key = "vehicle.initial.h_msl_m"', 'key = "controls.thrust"', "controls.thrust"),
+        ('key = "vehicle.initial.h_msl_m"', 'key = "pilot[0].gain"', "pilot[0].gain"),
     ],
 )
 def test_a_bad_sweep_file_names_the_file_key_and_value(tmp_path, old, new, key):

@@ -26,6 +26,9 @@ A sweep file (TOML) says what to fly, what to vary and what to measure::
     damp = "q_radps"                # optional, with damp_gain
     damp_gain = 0.3
 
+    manoeuvres = ["3211-elevator,amplitude=0.1,start_s=5"]   # optional, added to the
+                                    # controls (sitl.tools.manoeuvre: doublet | 3211 on
+                                    # elevator | aileron | rudder | throttle)
     [fail]
     engine_s = 30.0                 # optional: the engine fails at this time (magnetos off)
 
@@ -45,7 +48,8 @@ A sweep file (TOML) says what to fly, what to vary and what to measure::
     max = "load_factor"             # or min = VAR, or end = VAR (at the run's end)
 
 Keys: ``model.<key>`` is a key of the vehicle file (``model.mass.cg_m[0]``);
-``controls.<name>``, ``fail.engine_s`` and ``pilot[i].<field>`` are the sweep's own;
+``controls.<name>``, ``fail.engine_s``, ``pilot[i].<field>`` (value, target, gain,
+damp_gain) and ``manoeuvre[i].<field>`` (amplitude, pulse_s, start_s) are the sweep's own;
 any other key is the scenario file's (``wind.speed_mps``, ``wind.from_deg``,
 ``turbulence.w20_mps``, ``atmosphere.temperature_offset_K``, ``origin.ground_slope_deg``,
 ``vehicle.initial.yaw_deg``, ``vehicle.controls.payload_kg``...). Grid axes form their
@@ -64,6 +68,7 @@ contact other than a wheel touched the ground).
 """
 
 import argparse
+import dataclasses
 import itertools
 import math
 import sys
@@ -80,6 +85,7 @@ from sitl.runtime import batch as batch_mod
 from sitl.runtime import scenario as scenario_mod
 from sitl.runtime import vehicle_file
 from sitl.runtime.config import ConfigError, Section, load_toml
+from sitl.tools import manoeuvre
 
 DISTRIBUTIONS = ("uniform", "normal", "choice", "grid")
 OPS = {">": np.greater, ">=": np.greater_equal, "<": np.less, "<=": np.less_equal}
@@ -161,6 +167,7 @@ class Sweep:
     controls: dict
     pilots: list
     fail_engine_s: float | None
+    manoeuvres: list = field(default_factory=list)
     vary: list = field(default_factory=list)
     metrics: list = field(default_factory=list)
 
@@ -288,6 +295,14 @@ def load(path):
         sw.controls[name] = ctl.number(name, lo=float(lo), hi=float(hi))
     ctl.close()
     sw.pilots = [_pilot(s) for s in top.sections("pilot")]
+    if top.has("manoeuvres"):
+        specs = top.raw("manoeuvres")
+        if not isinstance(specs, list) or not all(isinstance(x, str) for x in specs):
+            raise top.error("manoeuvres", specs, "expected a list of strings")
+        try:
+            sw.manoeuvres = manoeuvre.schedule(specs)
+        except ValueError as e:
+            raise top.error("manoeuvres", specs, str(e)) from None
     fail = top.section("fail", {})
     if fail.has("engine_s"):
         sw.fail_engine_s = fail.number("engine_s", lo=0.0)
@@ -371,25 +386,14 @@ class _VehicleCache:
 def _scenario_of(sweep, values, cache, seed=None):
     """A run's one-vehicle scenario, with the scenario and vehicle keys of ``values``
     and its scenario seed (``simulation.seed``) when given."""
-    own = ("model.", "controls.", "fail.", "pilot[")
+    own = ("model.", "controls.", "fail.", *(f"{t}[" for t in INDEXED))
     scen = {k: v for k, v in values.items() if not k.startswith(own)}
     if seed is not None:
         scen["simulation.seed"] = seed
     cache.overrides = {k[len("model.") :]: v for k, v in values.items() if k.startswith("model.")}
     for k in values:
-        if k.startswith("pilot["):
-            i, _, fld = k[len("pilot[") :].partition("].")
-            if (
-                not i.isdigit()
-                or int(i) >= len(sweep.pilots)
-                or fld not in ("value", "target", "gain", "damp_gain")
-            ):
-                raise ConfigError(
-                    sweep.file,
-                    k,
-                    values[k],
-                    "expected pilot[i].value|target|gain|damp_gain of a [[pilot]]",
-                )
+        if k.startswith(tuple(f"{t}[" for t in INDEXED)):
+            _indexed(sweep, k, values[k])
         elif k.startswith("controls.") and k[len("controls.") :] not in controls.NAMES:
             raise ConfigError(
                 sweep.file, k, values[k], f"unknown control; known: {', '.join(controls.NAMES)}"
@@ -406,6 +410,27 @@ def _scenario_of(sweep, values, cache, seed=None):
     )
 
 
+INDEXED = {
+    "pilot": ("value", "target", "gain", "damp_gain"),
+    "manoeuvre": ("amplitude", "pulse_s", "start_s"),
+}
+"""The sweep's own lists whose entries' fields can be varied: ``pilot[i].gain``..."""
+
+
+def _indexed(sweep, key, value):
+    """(list name, index, field) of a key such as ``pilot[0].target``; ConfigError
+    naming the sweep file when there is no such entry or field."""
+    name, _, rest = key.partition("[")
+    i, _, fld = rest.partition("].")
+    entries = sweep.pilots if name == "pilot" else sweep.manoeuvres
+    if not i.isdigit() or int(i) >= len(entries) or fld not in INDEXED[name]:
+        fields = "|".join(INDEXED[name])
+        raise ConfigError(
+            sweep.file, key, value, f"expected {name}[i].{fields}, i below {len(entries)}"
+        )
+    return name, int(i), fld
+
+
 @dataclass
 class RunPlan:
     """What run k flies: its inputs, scenario seed, controls, pilots and failure time."""
@@ -416,22 +441,42 @@ class RunPlan:
     controls: dict
     pilots: list
     fail_engine_s: float | None
+    manoeuvres: list
 
 
 def plan(sweep, k):
+    """Run k's :class:`RunPlan`: the sweep's controls, pilots, manoeuvres and failure
+    time with run k's varied values in them."""
     values = inputs(sweep, k)
     ctl = dict(sweep.controls)
     pilots = [Pilot(**vars(p)) for p in sweep.pilots]
+    mans = list(sweep.manoeuvres)
     fail_s = sweep.fail_engine_s
     for key, v in values.items():
         if key.startswith("controls."):
             ctl[key[len("controls.") :]] = float(v)
         elif key == "fail.engine_s":
             fail_s = float(v)
-        elif key.startswith("pilot["):
-            i, _, fld = key[len("pilot[") :].partition("].")
-            setattr(pilots[int(i)], fld, float(v))
-    return RunPlan(k, values, run_seed(sweep.seed, k), ctl, pilots, fail_s)
+        elif key.startswith(tuple(f"{t}[" for t in INDEXED)):
+            name, i, fld = _indexed(sweep, key, v)
+            if name == "pilot":
+                setattr(pilots[i], fld, float(v))
+            else:
+                mans[i] = dataclasses.replace(mans[i], **{fld: float(v)})
+    return RunPlan(k, values, run_seed(sweep.seed, k), ctl, pilots, fail_s, mans)
+
+
+def _manoeuvre_input(kind, amplitude, pulse_s, start_s, t_s):
+    """(N,) input of one manoeuvre per lane (arrays of its amplitude, pulse and start,
+    s) at times t_s (N,), as ``manoeuvre.Manoeuvre.value``."""
+    s = t_s - start_s
+    out = np.zeros_like(t_s)
+    edge = 0
+    for n, sign in manoeuvre.PATTERNS[kind]:
+        inside = (s >= edge * pulse_s) & (s < (edge + n) * pulse_s)
+        out = np.where(inside, sign * amplitude, out)
+        edge += n
+    return out
 
 
 def _variables(b, out, x, origin):
@@ -473,7 +518,10 @@ def fly_batch(sweep, ks, progress=None):
         sc = _scenario_of(sweep, p.values, cache, p.seed)
         spec = sc.vehicles[0]
         spec.initial.controls = {**spec.initial.controls, **p.controls}
-        starts.append(batch_mod.Start(sc))
+        st = batch_mod.Start(sc)
+        for name, value in p.controls.items():  # also over a trimmed start's controls
+            st.u[controls.NAMES[name]] = value
+        starts.append(st)
     rows = {}
     groups = []
     for i, st in enumerate(starts):
@@ -536,6 +584,12 @@ def _fly(sweep, plans, starts, progress):
     # (b.out): the metrics see every state; the pilot acts on the state one step before,
     # as a controller sampled at the physics rate would.
     vals = _variables(b, out, b.x, origin)
+    base = b.u.copy()  # the controls before the manoeuvres are added
+    mans = []  # (kind, control index, (N,) amplitude, pulse_s, start_s) each
+    for j, m in enumerate(plans[0].manoeuvres):
+        fields = ("amplitude", "pulse_s", "start_s")
+        per_lane = [np.array([getattr(p.manoeuvres[j], f) for p in plans]) for f in fields]
+        mans.append((m.kind, manoeuvre.AXES[m.axis], *per_lane))
     for _ in range(steps):
         live = b.active.copy()
         for j, p in enumerate(plans[0].pilots):
@@ -545,9 +599,14 @@ def _fly(sweep, plans, starts, progress):
                 u += par["gain"][:, j] * (par["target"][:, j] - vals[p.hold])
             if p.damp is not None:
                 u -= par["damp_gain"][:, j] * vals[p.damp]
-            lo, hi = controls.RANGES[p.control]
             on = latched[j] & live
-            b.u[on, p.control] = np.clip(u[on], lo, hi)
+            base[on, p.control] = u[on]
+        cmd = base.copy()
+        for kind, j, amplitude, pulse_s, start_s in mans:
+            cmd[:, j] += _manoeuvre_input(kind, amplitude, pulse_s, start_s, b.x[:, S.TIME])
+        for j in {p.control for p in plans[0].pilots} | {m[1] for m in mans}:
+            lo, hi = controls.RANGES[j]
+            b.u[live, j] = np.clip(cmd[live, j], lo, hi)
         failed = b.x[:, S.TIME] >= fail_s
         b.u[failed, controls.U_MAGNETOS] = 0.0
         b.u[failed, controls.U_STARTER] = 0.0
