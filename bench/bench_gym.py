@@ -32,7 +32,7 @@ def sitl_rate(n, seconds):
         control_hz=5.0,
     )
     env.reset(seed=1)
-    action = np.tile(np.array([0.0, 0.0, 0.0, 0.6], np.float32), (n, 1))
+    action = np.tile(np.array([0.0, 0.0, 0.0, 0.2], np.float32), (n, 1))
     env.step(action)  # compiled on first use
     steps, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:

@@ -38,7 +38,7 @@ def _episode(env, seed, steps, action):
 @pytest.mark.parametrize("task", TASKS)
 def test_a_seeded_reset_repeats_the_episode_bit_for_bit(task):
     env = gymnasium.make(f"sitl/{task}-v0")
-    a = np.array([0.05, -0.02, 0.0, 0.7], dtype=np.float32)
+    a = np.array([0.05, -0.02, 0.0, 0.4], dtype=np.float32)
     first = _episode(env, 42, 60, a)
     _episode(env, 7, 30, a)  # something else in between
     again = _episode(env, 42, 60, a)
@@ -57,7 +57,7 @@ def test_the_vector_environment_is_n_single_environments_in_one_call():
     )
     assert isinstance(vec.unwrapped, gym_env.SitlVectorEnv)
     rng = np.random.default_rng(0)
-    actions = rng.uniform([-0.3, -0.3, -0.3, 0.3], [0.3, 0.3, 0.3, 1.0], (20, n, 4)).astype(
+    actions = rng.uniform([-0.3, -0.3, -0.3, -0.4], [0.3, 0.3, 0.3, 1.0], (20, n, 4)).astype(
         np.float32
     )
     obs_v, _ = vec.reset(seed=100)
@@ -77,7 +77,7 @@ def test_the_vector_environment_is_n_single_environments_in_one_call():
 def test_a_finished_airplane_is_reset_on_the_next_step():
     vec = gym_env.SitlVectorEnv(num_envs=3, task="AttitudeHold", episode_s=0.5)
     obs0, _ = vec.reset(seed=1)
-    a = np.tile(np.array([0.0, 0.0, 0.0, 0.6], np.float32), (3, 1))
+    a = np.tile(np.array([0.0, 0.0, 0.0, 0.2], np.float32), (3, 1))
     truncs = []
     for _ in range(5):  # 5 actions of 0.1 s
         obs, r, term, trunc, _ = vec.step(a)

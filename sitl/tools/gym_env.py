@@ -13,9 +13,9 @@ of simulated time. The vector environment resets a finished airplane on the next
 observation, reward 0, and ignores its action). ``reset(seed=s)`` seeds airplane i
 with s + i: the episode that follows is bit for bit the same each time.
 
-Actions, ``Box`` float32 (4,): pilot inputs (``sitl.physics.controls``): stick pitch
-(-1..1, +1 back, nose up), stick roll (-1..1, +1 right wing down), pedals (-1..1, +1
-nose right), throttle (0..1).
+Actions, ``Box`` float32 (4,) in -1..1: pilot inputs (``sitl.physics.controls``): stick
+pitch (+1 back, nose up), stick roll (+1 right wing down), pedals (+1 nose right), and
+the throttle, -1 closed to +1 full (throttle = (a + 1) / 2).
 
 Tasks (observations are ``Box`` float32, clipped to their bounds; angles in deg,
 rates in rad/s, speeds m/s, distances m):
@@ -56,9 +56,9 @@ from sitl.physics.environment import wind as W
 from sitl.runtime import batch as batch_mod
 from sitl.runtime import scenario as scenario_mod
 
-ACTION_LOW = np.array([-1.0, -1.0, -1.0, 0.0], dtype=np.float32)
-ACTION_HIGH = np.array([1.0, 1.0, 1.0, 1.0], dtype=np.float32)
-_ACTION_CONTROLS = (controls.U_PITCH, controls.U_ROLL, controls.U_YAW, controls.U_THROTTLE)
+ACTION_LOW = np.full(4, -1.0, dtype=np.float32)
+ACTION_HIGH = np.full(4, 1.0, dtype=np.float32)
+ACTION_CONTROLS = (controls.U_PITCH, controls.U_ROLL, controls.U_YAW, controls.U_THROTTLE)
 LIGHT_W20_MPS = 7.7167
 """MIL-F-8785C light turbulence: 15 kt wind at 20 ft."""
 
@@ -263,7 +263,8 @@ class _Lanes:
         a = np.clip(
             np.asarray(actions, dtype=np.float64).reshape(self.n, 4), ACTION_LOW, ACTION_HIGH
         )
-        for k, j in enumerate(_ACTION_CONTROLS):
+        a[:, 3] = 0.5 * (a[:, 3] + 1.0)  # the throttle's -1..1 to 0..1
+        for k, j in enumerate(ACTION_CONTROLS):
             b.u[moving, j] = a[moving, k]
         b.active[:] = moving
         b.step(self.physics_per_action)

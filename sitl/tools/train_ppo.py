@@ -8,7 +8,7 @@ The N airplanes are one :class:`sitl.tools.gym_env.SitlVectorEnv` batch behind a
 stable-baselines3 VecEnv adapter (SB3 resets a finished airplane in the same step and
 keeps its last observation in ``info["terminal_observation"]``). The curve is the mean
 return of the episodes finished in each rollout, against the environment steps, with
-the return of neutral controls at the trim throttle (no agent) for comparison.
+the return of the trim controls held (no agent) for comparison.
 """
 
 import argparse
@@ -76,10 +76,13 @@ def _vec_env_class():
 
 
 def baseline_return(episodes=16):
-    """Mean return of neutral stick and pedals at the trim throttle (no agent)."""
+    """Mean return of the trim controls held (no agent)."""
     env = gym_env.SitlVectorEnv(num_envs=episodes, task="AttitudeHold")
     env.reset(seed=10_000)
-    action = np.tile(np.array([0.0, 0.0, 0.0, 0.6], np.float32), (episodes, 1))
+    u0 = env.lanes.b.u0[0]
+    trim = [u0[j] for j in gym_env.ACTION_CONTROLS]
+    trim[3] = 2.0 * trim[3] - 1.0  # the throttle's 0..1 to the action's -1..1
+    action = np.tile(np.array(trim, np.float32), (episodes, 1))
     total = np.zeros(episodes)
     alive = np.ones(episodes, bool)
     while alive.any():
@@ -130,7 +133,7 @@ def main():
     steps, returns = zip(*curve, strict=True) if curve else ((), ())
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=110)
     ax.plot(steps, returns, label=f"PPO, {args.envs} airplanes in one batch")
-    ax.axhline(base, color="tab:gray", ls="--", label="neutral controls, trim throttle")
+    ax.axhline(base, color="tab:gray", ls="--", label="trim controls held (no agent)")
     ax.set_xlabel("environment steps (0.1 s each)")
     ax.set_ylabel("mean episode return (max 600)")
     ax.set_title(f"sitl/AttitudeHold-v0: PPO learning curve ({wall / 60:.1f} min on this machine)")
