@@ -205,7 +205,7 @@ def _variable(sec, name):
     return var
 
 
-def _vary(sec, k):
+def _vary(sec):
     key = sec.string("key")
     dist = sec.choice("dist", DISTRIBUTIONS)
     if dist == "uniform":
@@ -307,8 +307,8 @@ def load(path):
     if fail.has("engine_s"):
         sw.fail_engine_s = fail.number("engine_s", lo=0.0)
     fail.close()
-    for k, s in enumerate(top.sections("vary")):
-        v = _vary(s, k)
+    for s in top.sections("vary"):
+        v = _vary(s)
         if any(v.key == w.key for w in sw.vary):
             raise s.error("key", v.key, "varied twice")
         sw.vary.append(v)
@@ -781,19 +781,20 @@ def run_local(sweep, runs=None, progress=None):
     return rows
 
 
-def _ray_batch(sweep_file, ks):
+def _ray_batch(sweep, ks):
     """A Ray task: one batch of runs, on one core of the worker."""
     import numba
 
     numba.set_num_threads(1)
-    return fly_batch(load(sweep_file), ks)
+    return fly_batch(sweep, ks)
 
 
 def run_ray(sweep, address, runs=None, progress=None, max_retries=3):
     """Every run of the sweep as Ray tasks (one per batch) on the Ray cluster at
     ``address`` ("auto", "ray://host:port", "host:port", or "local:N" for a local
     cluster of N CPUs started here). A task whose worker dies is retried (up to
-    max_retries). Returns the rows."""
+    max_retries). The sweep travels with the tasks; a scenario or vehicle it names by
+    path must be at that path on every node. Returns the rows."""
     import ray
 
     if address.startswith("local:"):
@@ -804,7 +805,8 @@ def run_ray(sweep, address, runs=None, progress=None, max_retries=3):
         ray.init(address=address, log_to_driver=False)
     try:
         task = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(_ray_batch)
-        pending = {task.remote(str(sweep.file), ks): len(ks) for ks in batches(sweep, runs)}
+        shared = ray.put(sweep)
+        pending = {task.remote(shared, ks): len(ks) for ks in batches(sweep, runs)}
         rows = []
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
