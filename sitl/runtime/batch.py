@@ -15,7 +15,7 @@ N_GROUND_FIELDS); ``active`` (N,) bool, lanes that move.
 
 import numpy as np
 
-from sitl.physics import dynamics, integrators, jit
+from sitl.physics import controls, dynamics, integrators, jit
 from sitl.physics import state as S
 from sitl.runtime import sim as sim_mod
 
@@ -36,7 +36,7 @@ class Start:
         self.u = sim_mod.initial_controls(spec)
         vid = 0 if spec.vehicle_id is None else spec.vehicle_id
         self.x = sim_mod.initial_state(
-            spec.initial, self.env.params, vid, spec.vehicle, self.u[sim_mod.controls.U_THROTTLE]
+            spec.initial, self.env.params, vid, spec.vehicle, self.u[controls.U_THROTTLE]
         )
         self.on_ground = spec.initial.on_ground
         if spec.initial.trim_kcas is not None:
