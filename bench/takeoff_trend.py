@@ -120,12 +120,28 @@ def main():
         axes[0].scatter(c["w_lb"][ok], at_isa[ok], **dots)
         w = np.linspace(c["w_lb"].min(), c["w_lb"].max(), 50)
         hb = base * (w / W_REF_LB) ** 2.0
-        axes[0].plot(w, hb, color=color, lw=1.5, ls="--", label=f"{label}, handbook: W^2")
+        axes[0].plot(
+            w,
+            hb,
+            color="k" if name == "roll_m" else "tab:red",
+            lw=1.5,
+            ls="--",
+            zorder=3,
+            label=f"{label}, handbook: W^2",
+        )
         axes[1].scatter(c["dT_K"][ok], at_ref_w[ok], **dots)
         t = np.linspace(c["dT_K"].min(), c["dT_K"].max(), 50)
         if name == "roll_m":  # the handbook's figures quoted are the ground roll's
             hb = base * 1.08 ** (t / 10.0)
-            axes[1].plot(t, hb, color=color, lw=1.5, ls="--", label="handbook: +8 % per 10 K")
+            axes[1].plot(
+                t,
+                hb,
+                color="k",
+                lw=1.5,
+                ls="--",
+                zorder=3,
+                label="ground roll, handbook: +8 % per 10 K",
+            )
     axes[0].set_xlabel("take-off weight (lb)")
     axes[0].set_ylabel("distance (m), calm, level runway, ISA")
     axes[0].set_title("C172 take-off distance against weight", fontsize=10)

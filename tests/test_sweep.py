@@ -111,6 +111,21 @@ def test_events_extremes_and_end_values_match_free_fall_by_hand(tmp_path):
     assert [r["vehicle.initial.h_msl_m"] for r in rows] == [1000.0, 500.0, 2000.0] * 2
 
 
+def test_runs_are_the_same_in_a_batch_spread_over_the_cores(tmp_path):
+    """40 runs in one batch (stepped over the cores) and each alone (serially)."""
+    text = DROP_SWEEP.replace("runs = 6", "runs = 40").replace("batch_size = 4", "batch_size = 40")
+    text = text.replace(
+        'dist = "grid"\nvalues = [1000.0, 500.0, 2000.0]',
+        'dist = "uniform"\nlow = 950.0\nhigh = 1050.0',
+    )
+    sw = sweep.load(_write(tmp_path, text))
+    together = sweep.run_local(sw)
+    assert len(sweep.batches(sw)) == 1
+    for k in (0, 17, 39):
+        assert _same(sweep.fly_batch(sw, [k])[0], together[k])
+    assert len({r["fell_10m_s"] for r in together}) > 10  # the runs differ
+
+
 def test_a_stop_condition_ends_a_run_where_it_first_holds(tmp_path):
     sw = sweep.load(
         _write(

@@ -239,43 +239,77 @@ def lane_env(env, lane_params, lane_wind, lane_ground, i):
     return environment.Env(lane_params[i], lane_wind[i], env.thermals, lane_ground[i])
 
 
-@parallel_kernel
+@inline_kernel
+def _advance_lane(xs, us, dx_prev, model, lanes, env, i, dt, n_steps, method, normalize, out):
+    """Lane i of :func:`advance_lanes` by n_steps steps; its status bits."""
+    lane_vp, lane_params, lane_wind, lane_ground = lanes
+    m = lane_model(model, lane_vp, i)
+    e = lane_env(env, lane_params, lane_wind, lane_ground, i)
+    work = np.empty((6, S.NX))
+    st = 0
+    for _ in range(n_steps):
+        st |= step_vehicle(xs[i], us[i], dx_prev[i], m, e, dt, method, normalize, work, out[i])
+    return st
+
+
+@kernel
 def advance_lanes(xs, us, dx_prev, model, lanes, env, active, dt, n_steps, method, normalize, out):
     """Advance independent runs ("lanes") of one vehicle model, each in its own world.
 
-    As :func:`advance_parallel`, but lane i flies with its own vehicle parameters and
+    As :func:`advance`, but lane i flies with its own vehicle parameters and
     environment: ``lanes`` = (vp (N, N_VP), env params (N, N_ENV), mean wind (N, NW),
     ground (N, MAX_CONTACTS, N_GROUND_FIELDS)); the model's other arrays and the thermals
     are shared. Only lanes with ``active[i]`` (N,) true move. ``out`` (N, N_OUT) receives
     the outputs of the state each lane's last step started from (or is (N, 0)). Lane i's
     arithmetic is that of :func:`step_vehicle` alone, so a run is bit for bit the same
-    in any batch. Returns the OR of the status bits of the lanes that moved.
+    in any batch (and in :func:`advance_lanes_parallel`). Returns the OR of the status
+    bits of the lanes that moved.
     """
-    lane_vp, lane_params, lane_wind, lane_ground = lanes
+    status = 0
+    for i in range(xs.shape[0]):
+        if active[i]:
+            status |= _advance_lane(
+                xs, us, dx_prev, model, lanes, env, i, dt, n_steps, method, normalize, out
+            )
+    return status
+
+
+@parallel_kernel
+def advance_lanes_parallel(
+    xs, us, dx_prev, model, lanes, env, active, dt, n_steps, method, normalize, out
+):
+    """:func:`advance_lanes` with the lanes spread over the CPU's cores."""
     n = xs.shape[0]
     statuses = np.zeros(n, dtype=np.int64)
     for i in numba.prange(n):
-        if not active[i]:
-            continue
-        m = lane_model(model, lane_vp, i)
-        e = lane_env(env, lane_params, lane_wind, lane_ground, i)
-        work = np.empty((6, S.NX))
-        st = 0
-        for _ in range(n_steps):
-            st |= step_vehicle(xs[i], us[i], dx_prev[i], m, e, dt, method, normalize, work, out[i])
-        statuses[i] = st
+        if active[i]:
+            statuses[i] = _advance_lane(
+                xs, us, dx_prev, model, lanes, env, i, dt, n_steps, method, normalize, out
+            )
     status = 0
     for i in range(n):
         status |= statuses[i]
     return status
 
 
-@parallel_kernel
+@inline_kernel
+def _lane_outputs(xs, us, model, lanes, env, out, i):
+    lane_vp, lane_params, lane_wind, lane_ground = lanes
+    dx = np.empty(S.NX)
+    m = lane_model(model, lane_vp, i)
+    e = lane_env(env, lane_params, lane_wind, lane_ground, i)
+    evaluate(xs[i], us[i], m, e, dx, out[i])
+
+
+@kernel
 def outputs_lanes(xs, us, model, lanes, env, out):
     """:func:`outputs` for the lanes of :func:`advance_lanes`: out (N, N_OUT)."""
-    lane_vp, lane_params, lane_wind, lane_ground = lanes
+    for i in range(xs.shape[0]):
+        _lane_outputs(xs, us, model, lanes, env, out, i)
+
+
+@parallel_kernel
+def outputs_lanes_parallel(xs, us, model, lanes, env, out):
+    """:func:`outputs_lanes` with the lanes spread over the CPU's cores."""
     for i in numba.prange(xs.shape[0]):
-        dx = np.empty(S.NX)
-        m = lane_model(model, lane_vp, i)
-        e = lane_env(env, lane_params, lane_wind, lane_ground, i)
-        evaluate(xs[i], us[i], m, e, dx, out[i])
+        _lane_outputs(xs, us, model, lanes, env, out, i)

@@ -134,11 +134,17 @@ class Batch:
         args = (self.model, self.lanes, self.env, moving, self.dt_s)
         steps = sim_mod.settle_steps(self.dt_s)
         no_out = np.empty((len(self), 0))
-        integrators.advance_lanes(
-            xs, us, np.zeros_like(xs), *args, steps, integrators.RK4, 1, no_out
-        )
+        advance, _ = self._kernels()
+        advance(xs, us, np.zeros_like(xs), *args, steps, integrators.RK4, 1, no_out)
         for i, d in drops.items():
             self.x0[i] = sim_mod.settle_finish(xs[i], d, self.starts[i].env)
+
+    def _kernels(self):
+        """(advance, outputs): spread over the cores from PARALLEL_MIN_VEHICLES lanes on
+        (the same arithmetic either way)."""
+        if len(self) >= integrators.PARALLEL_MIN_VEHICLES:
+            return integrators.advance_lanes_parallel, integrators.outputs_lanes_parallel
+        return integrators.advance_lanes, integrators.outputs_lanes
 
     def step(self, n_steps=1):
         """Advance the active lanes by n_steps steps; the OR of their status bits.
@@ -147,16 +153,14 @@ class Batch:
         args = (self.model, self.lanes, self.env, self.active, self.dt_s, int(n_steps))
         tail = (self.method, self.normalize, self.out)
         if self._advance is None:
-            self._advance = jit.bind(
-                integrators.advance_lanes, self.x, self.u, self.dx_prev, *args, *tail
-            )
+            self._advance = jit.bind(self._kernels()[0], self.x, self.u, self.dx_prev, *args, *tail)
         return self._advance(self.x, self.u, self.dx_prev, *args, *tail)
 
     def outputs(self):
         """(N, N_OUT) ``dynamics.O_*`` outputs of every lane for the current state."""
         if self._outputs is None:
             self._outputs = jit.bind(
-                integrators.outputs_lanes,
+                self._kernels()[1],
                 self.x,
                 self.u,
                 self.model,
