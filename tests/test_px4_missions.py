@@ -237,13 +237,25 @@ def test_auto_mission(tmp_path, vehicle):
 
 @pytest.mark.autopilot
 @needs_px4
-@pytest.mark.parametrize("vehicle", ["c172", "skywalker_2013"])
-def test_auto_mission_in_crosswind_and_light_turbulence(tmp_path, vehicle):
-    """5 m/s straight across runway 24 (from 326 deg true), MIL-F-8785C light turbulence,
-    seed 5 as ArduPlane's test (README: with seed 1 the C172 weathervanes 40 m off the
-    centre line in its braked roll-out)."""
+@pytest.mark.parametrize(
+    ("vehicle", "seed"), [("c172", 1), ("c172", 2), ("c172", 5), ("skywalker_2013", 5)]
+)
+def test_auto_mission_in_crosswind_and_light_turbulence(tmp_path, vehicle, seed):
+    """5 m/s straight across runway 24 (from 326 deg true), MIL-F-8785C light turbulence.
+    Seeds 1 and 2 took the C172 25-84 m off the centre line with its earlier flare
+    (README: a flat touch-down in the crab puts the nose wheel down at once and the nose
+    swings further into the wind); seed 5 is ArduPlane's test's."""
     fly(
-        tmp_path, vehicle, "--wind", 5.0, "--wind-from", 326.0, "--turbulence", "light", "--seed", 5
+        tmp_path,
+        vehicle,
+        "--wind",
+        5.0,
+        "--wind-from",
+        326.0,
+        "--turbulence",
+        "light",
+        "--seed",
+        seed,
     )
 
 

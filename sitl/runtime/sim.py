@@ -7,6 +7,7 @@ seed, the vehicle id and the step number).
 """
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -156,14 +157,19 @@ def settle_steps(dt_s):
     return round(SETTLE_S / dt_s)
 
 
+@dataclass
 class Drop:
     """A state row about to settle on its gear: ``x`` dropped 2 cm above the ground,
     ``u`` the controls with the parking brake on, ``keep`` the row as given, and where
     it was (``n0_m``, ``e0_m``, the body -> NED matrix ``c_b2n``), for :func:`settle_finish`."""
 
-    def __init__(self, x, u, keep, n0_m, e0_m, c_b2n, n_contacts):
-        self.x, self.u, self.keep = x, u, keep
-        self.n0_m, self.e0_m, self.c_b2n, self.n_contacts = n0_m, e0_m, c_b2n, n_contacts
+    x: np.ndarray
+    u: np.ndarray
+    keep: np.ndarray
+    n0_m: float
+    e0_m: float
+    c_b2n: tuple
+    n_contacts: int
 
 
 def settle_drop(x, u, model, env):

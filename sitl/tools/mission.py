@@ -976,7 +976,10 @@ def _fly_mission(
     end_wall = time.monotonic() + opt.timeout_s + 120.0  # at least real time
     while time.monotonic() < end_wall:
         if autopilot == "px4" and time.monotonic() > beat_wall:
-            beat_wall = time.monotonic() + 1.0  # PX4 wants a ground station to arm
+            # PX4 wants a ground station to arm, and takes it for lost after 10 s of its
+            # own time without a heartbeat: 1 Hz of simulated time at the speed-up asked
+            # (PX4 ran 10 s ahead of a 1 Hz wall-clock beat on a loaded machine).
+            beat_wall = time.monotonic() + 1.0 / max(1.0, opt.speedup)
             m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, 8, 0, 0, 0)
         msg = m.recv_match(blocking=True, timeout=1)
         if msg is None:
