@@ -8,8 +8,9 @@ SitlVectorEnv of N airplanes (one compiled call a step). jsbgym (``pip install j
 ``C172-HeadingControlTask-Shaping.STANDARD-NoFG-v0`` (JSBSim's c172p at its 60 Hz),
 N environments stepped one after the other in this process, as Gymnasium's
 SyncVectorEnv does. Both act at 5 Hz (jsbgym's default), so one environment step is
-0.2 s of simulated flight in both: 24 physics steps for sitl, 12 for jsbgym. Printed:
-steps per second (environment steps, summed over the N airplanes) and the ratio.
+0.2 s of simulated flight in both: 24 physics steps for sitl at its 120 Hz, 12 at 60 Hz
+(``physics_hz=60``, jsbgym's rate), 12 for jsbgym. Printed: steps per second
+(environment steps, summed over the N airplanes) and the ratios.
 """
 
 import argparse
@@ -24,12 +25,13 @@ import sitl.tools.gym_env  # noqa: F401  (registers sitl/...)
 JSBGYM_ID = "C172-HeadingControlTask-Shaping.STANDARD-NoFG-v0"
 
 
-def sitl_rate(n, seconds):
+def sitl_rate(n, seconds, physics_hz):
     env = gymnasium.make_vec(
         "sitl/AttitudeHold-v0",
         num_envs=n,
         vectorization_mode="vector_entry_point",
         control_hz=5.0,
+        physics_hz=physics_hz,
     )
     env.reset(seed=1)
     action = np.tile(np.array([0.0, 0.0, 0.0, 0.2], np.float32), (n, 1))
@@ -69,13 +71,22 @@ def main():
     args = ap.parse_args()
     rows = []
     for n in args.n:
-        ours = sitl_rate(n, args.seconds)
+        ours = sitl_rate(n, args.seconds, 120.0)
+        ours60 = sitl_rate(n, args.seconds, 60.0)
         theirs = jsbgym_rate(n, args.seconds)
-        rows.append({"n": n, "sitl_steps_per_s": ours, "jsbgym_steps_per_s": theirs})
+        rows.append(
+            {
+                "n": n,
+                "sitl_steps_per_s": ours,
+                "sitl_60hz_steps_per_s": ours60,
+                "jsbgym_steps_per_s": theirs,
+            }
+        )
         if not args.json:
             print(
-                f"N = {n:5d}: sitl {ours:10.0f} env steps/s, jsbgym {theirs:8.0f}, "
-                f"ratio {ours / theirs:6.1f}",
+                f"N = {n:5d}: sitl {ours:8.0f} env steps/s (120 Hz physics), {ours60:8.0f} "
+                f"(60 Hz); jsbgym {theirs:6.0f} (60 Hz); ratio {ours / theirs:5.1f}, "
+                f"at 60 Hz {ours60 / theirs:5.1f}",
                 flush=True,
             )
     if args.json:

@@ -115,3 +115,12 @@ def test_a_hand_flown_takeoff_reaches_the_target_height_and_its_bonus():
     assert obs[idx["height_m"]] >= 50.0
     assert 1.8 < total < 2.0
     assert 15 < steps * 0.1 < 60
+
+
+def test_the_physics_rate_is_a_choice_and_a_bad_one_is_refused():
+    env = gym_env.SitlVectorEnv(num_envs=2, task="AttitudeHold", physics_hz=60.0, control_hz=5.0)
+    assert env.lanes.b.dt_s == pytest.approx(1.0 / 60.0) and env.lanes.physics_per_action == 12
+    with pytest.raises(ValueError, match="physics_hz"):
+        gym_env.SitlVectorEnv(num_envs=1, physics_hz=5.0)
+    with pytest.raises(ValueError, match="control_hz"):
+        gym_env.SitlVectorEnv(num_envs=1, control_hz=200.0)

@@ -7,7 +7,8 @@ vectorization_mode="vector_entry_point")`` N airplanes in one :class:`SitlVector
 (``gymnasium.make("sitl.tools.gym_env:sitl/<Task>-v0")`` imports and makes in one call).
 
 Time: the agent acts at ``control_hz`` (default 10 Hz); each action is held over the
-physics steps between (120 Hz for the C172). Episodes are truncated at ``episode_s``
+physics steps between (``physics_hz``, default 120 Hz, the scenario's; jsbgym runs
+JSBSim at 60 Hz). Episodes are truncated at ``episode_s``
 of simulated time. The vector environment resets a finished airplane on the next
 ``step`` call (Gymnasium's next-step autoreset: that call returns its first
 observation, reward 0, and ignores its action). ``reset(seed=s)`` seeds airplane i
@@ -75,8 +76,14 @@ class _Task:
     start = None
     episode_s = 60.0
 
-    def __init__(self, vehicle):
-        sc = scenario_mod.load("default", vehicle=vehicle, start=self.start, vehicles=1)
+    def __init__(self, vehicle, physics_hz):
+        sc = scenario_mod.load(
+            "default",
+            vehicle=vehicle,
+            start=self.start,
+            vehicles=1,
+            overrides={"simulation.dt_s": 1.0 / physics_hz},
+        )
         self.start_row = batch_mod.Start(sc)
 
     def space(self):
@@ -229,10 +236,17 @@ TASKS = {"AttitudeHold": AttitudeHold, "Takeoff": Takeoff}
 class _Lanes:
     """The task on N airplanes: reset some, step all."""
 
-    def __init__(self, task, num_envs, vehicle="c172", control_hz=10.0, episode_s=None):
+    def __init__(
+        self, task, num_envs, vehicle="c172", control_hz=10.0, episode_s=None, physics_hz=120.0
+    ):
         if task not in TASKS:
             raise ValueError(f"task {task!r}: expected one of {', '.join(TASKS)}")
-        self.task = TASKS[task](vehicle)
+        if not 10.0 <= physics_hz <= 1000.0 or not 0.0 < control_hz <= physics_hz:
+            raise ValueError(
+                f"physics_hz {physics_hz!r}, control_hz {control_hz!r}: expected "
+                "10 <= physics_hz <= 1000 and 0 < control_hz <= physics_hz"
+            )
+        self.task = TASKS[task](vehicle, physics_hz)
         self.b = batch_mod.Batch.tiled(self.task.start_row, int(num_envs))
         self.n = len(self.b)
         self.physics_per_action = max(1, round(1.0 / (control_hz * self.b.dt_s)))
@@ -286,8 +300,10 @@ class SitlEnv(gymnasium.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, task="AttitudeHold", vehicle="c172", control_hz=10.0, episode_s=None):
-        self.lanes = _Lanes(task, 1, vehicle, control_hz, episode_s)
+    def __init__(
+        self, task="AttitudeHold", vehicle="c172", control_hz=10.0, episode_s=None, physics_hz=120.0
+    ):
+        self.lanes = _Lanes(task, 1, vehicle, control_hz, episode_s, physics_hz)
         self.observation_space = self.lanes.task.space()
         self.action_space = spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
 
@@ -308,9 +324,15 @@ class SitlVectorEnv(VectorEnv):
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(
-        self, num_envs=1, task="AttitudeHold", vehicle="c172", control_hz=10.0, episode_s=None
+        self,
+        num_envs=1,
+        task="AttitudeHold",
+        vehicle="c172",
+        control_hz=10.0,
+        episode_s=None,
+        physics_hz=120.0,
     ):
-        self.lanes = _Lanes(task, num_envs, vehicle, control_hz, episode_s)
+        self.lanes = _Lanes(task, num_envs, vehicle, control_hz, episode_s, physics_hz)
         self.num_envs = self.lanes.n
         self.single_observation_space = self.lanes.task.space()
         self.single_action_space = spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
