@@ -705,6 +705,16 @@ def summary(sweep, rows):
     return "\n".join(lines)
 
 
+def _finish(plt, fig, ax, path):
+    """Grid, legend and layout of one plot, written to path; returns path."""
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def plot(sweep, rows, folder):
     """PNGs in ``folder``: a histogram of each metric (hist_<metric>.png) and a scatter
     of each metric against each numeric varied input (<metric>_vs_<key>.png). Returns
@@ -731,13 +741,7 @@ def plot(sweep, rows, folder):
         ax.set_xlabel(m.name)
         ax.set_ylabel("runs")
         ax.set_title(f"{sweep.name}: {m.name}", fontsize=10)
-        ax.grid(alpha=0.3)
-        ax.legend()
-        fig.tight_layout()
-        p = folder / f"hist_{m.name}.png"
-        fig.savefig(p)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_finish(plt, fig, ax, folder / f"hist_{m.name}.png"))
         for key in numeric:
             x = np.array([r[key] for r in rows], dtype=float)
             fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
@@ -745,13 +749,8 @@ def plot(sweep, rows, folder):
             ax.set_xlabel(key)
             ax.set_ylabel(m.name)
             ax.set_title(f"{sweep.name}:\n{m.name} against {key}", fontsize=10)
-            ax.grid(alpha=0.3)
-            ax.legend()
-            fig.tight_layout()
-            p = folder / f"{m.name}_vs_{key.replace('/', '_')}.png"
-            fig.savefig(p)
-            plt.close(fig)
-            paths.append(p)
+            path = folder / f"{m.name}_vs_{key.replace('/', '_')}.png"
+            paths.append(_finish(plt, fig, ax, path))
     return paths
 
 
