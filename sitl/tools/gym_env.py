@@ -69,7 +69,10 @@ def _wrap_deg(a):
 
 
 class _Task:
-    """One task's start, randomisation, observation and reward, vectorised over lanes."""
+    """One task's start, randomisation, observation and reward, vectorised over lanes:
+    ``setup(b, out0)`` once, ``randomize(b, i, rng)`` at each reset of lane i,
+    ``observe(b, out)`` -> (N, len(obs_names)), ``reward(b, out, obs)`` -> (reward (N,),
+    terminated (N,) bool)."""
 
     obs_names = ()
     obs_high = ()
@@ -159,7 +162,7 @@ class AttitudeHold(_Task):
         r = 1.0 - np.minimum(err, 1.0).mean(axis=1)
         h_agl = out[:, dynamics.O_H_MSL_M] - b.env_params[:, E.E_GROUND_H_M]
         failed = (np.abs(out[:, dynamics.O_ROLL_DEG]) > 90.0) | (h_agl < 300.0)
-        return np.where(failed, 0.0, r), failed, failed
+        return np.where(failed, 0.0, r), failed
 
 
 class Takeoff(_Task):
@@ -227,7 +230,7 @@ class Takeoff(_Task):
             | ((obs[:, 10] > 0) & (np.abs(obs[:, 6]) > 30.0))
         )
         r = r + np.where(done, 1.0, 0.0) - np.where(failed & ~done, 1.0, 0.0)
-        return r, done | failed, failed & ~done
+        return r, done | failed
 
 
 TASKS = {"AttitudeHold": AttitudeHold, "Takeoff": Takeoff}
@@ -285,7 +288,7 @@ class _Lanes:
         b.active[:] = True
         out = b.outputs()
         obs = self.task.observe(b, out)
-        reward, terminated, _failed = self.task.reward(b, out, obs)
+        reward, terminated = self.task.reward(b, out, obs)
         bad = ~np.isfinite(obs).all(axis=1) | (
             (b.x[:, S.STATUS].astype(np.int64) & S.STATUS_NONFINITE) != 0
         )
