@@ -10,7 +10,7 @@ A sweep file (TOML) says what to fly, what to vary and what to measure::
     seed = 1                        # the sweep's seed; run k's seeds derive from (seed, k)
     duration_s = 60.0               # simulated time of a run, at most
     stop = "h_agl_m > 20"           # optional: a run ends when this holds
-    batch_size = 500                # runs stepped together (memory: ~2 kB a run)
+    batch_size = 500                # runs stepped together (arrays: ~5 kB a run)
 
     [controls]                      # pilot inputs from t = 0 (sitl.physics.controls names)
     throttle = 1.0
