@@ -33,3 +33,19 @@ def test_bad_parts_fail_naming_the_part(tmp_path, points, color, key):
     with pytest.raises(ConfigError) as err:
         vehicle_file.load(bad)
     assert str(bad) in str(err.value) and f"geometry.parts[11].{key}" in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "hinge", ["[[0, 0, 0], [1, 2]]", '"left"', "[[0, 0, 0], [0, 0, 0]]", "[[0, 0, 0]]"]
+)
+def test_a_bad_hinge_fails_naming_the_part(tmp_path, hinge):
+    """A ragged hinge_m raised numpy's ValueError naming nothing (found by fuzzing)."""
+    text = (vehicle_file.VEHICLE_DIR / "c172.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(
+        text + '\n[[geometry.parts]]\nname = "broken"\npoints_m = [[0, 0, 0], [1, 0, 0], '
+        f'[1, 1, 0]]\nmoves = "rudder"\nhinge_m = {hinge}\n'
+    )
+    with pytest.raises(ConfigError) as err:
+        vehicle_file.load(bad)
+    assert str(bad) in str(err.value) and "geometry.parts[11].hinge_m" in str(err.value)

@@ -516,9 +516,13 @@ def _geometry(sec):
         if moves is not None:
             if moves not in MOVING_SURFACES:
                 raise part.error("moves", moves, f"one of {', '.join(MOVING_SURFACES)}")
-            h = np.array(part.raw("hinge_m"), dtype=float)
+            raw = part.raw("hinge_m")
+            try:
+                h = np.array(raw, dtype=float)
+            except (TypeError, ValueError):
+                h = np.zeros(0)
             if h.shape != (2, 3) or not np.all(np.isfinite(h)) or np.allclose(h[0], h[1]):
-                raise part.error("hinge_m", part.data["hinge_m"], "two distinct [x, y, z] points")
+                raise part.error("hinge_m", raw, "two distinct [x, y, z] points")
             hinge = h
         part.close()
         parts.append(Part(name, color, pts, moves, hinge))
