@@ -424,3 +424,22 @@ def test_sitl_sweep_writes_parquet_summary_and_plots(tmp_path):
         timeout=120,
     )
     assert bad.returncode == 2 and "none.toml" in bad.stderr and "Traceback" not in bad.stderr
+
+
+@pytest.mark.parametrize("address", ["127.0.0.1:{port}", "local:zero", "nowhere"])
+def test_a_ray_address_nobody_answers_is_refused_at_once(tmp_path, address):
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = address.format(port=port)
+    f = _write(tmp_path)
+    r = subprocess.run(
+        [sys.executable, "-m", "sitl.cli", "sweep", str(f), "--ray", address, "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2 and "--ray" in r.stderr and address in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr

@@ -788,6 +788,24 @@ def _ray_batch(sweep, ks):
     return fly_batch(sweep, ks)
 
 
+def _check_reachable(address):
+    """A HOST:PORT address must accept a TCP connection (Ray itself retries for minutes);
+    ConfigError naming it otherwise. "auto" and ray:// addresses are left to Ray."""
+    import socket
+
+    if address == "auto" or "://" in address:
+        return
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit():
+        raise ConfigError("(command line)", "--ray", address, "expected auto, HOST:PORT or local:N")
+    try:
+        socket.create_connection((host, int(port)), timeout=5.0).close()
+    except OSError as e:
+        raise ConfigError(
+            "(command line)", "--ray", address, f"no Ray cluster answers: {e}"
+        ) from None
+
+
 def run_ray(sweep, address, runs=None, progress=None, max_retries=3):
     """Every run of the sweep as Ray tasks (one per batch) on the Ray cluster at
     ``address`` ("auto", "ray://host:port", "host:port", or "local:N" for a local
@@ -797,10 +815,12 @@ def run_ray(sweep, address, runs=None, progress=None, max_retries=3):
     import ray
 
     if address.startswith("local:"):
-        ray.init(
-            num_cpus=int(address.split(":", 1)[1]), include_dashboard=False, log_to_driver=False
-        )
+        cpus = address.split(":", 1)[1]
+        if not cpus.isdigit() or int(cpus) < 1:
+            raise ConfigError("(command line)", "--ray", address, "expected local:N, N >= 1")
+        ray.init(num_cpus=int(cpus), include_dashboard=False, log_to_driver=False)
     else:
+        _check_reachable(address)
         ray.init(address=address, log_to_driver=False)
     try:
         task = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(_ray_batch)
