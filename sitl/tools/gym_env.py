@@ -94,7 +94,9 @@ class _Task:
         return spaces.Box(-high, high, dtype=np.float32)
 
     def clip(self, obs):
-        high = np.array(self.obs_high)
+        """obs (N, n) as float32 within the space's bounds."""
+        high = np.asarray(self.obs_high, dtype=np.float64)
+        np.nan_to_num(obs, copy=False)  # NaN as 0, infinities to the bounds
         return np.clip(obs, -high, high).astype(np.float32)
 
 
@@ -138,24 +140,31 @@ class AttitudeHold(_Task):
         # Trimmed relative to the air: over the ground it moves with the new wind.
         b.x[i, S.VEL : S.VEL + 3] += self.c_b2n.T @ (w - self.wind0_ned)
 
+    columns = (
+        dynamics.O_ROLL_DEG,
+        dynamics.O_PITCH_DEG,
+        dynamics.O_YAW_DEG,
+        dynamics.O_P_RADPS,
+        dynamics.O_Q_RADPS,
+        dynamics.O_R_RADPS,
+        dynamics.O_AIRSPEED_MPS,
+        dynamics.O_ALPHA_DEG,
+        dynamics.O_BETA_DEG,
+        dynamics.O_VD_MPS,
+        dynamics.O_ROLL_DEG,
+        dynamics.O_PITCH_DEG,
+    )
+    """The outputs behind each observation, in order (the errors subtract the targets)."""
+
     def observe(self, b, out):
         t = self.targets
-        return np.column_stack(
-            [
-                _wrap_deg(out[:, dynamics.O_ROLL_DEG] - t[:, 0]),
-                out[:, dynamics.O_PITCH_DEG] - t[:, 1],
-                _wrap_deg(out[:, dynamics.O_YAW_DEG] - t[:, 2]),
-                out[:, dynamics.O_P_RADPS],
-                out[:, dynamics.O_Q_RADPS],
-                out[:, dynamics.O_R_RADPS],
-                out[:, dynamics.O_AIRSPEED_MPS] - t[:, 3],
-                out[:, dynamics.O_ALPHA_DEG],
-                out[:, dynamics.O_BETA_DEG],
-                -out[:, dynamics.O_VD_MPS],
-                out[:, dynamics.O_ROLL_DEG],
-                out[:, dynamics.O_PITCH_DEG],
-            ]
-        )
+        obs = out[:, self.columns]
+        obs[:, 0:3] -= t[:, 0:3]
+        obs[:, 0] = _wrap_deg(obs[:, 0])
+        obs[:, 2] = _wrap_deg(obs[:, 2])
+        obs[:, 6] -= t[:, 3]
+        obs[:, 9] = -obs[:, 9]
+        return obs
 
     def reward(self, b, out, obs):
         err = np.abs(obs[:, [0, 1, 2, 6]]) / np.array(self.scales)
@@ -295,7 +304,7 @@ class _Lanes:
         terminated = terminated | bad
         reward = np.where(bad, 0.0, reward)
         truncated = ~terminated & (b.x[:, S.TIME] - self.t0 >= self.episode_s - 1e-9)
-        return self.task.clip(np.nan_to_num(obs)), reward, terminated, truncated
+        return self.task.clip(obs), reward, terminated, truncated
 
 
 class SitlEnv(gymnasium.Env):
