@@ -9,23 +9,16 @@ cluster, give its address: ``--cluster HOST:6379``.
 """
 
 import argparse
-import math
 import time
 
 from sitl.tools import sweep
 
 
 def _same(a, b):
-    ka = sorted(a, key=lambda r: r["run"])
-    kb = sorted(b, key=lambda r: r["run"])
-    return all(
-        x.keys() == y.keys()
-        and all(
-            x[k] == y[k] or (isinstance(x[k], float) and math.isnan(x[k]) and math.isnan(y[k]))
-            for k in x
-        )
-        for x, y in zip(ka, kb, strict=True)
-    )
+    """The rows of two runs of a sweep are equal, whatever order they came in."""
+    key = lambda r: r["run"]  # noqa: E731
+    pairs = zip(sorted(a, key=key), sorted(b, key=key), strict=True)
+    return all(sweep.same_row(x, y) for x, y in pairs)
 
 
 def main():

@@ -78,13 +78,6 @@ def _write(tmp_path, sweep_text=DROP_SWEEP, scenario_text=DROP):
     return f
 
 
-def _same(a, b):
-    return a.keys() == b.keys() and all(
-        x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y))
-        for x, y in zip(a.values(), b.values(), strict=True)
-    )
-
-
 def test_events_extremes_and_end_values_match_free_fall_by_hand(tmp_path):
     """A dragless ball dropped from rest: h = h0 - g t^2 / 2 (RK4 integrates it exactly).
     Events are recorded at the first state (every 0.01 s) where they hold."""
@@ -122,7 +115,7 @@ def test_runs_are_the_same_in_a_batch_spread_over_the_cores(tmp_path):
     together = sweep.run_local(sw)
     assert len(sweep.batches(sw)) == 1
     for k in (0, 17, 39):
-        assert _same(sweep.fly_batch(sw, [k])[0], together[k])
+        assert sweep.same_row(sweep.fly_batch(sw, [k])[0], together[k])
     assert len({r["fell_10m_s"] for r in together}) > 10  # the runs differ
 
 
@@ -274,8 +267,12 @@ def test_a_run_is_bit_identical_alone_and_in_any_batch(tmp_path):
     sw.batch_size = 12
     by12 = sweep.run_local(sw)
     alone = [sweep.fly_batch(sw, [k])[0] for k in (0, 7, 11)]
-    assert all(_same(a, b) for a, b in zip(by5, by12, strict=True))
-    assert _same(alone[0], by5[0]) and _same(alone[1], by5[7]) and _same(alone[2], by5[11])
+    assert all(sweep.same_row(a, b) for a, b in zip(by5, by12, strict=True))
+    assert (
+        sweep.same_row(alone[0], by5[0])
+        and sweep.same_row(alone[1], by5[7])
+        and sweep.same_row(alone[2], by5[11])
+    )
     # The runs took off, heavier ones later, and the pilot held the pitch it was given.
     lift = np.array([r["liftoff_s"] for r in by5])
     assert np.all(np.isfinite(lift)) and np.all(lift > 8) and np.all(lift < 30)
@@ -365,7 +362,7 @@ def test_the_parquet_file_has_one_typed_row_per_run_with_its_inputs(tmp_path):
     assert types["fell_10m_s"] == "double" and types["vehicle.initial.h_msl_m"] == "double"
     assert table.column("run").to_pylist() == list(range(6))  # in run order
     back = table.to_pylist()
-    assert all(_same(a, b) for a, b in zip(back, rows, strict=True))
+    assert all(sweep.same_row(a, b) for a, b in zip(back, rows, strict=True))
     assert table.schema.metadata[b"sitl.sweep"] == b"drop"
 
 

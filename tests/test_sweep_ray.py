@@ -2,7 +2,6 @@
 worker node (each its own raylet and worker processes). The rows must equal a
 single-process run's, row for row, also when a worker is killed in the middle."""
 
-import math
 import os
 import signal
 import subprocess
@@ -12,6 +11,8 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
+
+from sitl.tools import sweep
 
 ray = pytest.importorskip("ray")
 from ray import cluster_utils  # noqa: E402
@@ -87,10 +88,7 @@ def _rows(path):
 def _same_rows(a, b):
     assert len(a) == len(b)
     for x, y in zip(a, b, strict=True):
-        assert x.keys() == y.keys()
-        for k in x:
-            both_nan = isinstance(x[k], float) and math.isnan(x[k]) and math.isnan(y[k])
-            assert x[k] == y[k] or both_nan, (x["run"], k, x[k], y[k])
+        assert sweep.same_row(x, y), (x, y)
 
 
 def _batch_workers():

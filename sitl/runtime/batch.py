@@ -53,7 +53,7 @@ def same_structure(a, b):
         and a.scenario.integrator == b.scenario.integrator
         and a.scenario.normalize_every == b.scenario.normalize_every
         and all(
-            x.shape == y.shape and np.array_equal(x, y)
+            x is y or (x.shape == y.shape and np.array_equal(x, y))
             for x, y in zip(a.model[1:], b.model[1:], strict=True)
         )
         and np.array_equal(a.env.thermals, b.env.thermals)

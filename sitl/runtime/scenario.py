@@ -236,7 +236,7 @@ def _initial(sec, ground_h_m):
     )
 
 
-def _override(data, path, vehicle, start):
+def _override(data, path, vehicle, start, load_vehicle):
     if start not in (None, "runway", "air"):
         raise ConfigError("(command line)", "start", start, "expected runway or air")
     ground = float(data.get("origin", {}).get("ground_h_m", 0.0))
@@ -249,7 +249,7 @@ def _override(data, path, vehicle, start):
             v["initial"] = {**keep, "on_ground": True, "engine": "running"}
             v["controls"] = {"throttle": 0.0, "parking_brake": 1.0}
         elif start == "air":
-            trim_at = vehicle_file.load(v["model"], relative_to=path).initial
+            trim_at = load_vehicle(v["model"], relative_to=path).initial
             kcas = trim_at.kcas if trim_at else 100.0
             h = max(trim_at.alt_ft * FT_M if trim_at else 0.0, ground + 1000.0)
             v["initial"] = {**keep, "h_msl_m": h, "trim_kcas": kcas, "engine": "running"}
@@ -327,7 +327,7 @@ def load(name_or_path, vehicle=None, start=None, vehicles=None, overrides=None, 
     if vehicles is not None:
         data = _copies(data, path, vehicles)
     if vehicle is not None or start is not None:
-        data = _override(data, path, vehicle, start)
+        data = _override(data, path, vehicle, start, load_vehicle)
     for key, value in (overrides or {}).items():
         set_key(data, key, value, path)
     top = Section(data, path)

@@ -69,7 +69,7 @@ contact other than a wheel touched the ground).
 
 import argparse
 import dataclasses
-import itertools
+import functools
 import math
 import sys
 import time
@@ -172,10 +172,19 @@ class Sweep:
     metrics: list = field(default_factory=list)
 
     @property
-    def grid(self):
-        """The grid axes' values, in file order, and their Cartesian product."""
-        axes = [v for v in self.vary if v.dist == "grid"]
-        return axes, list(itertools.product(*(a.args["values"] for a in axes)))
+    def grid_size(self):
+        """Points of the grid axes' Cartesian product (1 without grid axes)."""
+        return math.prod(len(v.args["values"]) for v in self.vary if v.dist == "grid")
+
+    def grid_point(self, k):
+        """{key: value} of the grid axes at point k mod grid_size, in the order of
+        itertools.product over the axes in file order (the last axis fastest)."""
+        index = k % self.grid_size
+        point = {}
+        for v in reversed([v for v in self.vary if v.dist == "grid"]):
+            index, i = divmod(index, len(v.args["values"]))
+            point[v.key] = v.args["values"][i]
+        return point
 
 
 def _condition(sec, name):
@@ -312,6 +321,8 @@ def load(path):
         if any(v.key == w.key for w in sw.vary):
             raise s.error("key", v.key, "varied twice")
         sw.vary.append(v)
+    for v in sw.vary:
+        _check_own_key(sw, v.key, v.args)
     names = {}
     for s in top.sections("metric"):
         m = _metric(s, names)
@@ -320,11 +331,10 @@ def load(path):
     if not sw.metrics:
         raise top.error("metric", None, "a sweep needs at least one [[metric]]")
     top.close()
-    _, points = sw.grid
     if sw.runs == 0:
         if not any(v.dist == "grid" for v in sw.vary):
             raise ConfigError(path, "runs", 0, "give runs (or grid axes to count them)")
-        sw.runs = len(points)
+        sw.runs = sw.grid_size
     # The first run's scenario, to find a bad key, vehicle or scenario now, not per run.
     first = inputs(sw, 0)
     try:
@@ -346,8 +356,7 @@ def inputs(sweep, k):
     """Run k's varied inputs {key: value}: grid point k mod the grid's size, and one
     draw of every random distribution from run k's own stream."""
     rng = np.random.default_rng(np.random.SeedSequence([int(sweep.seed), int(k), 1]))
-    axes, points = sweep.grid
-    point = dict(zip((a.key for a in axes), points[k % len(points)], strict=True)) if axes else {}
+    point = sweep.grid_point(k)
     values = {}
     for v in sweep.vary:
         a = v.args
@@ -373,41 +382,14 @@ class _VehicleCache:
 
     def __init__(self):
         self.loaded = {}
-        self.overrides = {}
 
-    def __call__(self, name, relative_to=None):
+    def load(self, name, relative_to=None, overrides=None):
+        """``vehicle_file.load`` of name with overrides {dotted key: value}, cached."""
         path = vehicle_file.resolve(name, relative_to)
-        key = (str(path), tuple(sorted(self.overrides.items())))
+        key = (str(path), tuple(sorted((overrides or {}).items())))
         if key not in self.loaded:
-            self.loaded[key] = vehicle_file.load(path, overrides=self.overrides)
+            self.loaded[key] = vehicle_file.load(path, overrides=overrides)
         return self.loaded[key]
-
-
-def _scenario_of(sweep, values, cache, seed=None):
-    """A run's one-vehicle scenario, with the scenario and vehicle keys of ``values``
-    and its scenario seed (``simulation.seed``) when given."""
-    own = ("model.", "controls.", "fail.", *(f"{t}[" for t in INDEXED))
-    scen = {k: v for k, v in values.items() if not k.startswith(own)}
-    if seed is not None:
-        scen["simulation.seed"] = seed
-    cache.overrides = {k[len("model.") :]: v for k, v in values.items() if k.startswith("model.")}
-    for k in values:
-        if k.startswith(tuple(f"{t}[" for t in INDEXED)):
-            _indexed(sweep, k, values[k])
-        elif k.startswith("controls.") and k[len("controls.") :] not in controls.NAMES:
-            raise ConfigError(
-                sweep.file, k, values[k], f"unknown control; known: {', '.join(controls.NAMES)}"
-            )
-        elif k.startswith("fail.") and k != "fail.engine_s":
-            raise ConfigError(sweep.file, k, values[k], "the failure keys are: fail.engine_s")
-    return scenario_mod.load(
-        sweep.scenario,
-        vehicle=sweep.vehicle,
-        start=sweep.start,
-        vehicles=1,
-        overrides=scen,
-        load_vehicle=cache,
-    )
 
 
 INDEXED = {
@@ -415,6 +397,41 @@ INDEXED = {
     "manoeuvre": ("amplitude", "pulse_s", "start_s"),
 }
 """The sweep's own lists whose entries' fields can be varied: ``pilot[i].gain``..."""
+INDEXED_PREFIXES = tuple(f"{name}[" for name in INDEXED)
+
+
+OWN_PREFIXES = ("model.", "controls.", "fail.", *INDEXED_PREFIXES)
+"""Keys that are not the scenario file's: the vehicle file's (``model.``) and the sweep's."""
+
+
+def _check_own_key(sweep, key, value):
+    """ConfigError naming the sweep file for a sweep key (controls., fail., pilot[i].,
+    manoeuvre[i].) that names nothing; scenario and vehicle keys are checked by loading."""
+    if key.startswith(INDEXED_PREFIXES):
+        _indexed(sweep, key, value)
+    elif key.startswith("controls.") and key[len("controls.") :] not in controls.NAMES:
+        raise ConfigError(
+            sweep.file, key, value, f"unknown control; known: {', '.join(controls.NAMES)}"
+        )
+    elif key.startswith("fail.") and key != "fail.engine_s":
+        raise ConfigError(sweep.file, key, value, "the failure keys are: fail.engine_s")
+
+
+def _scenario_of(sweep, values, cache, seed=None):
+    """A run's one-vehicle scenario, with the scenario and vehicle keys of ``values``
+    and its scenario seed (``simulation.seed``) when given."""
+    scen = {k: v for k, v in values.items() if not k.startswith(OWN_PREFIXES)}
+    if seed is not None:
+        scen["simulation.seed"] = seed
+    model = {k[len("model.") :]: v for k, v in values.items() if k.startswith("model.")}
+    return scenario_mod.load(
+        sweep.scenario,
+        vehicle=sweep.vehicle,
+        start=sweep.start,
+        vehicles=1,
+        overrides=scen,
+        load_vehicle=functools.partial(cache.load, overrides=model),
+    )
 
 
 def _indexed(sweep, key, value):
@@ -457,7 +474,7 @@ def plan(sweep, k):
             ctl[key[len("controls.") :]] = float(v)
         elif key == "fail.engine_s":
             fail_s = float(v)
-        elif key.startswith(tuple(f"{t}[" for t in INDEXED)):
+        elif key.startswith(INDEXED_PREFIXES):
             name, i, fld = _indexed(sweep, key, v)
             if name == "pilot":
                 setattr(pilots[i], fld, float(v))
@@ -647,6 +664,16 @@ def batches(sweep, runs=None):
     """The run indices of each batch: consecutive runs, batch_size at a time."""
     n = sweep.runs if runs is None else runs
     return [list(range(a, min(a + sweep.batch_size, n))) for a in range(0, n, sweep.batch_size)]
+
+
+def same_row(a, b):
+    """True when two result rows have the same columns and values, NaN equal to NaN
+    (an event that never happened): what "bit for bit the same run" means for rows."""
+    return a.keys() == b.keys() and all(
+        x == y
+        or (isinstance(x, float) and math.isnan(x) and isinstance(y, float) and math.isnan(y))
+        for x, y in zip(a.values(), b.values(), strict=True)
+    )
 
 
 def columns(sweep):
