@@ -28,6 +28,7 @@ import math
 import numpy as np
 import pyarrow.parquet as pq
 
+from sitl.physics import dynamics, mass
 from sitl.physics.units import G0_MPS2, LBF_N
 from sitl.runtime import vehicle_file
 
@@ -41,8 +42,10 @@ W_REF_LB = 2450.0
 def columns(table):
     t = table.to_pydict()
     v = vehicle_file.load("c172")
-    empty_kg = v.model.params[0] + float(v.model.tanks[:, 4].sum())
-    w_lb = (empty_kg + np.array(t["vehicle.controls.payload_kg"])) / LB_KG
+    without_payload_kg = v.model.params[dynamics.VP_MASS_KG] + float(
+        v.model.tanks[:, mass.T_INITIAL_KG].sum()
+    )
+    w_lb = (without_payload_kg + np.array(t["vehicle.controls.payload_kg"])) / LB_KG
     wind = np.array(t["wind.speed_mps"]) / KT_MPS
     head = wind * np.cos(np.radians(np.array(t["wind.from_deg"]) - RUNWAY_DEG))
     # The ground falls toward ground_downhill_deg: toward 56 deg the take-off is uphill.
