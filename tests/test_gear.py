@@ -25,7 +25,7 @@ from sitl.physics.frames import (
     quat_normalize,
     quat_to_dcm,
 )
-from sitl.physics.jit import kernel
+from sitl.physics.jit import entry_kernel
 from sitl.runtime.config import ConfigError, Section, load_toml
 
 DT = 1.0 / 120.0
@@ -133,7 +133,7 @@ def c172():
 # ----------------------------------------------------------------------------- integrator
 
 
-@kernel
+@entry_kernel
 def _deriv(x, dx, contacts, ground, gs, ctrl, push_n, out):
     c = quat_to_dcm(x[6], x[7], x[8], x[9])
     u, v, w = x[3], x[4], x[5]
@@ -169,7 +169,7 @@ def _deriv(x, dx, contacts, ground, gs, ctrl, push_n, out):
     return wow, scrape, bottom
 
 
-@kernel
+@entry_kernel
 def simulate(x, gs, n_steps, contacts, ground, ctrl, push_n, traj, fn_peak, out, prev):
     """RK4 steps of x (13: NED position, body velocity, q_b2n, body rates) in place, or
     AB2 steps (Heun first) when prev (14: the previous derivative and a valid flag) has

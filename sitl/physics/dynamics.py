@@ -47,7 +47,7 @@ from sitl.physics.environment import (
     geodesy,
     wind,
 )
-from sitl.physics.jit import inline_kernel, kernel
+from sitl.physics.jit import entry_kernel, inline_kernel, kernel
 from sitl.physics.units import INHG_PA
 
 Model = namedtuple(
@@ -394,7 +394,9 @@ def _corrections(model, var, c):
             c[k] *= tables.lookup(model.tab_meta, model.tab_bp, model.tab_val, i, var)[0]
     if p[VP_PG_MACH_LIMIT] > 0.0:
         m = min(var[aero.VAR_MACH], p[VP_PG_MACH_LIMIT])
-        c[:] /= math.sqrt(1.0 - m * m)
+        pg = math.sqrt(1.0 - m * m)
+        for j in range(aero.N_OUT):
+            c[j] /= pg
 
 
 @inline_kernel
@@ -522,7 +524,7 @@ def engine_forces(x, ctrl, model, air, vel_air_b_mps, omega_b_radps, cg_b_m, qba
 
 
 @inline_kernel
-def aero_forces(x, ctrl, model, env, flight, omega_i_b_radps, omega_b_radps, cg_b_m, dx):
+def aero_forces(x, ctrl, model, env, flight, omega_i_b_radps, omega_b_radps, cg_b_m, dx, work):
     """Aerodynamic force and moment (seed 3): the polynomial / tabular build-up with its
     corrections (ground effect, Prandtl-Glauert) and the multipoint surfaces; writes the
     free-elevator and domain-hold derivatives to ``dx``.
@@ -532,7 +534,7 @@ def aero_forces(x, ctrl, model, env, flight, omega_i_b_radps, omega_b_radps, cg_
     above the ground (m), bank angle (rad)); the inertial and Earth-relative body rates
     (rad/s); the CG (m, body axes from the reference point). Returns (STATUS_* bits, fx,
     fy, fz (N), mx, my, mz (N m) about the CG, body axes, and the elevator, aileron and
-    rudder deflections (rad)).
+    rudder deflections (rad)). ``work`` (N_WORK,): scratch.
     """
     p = model.params
     ep = env.params
@@ -541,7 +543,9 @@ def aero_forces(x, ctrl, model, env, flight, omega_i_b_radps, omega_b_radps, cg_
     pr, qr, rr = omega_b_radps
     cgx, cgy, cgz = cg_b_m
     status = 0
-    var = np.empty(aero.N_VARS)
+    nv = aero.N_VARS
+    var, rate_len, xt = work[:nv], work[nv : 2 * nv], work[2 * nv : 3 * nv]
+    c = work[3 * nv : 3 * nv + aero.N_OUT]
     var[aero.VAR_SLIPSTREAM] = slipstream
     var[aero.VAR_GEAR] = x[S.GEAR_POS]
     var[aero.VAR_ALPHA] = alpha
@@ -563,7 +567,7 @@ def aero_forces(x, ctrl, model, env, flight, omega_i_b_radps, omega_b_radps, cg_
     var[aero.VAR_H_OVER_B] = max(h_agl, 0.0) / p[VP_B_M]
     var[aero.VAR_PHI] = roll_angle
     k = p[VP_RATE_LENGTH_FACTOR]
-    rate_len = np.zeros(aero.N_VARS)
+    rate_len[:] = 0.0
     rate_len[aero.VAR_P] = k * p[VP_B_M]
     rate_len[aero.VAR_R] = k * p[VP_B_M]
     rate_len[aero.VAR_Q] = k * p[VP_C_M]
@@ -571,8 +575,7 @@ def aero_forces(x, ctrl, model, env, flight, omega_i_b_radps, omega_b_radps, cg_
     policy = ep[environment.E_AERO_DOMAIN_POLICY]
     clamp = policy == environment.DOMAIN_CLAMP or policy == environment.DOMAIN_STOP
     outside = aero.check_domain(var, model.aero_domain, clamp)
-    c = np.empty(aero.N_OUT)
-    aero.coefficients(model, var, rate_len, rho, v_air, c)
+    aero.coefficients(model, var, rate_len, rho, v_air, c, xt)
     _corrections(model, var, c)
     if outside >= 0:
         status |= S.STATUS_AERO_DOMAIN
@@ -764,8 +767,18 @@ def _stand_in_thrust(ctrl, p, cg_b_m):
     return thrust, tx, ty, tz
 
 
-@kernel
+N_WORK = 3 * aero.N_VARS + aero.N_OUT
+"""Length of the scratch array one evaluation needs (:func:`evaluate_work`)."""
+
+
+@entry_kernel
 def evaluate(x, ctrl, model, env, dx, out):
+    """:func:`evaluate_work` with scratch of its own, for callers from Python."""
+    return evaluate_work(x, ctrl, model, env, dx, out, np.empty(N_WORK))
+
+
+@kernel
+def evaluate_work(x, ctrl, model, env, dx, out, work):
     """Derivatives of one vehicle's continuous state, and optionally its outputs.
 
     The composition of the models: :func:`kinematics`, :func:`air_data`, the force
@@ -775,9 +788,9 @@ def evaluate(x, ctrl, model, env, dx, out):
     x (NX,) state; ctrl (NU,) controls (``sitl.physics.controls``); dx (NX,) receives d/dt of the
     continuous block [0, N_CONT);
     out receives the ``O_*`` outputs when out.shape[0] >= N_OUT (pass an empty array
-    to skip them). Returns (status, airspeed_mps, h_msl_m, ua_mps, wa_mps): the
-    ``STATUS_*`` bits raised by this evaluation, the airspeed, the altitude, and the
-    air-relative body velocity components u_a and w_a it found.
+    to skip them); work (N_WORK,) scratch. Returns (status, airspeed_mps, h_msl_m,
+    ua_mps, wa_mps): the ``STATUS_*`` bits raised by this evaluation, the airspeed, the
+    altitude, and the air-relative body velocity components u_a and w_a it found.
     """
     p = model.params
     ep = env.params
@@ -815,7 +828,7 @@ def evaluate(x, ctrl, model, env, dx, out):
     h_agl = h - ep[environment.E_GROUND_H_M]
     flight = (ua, va, wa, v_air, alpha, beta, rho, a_mps, qbar, slipstream, h_agl, roll_angle)
     a_status, afx, afy, afz, amx, amy, amz, surfaces = aero_forces(
-        x, ctrl, model, env, flight, (oix, oiy, oiz), (pr, qr, rr), cg, dx
+        x, ctrl, model, env, flight, (oix, oiy, oiz), (pr, qr, rr), cg, dx, work
     )
     status |= a_status
     gfx, gfy, gfz, gmx, gmy, gmz, wow, scrape = gear_forces_at_cg(

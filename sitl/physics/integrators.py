@@ -25,9 +25,9 @@ import numpy as np
 
 from sitl.physics import controls, dynamics, environment, frames
 from sitl.physics import state as S
-from sitl.physics.dynamics import evaluate
+from sitl.physics.dynamics import N_WORK, evaluate_work
 from sitl.physics.environment import E_ATTITUDE, E_GROUND_H_M, E_SEED, wind
-from sitl.physics.jit import inline_kernel, kernel, parallel_kernel
+from sitl.physics.jit import entry_kernel, inline_kernel, kernel, parallel_kernel
 
 EULER = 0
 AB2 = 1
@@ -37,10 +37,17 @@ METHODS = {"euler": EULER, "ab2": AB2, "pc2": PC2, "rk4": RK4}
 EVALUATIONS_PER_STEP = {"euler": 1, "ab2": 1, "pc2": 2, "rk4": 4}
 
 
+@inline_kernel
+def _copy(dst, src):
+    """dst[:] = src, element by element (a slice assignment would allocate)."""
+    for j in range(src.shape[0]):
+        dst[j] = src[j]
+
+
 @kernel
 def _stage(x, k, h, tmp):
     """tmp = x with its continuous block advanced by h * k, and its time by h."""
-    tmp[:] = x
+    _copy(tmp, x)
     for j in range(S.N_CONT):
         tmp[j] = x[j] + h * k[j]
     tmp[S.TIME] = x[S.TIME] + h
@@ -54,30 +61,36 @@ def _finite(a):
     return True
 
 
+WORK_ROWS = 7
+"""Rows of a step's scratch (NX,): four stage derivatives, two states, one evaluation's."""
+assert S.NX >= N_WORK
+
+
 @kernel
 def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work, out):
     """Advance one vehicle by dt (s) in place.
 
     x (NX,) state; u (NU,) controls; dx_prev (NX,) the previous step's derivative (AB2
-    memory, valid when x[HAS_PREV] == 1); work (6, NX) scratch; out (N_OUT,) receives the
+    memory, valid when x[HAS_PREV] == 1); work (WORK_ROWS, NX) scratch; out (N_OUT,) receives the
     ``dynamics.O_*`` outputs of the state the step starts from (its first evaluation,
     so they cost nothing), or is empty. Returns the status bits.
     """
     k1, k2, k3, k4, tmp, new = work[0], work[1], work[2], work[3], work[4], work[5]
+    scratch = work[6, :N_WORK]
     no_out = work[0, :0]
     dynamics.gear_update(x, u, model, env)
-    status, v_air_mps, h_m, ua, wa = evaluate(x, u, model, env, k1, out)
-    new[:] = x
+    status, v_air_mps, h_m, ua, wa = evaluate_work(x, u, model, env, k1, out, scratch)
+    _copy(new, x)
     if method == EULER:
         for j in range(S.N_CONT):
             new[j] = x[j] + dt * k1[j]
     elif method == RK4:
         _stage(x, k1, 0.5 * dt, tmp)
-        status |= evaluate(tmp, u, model, env, k2, no_out)[0]
+        status |= evaluate_work(tmp, u, model, env, k2, no_out, scratch)[0]
         _stage(x, k2, 0.5 * dt, tmp)
-        status |= evaluate(tmp, u, model, env, k3, no_out)[0]
+        status |= evaluate_work(tmp, u, model, env, k3, no_out, scratch)[0]
         _stage(x, k3, dt, tmp)
-        status |= evaluate(tmp, u, model, env, k4, no_out)[0]
+        status |= evaluate_work(tmp, u, model, env, k4, no_out, scratch)[0]
         for j in range(S.N_CONT):
             new[j] = x[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
     elif x[S.HAS_PREV] == 1.0:
@@ -85,14 +98,14 @@ def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work, out):
             new[j] = x[j] + 0.5 * dt * (3.0 * k1[j] - dx_prev[j])
         if method == PC2:
             new[S.TIME] = x[S.TIME] + dt  # the corrector's derivative is at t + dt
-            status |= evaluate(new, u, model, env, k2, no_out)[0]
+            status |= evaluate_work(new, u, model, env, k2, no_out, scratch)[0]
             new[S.TIME] = x[S.TIME]
             for j in range(S.N_CONT):
                 new[j] = x[j] + 0.5 * dt * (k1[j] + k2[j])
     else:
         # First step: Heun, second order, with no previous derivative needed.
         _stage(x, k1, dt, tmp)
-        status |= evaluate(tmp, u, model, env, k2, no_out)[0]
+        status |= evaluate_work(tmp, u, model, env, k2, no_out, scratch)[0]
         for j in range(S.N_CONT):
             new[j] = x[j] + 0.5 * dt * (k1[j] + k2[j])
 
@@ -110,7 +123,7 @@ def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work, out):
             new[S.ATT], new[S.ATT + 1], new[S.ATT + 2], new[S.ATT + 3] = q0, q1, q2, q3
     for j in range(S.N_CONT):
         dx_prev[j] = k1[j]
-    x[:] = new
+    _copy(x, new)
     x[S.HAS_PREV] = 1.0
     x[S.TIME] += dt
     x[S.STEP] = step + 1.0
@@ -156,7 +169,7 @@ def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work, out):
     return status
 
 
-@kernel
+@entry_kernel
 def advance(xs, us, dx_prev, model, env, dt, n_steps, method, normalize):
     """Advance every vehicle of a fleet by n_steps steps of dt (s), in place.
 
@@ -164,7 +177,7 @@ def advance(xs, us, dx_prev, model, env, dt, n_steps, method, normalize):
     memories. Vehicles are independent: each
     gives bit for bit what it gives alone. Returns the OR of all status bits.
     """
-    work = np.empty((6, S.NX))
+    work = np.empty((WORK_ROWS, S.NX))
     status = 0
     for i in range(xs.shape[0]):
         for _ in range(n_steps):
@@ -184,7 +197,7 @@ def advance_parallel(xs, us, dx_prev, model, env, dt, n_steps, method, normalize
     n = xs.shape[0]
     statuses = np.zeros(n, dtype=np.int64)
     for i in numba.prange(n):
-        work = np.empty((6, S.NX))
+        work = np.empty((WORK_ROWS, S.NX))
         st = 0
         for _ in range(n_steps):
             st |= step_vehicle(
@@ -201,12 +214,13 @@ PARALLEL_MIN_VEHICLES = 32
 """Fleets at least this large step with :func:`advance_parallel`."""
 
 
-@kernel
+@entry_kernel
 def outputs(xs, us, model, env, out):
     """Fill out (N, N_OUT) with the ``sitl.physics.dynamics.O_*`` outputs of every vehicle."""
     dx = np.empty(S.NX)
+    scratch = np.empty(N_WORK)
     for i in range(xs.shape[0]):
-        evaluate(xs[i], us[i], model, env, dx, out[i])
+        evaluate_work(xs[i], us[i], model, env, dx, out[i], scratch)
 
 
 @inline_kernel
@@ -240,19 +254,18 @@ def lane_env(env, lane_params, lane_wind, lane_ground, i):
 
 
 @inline_kernel
-def _advance_lane(xs, us, dx_prev, model, lanes, env, i, dt, n_steps, method, normalize, out):
+def _advance_lane(xs, us, dx_prev, model, lanes, env, i, dt, n_steps, method, normalize, out, work):
     """Lane i of :func:`advance_lanes` by n_steps steps; its status bits."""
     lane_vp, lane_params, lane_wind, lane_ground = lanes
     m = lane_model(model, lane_vp, i)
     e = lane_env(env, lane_params, lane_wind, lane_ground, i)
-    work = np.empty((6, S.NX))
     st = 0
     for _ in range(n_steps):
         st |= step_vehicle(xs[i], us[i], dx_prev[i], m, e, dt, method, normalize, work, out[i])
     return st
 
 
-@kernel
+@entry_kernel
 def advance_lanes(xs, us, dx_prev, model, lanes, env, active, dt, n_steps, method, normalize, out):
     """Advance independent runs ("lanes") of one vehicle model, each in its own world.
 
@@ -265,11 +278,12 @@ def advance_lanes(xs, us, dx_prev, model, lanes, env, active, dt, n_steps, metho
     in any batch (and in :func:`advance_lanes_parallel`). Returns the OR of the status
     bits of the lanes that moved.
     """
+    work = np.empty((WORK_ROWS, S.NX))
     status = 0
     for i in range(xs.shape[0]):
         if active[i]:
             status |= _advance_lane(
-                xs, us, dx_prev, model, lanes, env, i, dt, n_steps, method, normalize, out
+                xs, us, dx_prev, model, lanes, env, i, dt, n_steps, method, normalize, out, work
             )
     return status
 
@@ -283,8 +297,9 @@ def advance_lanes_parallel(
     statuses = np.zeros(n, dtype=np.int64)
     for i in numba.prange(n):
         if active[i]:
+            work = np.empty((WORK_ROWS, S.NX))
             statuses[i] = _advance_lane(
-                xs, us, dx_prev, model, lanes, env, i, dt, n_steps, method, normalize, out
+                xs, us, dx_prev, model, lanes, env, i, dt, n_steps, method, normalize, out, work
             )
     status = 0
     for i in range(n):
@@ -293,23 +308,24 @@ def advance_lanes_parallel(
 
 
 @inline_kernel
-def _lane_outputs(xs, us, model, lanes, env, out, i):
+def _lane_outputs(xs, us, model, lanes, env, out, i, dx, scratch):
     lane_vp, lane_params, lane_wind, lane_ground = lanes
-    dx = np.empty(S.NX)
     m = lane_model(model, lane_vp, i)
     e = lane_env(env, lane_params, lane_wind, lane_ground, i)
-    evaluate(xs[i], us[i], m, e, dx, out[i])
+    evaluate_work(xs[i], us[i], m, e, dx, out[i], scratch)
 
 
-@kernel
+@entry_kernel
 def outputs_lanes(xs, us, model, lanes, env, out):
     """:func:`outputs` for the lanes of :func:`advance_lanes`: out (N, N_OUT)."""
+    dx = np.empty(S.NX)
+    scratch = np.empty(N_WORK)
     for i in range(xs.shape[0]):
-        _lane_outputs(xs, us, model, lanes, env, out, i)
+        _lane_outputs(xs, us, model, lanes, env, out, i, dx, scratch)
 
 
 @parallel_kernel
 def outputs_lanes_parallel(xs, us, model, lanes, env, out):
     """:func:`outputs_lanes` with the lanes spread over the CPU's cores."""
     for i in numba.prange(xs.shape[0]):
-        _lane_outputs(xs, us, model, lanes, env, out, i)
+        _lane_outputs(xs, us, model, lanes, env, out, i, np.empty(S.NX), np.empty(N_WORK))

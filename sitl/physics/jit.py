@@ -39,15 +39,19 @@ def _cache_dir():
 if not os.environ.get("NUMBA_CACHE_DIR"):
     numba.config.CACHE_DIR = _cache_dir()
 
-kernel = numba.njit(cache=True, nogil=True, error_model="numpy")
-"""Decorator for scalar physics functions: compiled, cached, no Python objects inside."""
+kernel = numba.njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
+"""Decorator for physics functions: compiled, cached, no Python objects inside, and no
+numba runtime: a kernel cannot allocate an array (callers pass scratch) and passes,
+slices and returns views of its callers' arrays without reference counting. An atomic
+increment and decrement per array view made 60 % of a C172 step's time with it."""
 
-inline_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-"""Decorator for the kernels of the hot path that take arrays (or a Model / Env of
-arrays): numba inlines them into their callers, where the reference counting of those
-arrays (an atomic increment and decrement per array per call) is pruned. For the C172
-one evaluation went from 4.0 to 3.3 us; inlining every kernel gains little more and
-makes the first compilation ten times longer."""
+inline_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", _nrt=False, inline="always")
+"""Decorator for the small kernels of the hot path: :func:`kernel`, inlined into its
+callers by numba (a call's argument passing is then free)."""
+
+entry_kernel = numba.njit(cache=True, nogil=True, error_model="numpy")
+"""Decorator for the kernels Python calls that allocate scratch (with numba's runtime)
+and hand it to the :func:`kernel` functions below them."""
 
 parallel_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
 """Decorator for the fleet step that spreads vehicles over cores (numba.prange)."""

@@ -76,7 +76,7 @@ from sitl.physics.environment import (
     atmosphere,
     geodesy,
 )
-from sitl.physics.jit import kernel
+from sitl.physics.jit import entry_kernel, kernel
 
 # ---------------------------------------------------------------- noise channels
 CH_ACC = 0  # 0, 1, 2
@@ -550,12 +550,13 @@ def sample(xs, outs, mag_ned, params, states, env, ys):
         _sample_one(xs[i], outs[i], mag_ned[i], params, states[i], env, ys[i])
 
 
-@kernel
+@entry_kernel
 def measure(xs, us, model, env, outs, mag_ned, params, states, ys):
     """:func:`sitl.physics.integrators.outputs` and :func:`sample` in one call (one dispatch)."""
     dx = np.empty(S.NX)
+    scratch = np.empty(dynamics.N_WORK)
     for i in range(xs.shape[0]):
-        dynamics.evaluate(xs[i], us[i], model, env, dx, outs[i])
+        dynamics.evaluate_work(xs[i], us[i], model, env, dx, outs[i], scratch)
         _sample_one(xs[i], outs[i], mag_ned[i], params, states[i], env, ys[i])
 
 

@@ -152,22 +152,24 @@ def _accumulate(factors, coef, out, var, rate_len, half_rho, v_mps, acc, second_
 
 
 @inline_kernel
-def coefficients(model, var, rate_len, rho_kgpm3, v_mps, acc):
+def coefficients(model, var, rate_len, rho_kgpm3, v_mps, acc, xt):
     """Sum the model's polynomial and table terms into acc (N_OUT,), times qbar (Pa).
 
     ``model`` is a ``sitl.physics.dynamics.Model``; ``var`` (N_VARS,) holds the variables with
     dimensional rates (rad/s) and ``rate_len`` (N_VARS,) the length each rate is made
     nondimensional with (m, 0 for non-rates). Polynomial terms without a C_L or C_Z
     factor and the table terms come first; ``var[VAR_CL]`` and ``var[VAR_CZ]`` are then
-    filled from them, and the terms with those factors added. Returns True if a table
-    input was outside its breakpoints.
+    filled from them, and the terms with those factors added. ``xt`` (N_VARS,) receives
+    the nondimensional variables the tables read. Returns True if a table input was
+    outside its breakpoints.
     """
     half_rho = 0.5 * rho_kgpm3
     qbar = half_rho * v_mps * v_mps
     acc[:] = 0.0
     f, c, o = model.aero_factors, model.aero_coef, model.aero_out
     _accumulate(f, c, o, var, rate_len, half_rho, v_mps, acc, False)
-    xt = var.copy()
+    for j in range(N_VARS):
+        xt[j] = var[j]
     v_nd = max(v_mps, V_MIN_TABLE_MPS)
     for j in range(VAR_P, N_RATE_VARS_END):
         xt[j] = var[j] * rate_len[j] / v_nd
