@@ -261,13 +261,18 @@ def clear_of_ground(pos, cg, h_ref, ground, contacts):
         rx = contacts[k, G_POS_B_M] - cg[0]
         ry = contacts[k, G_POS_B_M + 1] - cg[1]
         rz = contacts[k, G_POS_B_M + 2] - cg[2]
-        nx, ny, nz = _ground_normal(ground, k)
-        height = (
+        # The normal as given, |n|^2 = n2, with _ground_normal's fallback; squared
+        # distances: no square root or division (this runs twice a step in the air).
+        nx, ny, nz = ground[k, GR_NORMAL_N], ground[k, GR_NORMAL_N + 1], ground[k, GR_NORMAL_N + 2]
+        n2 = nx * nx + ny * ny + nz * nz
+        if not (math.isfinite(n2) and nz < 0.0 and nz * nz >= 1e-6 * n2):
+            nx, ny, nz, n2 = 0.0, 0.0, -1.0, 1.0
+        height_n = (
             nx * (pos[0] - ground[k, GR_POINT_N_M])
             + ny * (pos[1] - ground[k, GR_POINT_E_M])
             + nz * (pos[2] - (h_ref - ground[k, GR_H_MSL_M]))
-        )
-        if not height > math.sqrt(rx * rx + ry * ry + rz * rz):
+        )  # the height times |n|
+        if not (height_n > 0.0 and height_n * height_n > (rx * rx + ry * ry + rz * rz) * n2):
             return False
     return True
 

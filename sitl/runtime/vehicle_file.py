@@ -224,7 +224,11 @@ def _terms(sec):
                 )
             factors[i, k] = aero.VARIABLES[f]
         t.close()
-    return factors, coef, out
+    # The kernel's order: terms with a C_L or C_Z factor last (its second pass), each
+    # pass by output, each output's terms in file order (a stable sort).
+    late = np.isin(factors, (aero.VAR_CL, aero.VAR_CZ)).any(axis=1)
+    order = np.lexsort((np.arange(len(out)), out, late))
+    return factors[order], coef[order], out[order]
 
 
 _UNITS = {"": 1.0, "_rad": 1.0, "_deg": math.pi / 180.0, "_radps": 1.0, "_dps": math.pi / 180.0}

@@ -123,10 +123,21 @@ def _uses_coefficients(factors, i):
 
 
 @inline_kernel
-def _accumulate(factors, coef, out, var, rate_len, half_rho, v_mps, acc, second_pass):
-    for i in range(coef.shape[0]):
-        if _uses_coefficients(factors, i) != second_pass:
-            continue
+def _accumulate(factors, coef, out, var, rate_len, half_rho, v_mps, acc, start, second_pass):
+    """Add terms i >= start to acc; the first pass stops at the first term with a C_L or
+    C_Z factor. Returns the index it stopped at. The loader orders the terms: those with
+    a C_L or C_Z factor last, and within each pass by output (each output's terms in
+    file order), so a run of terms sums in a register and acc[o] sees the same
+    additions in the same order as term by term."""
+    qbar = half_rho * v_mps * v_mps
+    qbar_v = half_rho * v_mps
+    o = -1
+    total = 0.0
+    stop = coef.shape[0]
+    for i in range(start, coef.shape[0]):
+        if not second_pass and _uses_coefficients(factors, i):
+            stop = i
+            break
         value = coef[i]
         n_rate = 0
         for k in range(MAX_FACTORS):
@@ -139,16 +150,24 @@ def _accumulate(factors, coef, out, var, rate_len, half_rho, v_mps, acc, second_
             else:
                 value *= var[j]
         if n_rate == 0:
-            value *= half_rho * v_mps * v_mps
+            value *= qbar
         elif n_rate == 1:
-            value *= half_rho * v_mps
+            value *= qbar_v
         elif n_rate == 2:
             value *= half_rho
         elif v_mps > 0.0:
             value *= half_rho * math.pow(v_mps, 2 - n_rate)
         else:
             value = 0.0
-        acc[out[i]] += value
+        if out[i] != o:
+            if o >= 0:
+                acc[o] = total
+            o = out[i]
+            total = acc[o]
+        total += value
+    if o >= 0:
+        acc[o] = total
+    return stop
 
 
 @inline_kernel
@@ -167,7 +186,7 @@ def coefficients(model, var, rate_len, rho_kgpm3, v_mps, acc, xt):
     qbar = half_rho * v_mps * v_mps
     acc[:] = 0.0
     f, c, o = model.aero_factors, model.aero_coef, model.aero_out
-    _accumulate(f, c, o, var, rate_len, half_rho, v_mps, acc, False)
+    split = _accumulate(f, c, o, var, rate_len, half_rho, v_mps, acc, 0, False)
     for j in range(N_VARS):
         xt[j] = var[j]
     v_nd = max(v_mps, V_MIN_TABLE_MPS)
@@ -193,7 +212,7 @@ def coefficients(model, var, rate_len, rho_kgpm3, v_mps, acc, xt):
     else:
         var[VAR_CL] = 0.0
         var[VAR_CZ] = 0.0
-    _accumulate(f, c, o, var, rate_len, half_rho, v_mps, acc, True)
+    _accumulate(f, c, o, var, rate_len, half_rho, v_mps, acc, split, True)
     return tab_out
 
 
