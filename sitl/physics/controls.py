@@ -100,24 +100,29 @@ def sanitize(row, values, counters):
     names raise KeyError naming the control.
     """
     for key, value in values.items():
-        i = NAMES[key] if isinstance(key, str) else int(key)
-        name = key if isinstance(key, str) else _name(i)
+        if isinstance(key, str):
+            i = NAMES[key]
+        else:
+            i = int(key)
+            if i not in _NAME_OF:
+                raise KeyError(f"no control with index {i}")
         try:
             v = float(value)
         except (TypeError, ValueError):
             v = math.nan
         if not math.isfinite(v):
+            name = _NAME_OF[i]
             counters.rejected[name] = counters.rejected.get(name, 0) + 1
             continue
-        lo, hi = RANGES[i]
+        lo, hi = _RANGES[i]
         if v < lo or v > hi:
+            name = _NAME_OF[i]
             counters.clamped[name] = counters.clamped.get(name, 0) + 1
             v = min(max(v, lo), hi)
         row[i] = v
 
 
-def _name(index):
-    for name, i in NAMES.items():
-        if i == index:
-            return name
-    raise KeyError(f"no control with index {index}")
+_NAME_OF = {i: name for name, i in NAMES.items()}
+_RANGES = RANGES.tolist()
+"""RANGES as Python floats: :func:`sanitize` runs for every autopilot frame, and a
+NumPy row and its scalars cost it as much as the rest of its work."""
