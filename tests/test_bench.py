@@ -29,6 +29,9 @@ def test_bench_json_prints_every_figure(sitl):
     assert math.isclose(r["single_vs_jsbsim"], r["single_steps_per_s"] / r["jsbsim_steps_per_s"])
     fleet1000 = r["fleet_vehicle_steps_per_s"]["1000"]
     assert math.isclose(r["fleet1000_vs_jsbsim"], fleet1000 / r["jsbsim_steps_per_s"])
+    per_core = r["fleet1000_us_per_vehicle_step_per_core"]
+    assert r["fleet_threads"] >= 1
+    assert math.isclose(per_core, r["fleet_threads"] / fleet1000 * 1e6)
     # a vehicle's state, controls and AB2 memory (NX + NU + NX doubles), nothing per step
     assert 1000 < r["bytes_per_vehicle"] < 4096
     assert r["startup_cold_s"] is None  # --skip-cold

@@ -7,7 +7,9 @@ Prints, or with ``--json`` one JSON object with:
   trimmed, output off; ``single_vs_jsbsim`` their ratio;
 - ``fleet_vehicle_steps_per_s``: vehicle-steps per second for N = 1 .. 10000 C172s in one
   step call (spread over the cores from ``integrators.PARALLEL_MIN_VEHICLES`` on);
-  ``fleet1000_vs_jsbsim``;
+  ``fleet1000_vs_jsbsim``; ``fleet1000_us_per_vehicle_step_per_core``: the fleet of
+  1000's cost per vehicle-step on one core (its wall time times the threads that
+  stepped it, ``fleet_threads``);
 - ``json_lockstep_frames_per_s`` and ``px4_lockstep_frames_per_s``: frames per second
   through the ArduPilot JSON and PX4 bridges for one C172 against a minimal peer (a
   subprocess on loopback answering each frame at once): one servo packet and its JSON
@@ -37,6 +39,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from bridge import ardupilot as AP
@@ -282,6 +285,8 @@ def measure(budget_s=1.0, cold=True):
         "single_vs_jsbsim": single / jsb,
         "fleet_vehicle_steps_per_s": fleet,
         "fleet1000_vs_jsbsim": fleet["1000"] / jsb,
+        "fleet_threads": numba.get_num_threads(),
+        "fleet1000_us_per_vehicle_step_per_core": numba.get_num_threads() / fleet["1000"] * 1e6,
         "json_lockstep_frames_per_s": lockstep["ardupilot"],
         "px4_lockstep_frames_per_s": lockstep["px4"],
         "bytes_per_vehicle": per_vehicle,
@@ -305,6 +310,10 @@ def main(args):
     for n, v in r["fleet_vehicle_steps_per_s"].items():
         print(f"fleet N = {n:>5}       {v:12.0f} vehicle-steps/s")
     print(f"fleet1000_vs_jsbsim  {r['fleet1000_vs_jsbsim']:12.2f}")
+    print(
+        f"fleet1000_us_per_vehicle_step_per_core {r['fleet1000_us_per_vehicle_step_per_core']:.3f}"
+        f" ({r['fleet_threads']} threads)"
+    )
     print(f"json_lockstep_frames_per_s {r['json_lockstep_frames_per_s']:6.0f}")
     print(f"px4_lockstep_frames_per_s  {r['px4_lockstep_frames_per_s']:6.0f}")
     print(f"bytes_per_vehicle    {r['bytes_per_vehicle']:12.0f}")
