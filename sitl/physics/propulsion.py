@@ -165,6 +165,7 @@ import math
 
 import numpy as np
 
+from sitl.physics.aero.tables import interval
 from sitl.physics.environment.atmosphere import GAMMA, R_JPKGK
 from sitl.physics.jit import inline_kernel, kernel
 from sitl.physics.units import P0_PA
@@ -343,21 +344,15 @@ RPM_PER_RADPS = 60.0 / _TWO_PI
 
 @kernel
 def _locate(tables, xs, n, x):
-    """(i, t): x between breakpoints i and i+1 at fraction t in [0, 1], clamped."""
+    """(i, t): x between breakpoints i and i+1 at fraction t in [0, 1], clamped (the
+    table module's binary search over ``tables[xs:xs+n]``)."""
     if n < 2:
         return 0, 0.0
     if x <= tables[xs]:
         return 0, 0.0
     if x >= tables[xs + n - 1]:
         return n - 2, 1.0
-    lo = 0
-    hi = n - 1
-    while hi - lo > 1:
-        mid = (lo + hi) >> 1
-        if x >= tables[xs + mid]:
-            lo = mid
-        else:
-            hi = mid
+    lo = interval(tables, xs, n, x)
     x0 = tables[xs + lo]
     return lo, (x - x0) / (tables[xs + lo + 1] - x0)
 

@@ -114,7 +114,7 @@ def meta_axis_col(axis, field):
 
 
 @inline_kernel
-def _interval(tab_bp, off, n, xv):
+def interval(tab_bp, off, n, xv):
     """Segment k in [0, n-2] with bp[k] <= xv < bp[k+1]; end segments for outside points.
 
     Binary search over ``tab_bp[off:off+n]``; ``xv = bp[n-1]`` gives k = n-2, NaN gives 0.
@@ -176,7 +176,7 @@ def lookup(tab_meta, tab_bp, tab_val, i_table, x):
                     xv = lo
                 elif xv > hi:
                     xv = hi
-        k = _interval(tab_bp, off, n, xv)
+        k = interval(tab_bp, off, n, xv)
         x0 = tab_bp[off + k]
         h = tab_bp[off + k + 1] - x0
         t = (xv - x0) / h
