@@ -217,3 +217,58 @@ def test_the_stop_policy_stops_the_loop(tmp_path):
     assert loop.status & S.STATUS_AERO_STOP
     assert any("stopping" in text for text in said), said
     assert np.all(np.isfinite(s.fleets[0].x))
+
+
+def _c172_with_terms(tmp_path, name, head_terms, tail_terms):
+    """The C172's file with polynomial terms added before its first and after its last."""
+    text = vehicle_file.resolve("c172").read_text()
+    first = text.index("[[aerodynamics.terms]]")
+    last = text.rindex("[[aerodynamics.terms]]")
+    after_last = text.index("\n\n", last)
+    text = (
+        text[:first] + head_terms + text[first:after_last] + "\n" + tail_terms + text[after_last:]
+    )
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    return vehicle_file.load(str(path)).model
+
+
+def _term(output, coef, factors):
+    names = ", ".join(f'"{f}"' for f in factors)
+    return f'[[aerodynamics.terms]]\noutput = "{output}"\ncoef = {coef!r}\nfactors = [{names}]\n\n'
+
+
+def test_term_order_in_the_file_does_not_matter_and_c_z_terms_see_every_other_term(tmp_path):
+    """Seed eq. 59's mixed terms (C_n from aileron times C_Z) are summed after all the
+    others, whatever their place in the file: a C_Z-factor term first and C_L / C_m
+    terms interleaved give the outputs of the same terms in grouped order; the mixed
+    term adds b S qbar coef aileron C_Z to the yaw moment, with C_Z the body Z-force
+    coefficient of every other term."""
+    late = _term("C_n", -0.05, ["aileron", "C_Z"])
+    extra = _term("C_L", 0.01, ["alpha"]) + _term("C_m", -0.02, ["elevator"])
+    extra += _term("C_L", 0.002, [])
+    first = _c172_with_terms(tmp_path, "late_first", late + extra, "")
+    grouped = _c172_with_terms(tmp_path, "late_last", "", extra + late)
+    without = _c172_with_terms(tmp_path, "no_late", "", extra)
+    env = environment.standard_env()
+    x = _state(env, 1200.0, (52.0, 1.5, 3.0), (0.1, 0.05, 0.0))
+    x[S.OMEGA : S.OMEGA + 3] = (0.05, -0.02, 0.03)
+    u = C.DEFAULTS.copy()
+    u[C.U_ROLL] = 0.6
+    u[C.U_PITCH] = -0.2
+    _, _, o_first = _evaluate(first, env, x, u)
+    _, _, o_grouped = _evaluate(grouped, env, x, u)
+    _, _, o_without = _evaluate(without, env, x, u)
+    np.testing.assert_allclose(o_first, o_grouped, rtol=1e-12, atol=1e-9)
+    p = without.params
+    qbar = o_without[D.O_QBAR_PA]
+    c_z = o_without[D.O_FZ_B_N] / (qbar * p[D.VP_S_M2])  # Prandtl-Glauert included
+    aileron = math.radians(o_without[D.O_AILERON_DEG])
+    expected = qbar * p[D.VP_S_M2] * p[D.VP_B_M] * -0.05 * aileron * c_z
+    delta = o_grouped[D.O_N_B_NM] - o_without[D.O_N_B_NM]
+    assert abs(expected) > 1.0  # N m: the term is not negligible here
+    # The term sees C_Z before the Prandtl-Glauert correction (at Mach 0.16, 1.3 %),
+    # and then is corrected with the rest: its contribution carries it once.
+    assert delta == pytest.approx(expected, rel=2e-3)
+    for key in (D.O_FX_B_N, D.O_FZ_B_N, D.O_M_B_NM):
+        assert o_grouped[key] == pytest.approx(o_without[key], rel=1e-12, abs=1e-9)

@@ -41,9 +41,10 @@ if not os.environ.get("NUMBA_CACHE_DIR"):
 
 kernel = numba.njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
 """Decorator for physics functions: compiled, cached, no Python objects inside, and no
-numba runtime: a kernel cannot allocate an array (callers pass scratch) and passes,
-slices and returns views of its callers' arrays without reference counting. An atomic
-increment and decrement per array view made 60 % of a C172 step's time with it."""
+numba runtime: a kernel cannot allocate an array (callers pass scratch), passes and
+slices its callers' arrays without reference counting, and returns no array to Python.
+An atomic increment and decrement per array view made 60 % of a C172 step's time with
+it."""
 
 inline_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", _nrt=False, inline="always")
 """Decorator for the small kernels of the hot path: :func:`kernel`, inlined into its
