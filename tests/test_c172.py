@@ -212,5 +212,5 @@ def test_pilot_sign_convention(c172, tmp_path, control, rate):
     fleet.u[0, control] = t.u[control] + 0.1
     sim.step(round(0.5 / DT_S))
     value = _outputs(sim)[rate]
-    print(f"\n{C._name(control)} +0.1 from trim: rate after 0.5 s {value:+.4f} rad/s")
+    print(f"\n{C.NAME_OF[control]} +0.1 from trim: rate after 0.5 s {value:+.4f} rad/s")
     assert value > 1e-3

@@ -104,25 +104,26 @@ def sanitize(row, values, counters):
             i = NAMES[key]
         else:
             i = int(key)
-            if i not in _NAME_OF:
+            if i not in NAME_OF:
                 raise KeyError(f"no control with index {i}")
         try:
             v = float(value)
         except (TypeError, ValueError):
             v = math.nan
         if not math.isfinite(v):
-            name = _NAME_OF[i]
+            name = NAME_OF[i]
             counters.rejected[name] = counters.rejected.get(name, 0) + 1
             continue
         lo, hi = _RANGES[i]
         if v < lo or v > hi:
-            name = _NAME_OF[i]
+            name = NAME_OF[i]
             counters.clamped[name] = counters.clamped.get(name, 0) + 1
             v = min(max(v, lo), hi)
         row[i] = v
 
 
-_NAME_OF = {i: name for name, i in NAMES.items()}
+NAME_OF = {i: name for name, i in NAMES.items()}
+"""The name of each control index (the inverse of NAMES)."""
 _RANGES = RANGES.tolist()
 """RANGES as Python floats: :func:`sanitize` runs for every autopilot frame, and a
 NumPy row and its scalars cost it as much as the rest of its work."""
