@@ -146,7 +146,7 @@ from collections import namedtuple
 import numpy as np
 
 from sitl.physics.frames import cross, mat_t_vec, mat_vec
-from sitl.physics.jit import kernel
+from sitl.physics.jit import inline_kernel, kernel
 
 G_POS_B_M = 0
 G_KIND = 3
@@ -230,12 +230,24 @@ DEFAULT_STICK_DAMPING_S = 0.06
 integrators (AB2 included) take at dt = 1/120 s."""
 
 
+@inline_kernel
+def _ground_normal_as_given(ground, k):
+    """(nx, ny, nz, |n|^2): contact k's ground normal (NED) unscaled, or straight up
+    (0, 0, -1, 1) when it is zero, not finite, or tilted less than 1e-3 of its length
+    above the horizontal. The one decision :func:`_ground_normal` and
+    :func:`clear_of_ground` share, in squares (no square root)."""
+    nx, ny, nz = ground[k, GR_NORMAL_N], ground[k, GR_NORMAL_N + 1], ground[k, GR_NORMAL_N + 2]
+    n2 = nx * nx + ny * ny + nz * nz
+    if not (n2 > 0.0 and math.isfinite(n2) and nz < 0.0 and nz * nz >= 1e-6 * n2):
+        return 0.0, 0.0, -1.0, 1.0
+    return nx, ny, nz, n2
+
+
 @kernel
 def _ground_normal(ground, k):
-    nx, ny, nz = ground[k, GR_NORMAL_N], ground[k, GR_NORMAL_N + 1], ground[k, GR_NORMAL_N + 2]
-    size = math.sqrt(nx * nx + ny * ny + nz * nz)
-    if not (size > 0.0) or not math.isfinite(size) or nz > -1e-3 * size:
-        return 0.0, 0.0, -1.0
+    """Contact k's unit ground normal (NED, pointing up: nz < 0)."""
+    nx, ny, nz, n2 = _ground_normal_as_given(ground, k)
+    size = math.sqrt(n2)
     return nx / size, ny / size, nz / size
 
 
@@ -261,12 +273,9 @@ def clear_of_ground(pos, cg, h_ref, ground, contacts):
         rx = contacts[k, G_POS_B_M] - cg[0]
         ry = contacts[k, G_POS_B_M + 1] - cg[1]
         rz = contacts[k, G_POS_B_M + 2] - cg[2]
-        # The normal as given, |n|^2 = n2, with _ground_normal's fallback; squared
-        # distances: no square root or division (this runs twice a step in the air).
-        nx, ny, nz = ground[k, GR_NORMAL_N], ground[k, GR_NORMAL_N + 1], ground[k, GR_NORMAL_N + 2]
-        n2 = nx * nx + ny * ny + nz * nz
-        if not (math.isfinite(n2) and nz < 0.0 and nz * nz >= 1e-6 * n2):
-            nx, ny, nz, n2 = 0.0, 0.0, -1.0, 1.0
+        # Squared distances against the unscaled normal: no square root or division
+        # (this runs twice a step in the air).
+        nx, ny, nz, n2 = _ground_normal_as_given(ground, k)
         height_n = (
             nx * (pos[0] - ground[k, GR_POINT_N_M])
             + ny * (pos[1] - ground[k, GR_POINT_E_M])
