@@ -2,26 +2,31 @@
 
 - the file loads, with its tables, its [initial] trim condition and its domain;
 - trim at 90 KCAS / 4000 ft and 10 s hands-off flight staying near the trim;
-- trim alpha at 80 KCAS / 4000 ft within 0.15 deg of JSBSim's pa28, measured here with
-  JSBSim itself (JSBSim's pa28 trims at 80 KCAS but not at 100 or 120 with its default
-  700 rpm governor set-point);
+- trim alpha at 80 KCAS / 4000 ft within 0.15 deg of JSBSim's pa28, and the thrust
+  within 2 %, measured here with JSBSim itself (JSBSim's pa28 trims at 80 KCAS but not
+  at 100 or 120 with its default 700 rpm governor set-point);
 - the roll-mode half-time near 90 KCAS within 20 % of the seed paper's 0.13 s for a
   Cherokee 180;
 - the tables are really used: changing a table's values changes the force or moment,
-  and the ground-effect tables give JSBSim's kCLge product near the ground.
+  and the ground-effect tables give JSBSim's kCLge product near the ground;
+- mass properties with the tank full, the parked attitude, and the IO-360 with its
+  constant-speed propeller (static run-ups, full power on the fine stop, 80 KCAS on the
+  coarse stop) against JSBSim's pa28; trim at the governed speed or on a stop.
 
 Run with ``pytest -s tests/test_pa28.py`` to see the figures.
 """
 
 import math
 
+import jsbsim
 import numpy as np
 import pytest
 from conftest import jsbsim_trim
 
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
-from sitl.physics import environment, integrators
+from sitl.physics import environment, integrators, mass
+from sitl.physics import propulsion as P
 from sitl.physics import state as S
 from sitl.physics.aero import polynomial as aero
 from sitl.physics.aero import tables
@@ -30,6 +35,10 @@ from sitl.runtime import trim, vehicle_file
 FT_M = 0.3048
 KT_MPS = 1852.0 / 3600.0
 LBF_N = 4.4482216152605
+LB_KG = 0.45359237
+SLUG_FT2 = 1.3558179483314003
+HP_W = 745.6998715822702
+INHG_PA = 3386.389
 ALT_FT = 4000.0
 DT_S = 1.0 / 120.0
 SEED_ROLL_HALF_TIME_S = 0.13  # seed paper: roll-mode half-time of a Cherokee 180
@@ -59,7 +68,7 @@ def test_loads(pa28):
     m = pa28.model
     assert pa28.name == "Piper PA-28-180"
     assert pa28.initial == vehicle_file.InitialTrim(kcas=90.0, alt_ft=4000.0)
-    assert m.params[D.VP_MASS_KG] == pytest.approx(1980.0 * 0.45359237)
+    assert m.params[D.VP_MASS_KG] == pytest.approx(1830.0 * 0.45359237)  # without fuel
     # Every JSBSim table: CLwbh, CLDf (and their ground-effect increments), CLadot, CLq,
     # CDDf, CDi, CmDf, plus |elevator| and |beta| as tables.
     assert m.tab_meta.shape[0] == 11
@@ -75,6 +84,23 @@ def test_loads(pa28):
     assert math.degrees(m.params[D.VP_AILERON]) == pytest.approx(14.99717, abs=1e-5)
     assert math.degrees(m.params[D.VP_AILERON + 1]) == pytest.approx(29.99434, abs=1e-5)
     assert math.degrees(m.params[D.VP_RUDDER]) == pytest.approx(26.99491, abs=1e-5)
+
+
+def test_mass_properties_with_the_tank_full_are_jsbsims(pa28):
+    fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
+    fdm.set_debug_level(0)
+    fdm.load_model("pa28")
+    fdm.run_ic()
+    m = pa28.model
+    total = mass.mass_properties(
+        m.params[D.VP_MASS_KG : D.VP_MASS_KG + 10], m.tanks, m.tanks[:, mass.T_INITIAL_KG], 0.0
+    )
+    assert total[0] == pytest.approx(fdm["inertia/weight-lbs"] * LB_KG, rel=1e-9)
+    assert np.allclose(total[1:4], 0.0, atol=1e-9)  # the body reference point
+    names = ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")
+    ours = dict(zip(names, total[4:], strict=True))
+    for k in names:
+        assert ours[k] == pytest.approx(fdm[f"inertia/{k}-slugs_ft2"] * SLUG_FT2, abs=1e-6), k
 
 
 def test_trim_and_hands_off_10_s(pa28):
@@ -120,14 +146,16 @@ def test_trim_alpha_matches_jsbsim_80_kcas(pa28):
     j_elev = fdm["fcs/elevator-pos-deg"]
     j_thrust = fdm["propulsion/engine/thrust-lbs"] * LBF_N
     alpha = math.degrees(t.alpha_rad)
-    thrust = t.u[C.U_THROTTLE] * pa28.model.params[D.VP_THRUST_MAX_N]
+    thrust = out[D.O_THRUST_N]
     print(
         f"\npa28 {kcas:.0f} KCAS {ALT_FT:.0f} ft: alpha ours {alpha:+.4f} JSBSim "
         f"{j_alpha:+.4f} deg (diff {alpha - j_alpha:+.4f}); elevator ours "
         f"{out[D.O_ELEVATOR_DEG]:+.3f} JSBSim {j_elev:+.3f} deg; thrust ours {thrust:.0f} N "
-        f"(stand-in) JSBSim {j_thrust:.0f} N"
+        f"at {out[D.O_RPM]:.0f} rpm, JSBSim {j_thrust:.0f} N at "
+        f"{fdm['propulsion/engine/engine-rpm']:.0f} rpm"
     )
     assert abs(alpha - j_alpha) < 0.15  # measured 0.03 deg
+    assert thrust == pytest.approx(j_thrust, rel=0.02)
 
 
 def test_roll_mode_half_time(pa28):
@@ -206,10 +234,8 @@ def test_ground_effect_is_jsbsim_kclge(pa28):
 
 
 def test_parked_on_its_gear_as_jsbsim():
-    """The PA-28 on JSBSim's nine contacts, parked with the brakes on: attitude and CG
-    height as JSBSim's pa28 parked the same way (both settled for 20 s)."""
-    import jsbsim
-
+    """The PA-28 on JSBSim's nine contacts, parked with the brakes on and the engine off:
+    attitude and CG height as JSBSim's pa28 parked the same way (both settled for 20 s)."""
     from sitl.runtime import scenario
     from sitl.runtime.sim import Simulation
 
@@ -224,7 +250,11 @@ def test_parked_on_its_gear_as_jsbsim():
     fdm["fcs/left-brake-cmd-norm"] = fdm["fcs/right-brake-cmd-norm"] = 1.0
     for _ in range(120 * 20):
         fdm.run()
-    sim = Simulation(scenario.load("default", vehicle="pa28", start="runway"))
+    # Engine off as JSBSim's (not started): idle thrust and torque would move the attitude.
+    sc = scenario.load(
+        "default", vehicle="pa28", start="runway", overrides={"vehicle.initial.engine": "off"}
+    )
+    sim = Simulation(sc)
     sim.step(120 * 20)
     out = sim.outputs()[0][1][0]
     h_agl_m = out[D.O_H_MSL_M] - sim.env.params[environment.E_GROUND_H_M]
@@ -237,3 +267,185 @@ def test_parked_on_its_gear_as_jsbsim():
     assert abs(out[D.O_ROLL_DEG] - fdm["attitude/phi-deg"]) < 0.01
     assert abs(h_agl_m - fdm["position/h-agl-ft"] * 0.3048) < 0.005
     assert np.linalg.norm(out[[D.O_VN_MPS, D.O_VE_MPS, D.O_VD_MPS]]) < 1e-3
+
+
+# --------------------------------------------------------------- engine and propeller
+
+
+def _jsbsim_static(lever, ground_h_m):
+    """JSBSim's pa28 on its brakes on ground ``ground_h_m`` above sea level (ISA), full
+    throttle and mixture, the propeller lever [fcs/advance-cmd-norm] at ``lever``, after
+    20 s."""
+    fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
+    fdm.set_debug_level(0)
+    fdm.load_model("pa28")
+    fdm["ic/h-agl-ft"] = 5.0
+    fdm["ic/terrain-elevation-ft"] = ground_h_m / FT_M
+    fdm["ic/u-fps"] = 0.0
+    fdm.run_ic()
+    fdm["propulsion/set-running"] = -1
+    fdm["fcs/throttle-cmd-norm"] = 1.0
+    fdm["fcs/mixture-cmd-norm"] = 1.0
+    fdm["fcs/advance-cmd-norm"] = lever
+    for b in ("left", "right", "center"):
+        fdm[f"fcs/{b}-brake-cmd-norm"] = 1.0
+    for _ in range(20 * 120):
+        fdm.run()
+    assert abs(fdm["velocities/u-aero-fps"]) < 0.01
+    return {
+        "rpm": fdm["propulsion/engine/engine-rpm"],
+        "blade_deg": fdm["propulsion/engine/blade-angle"],
+        "map_inhg": fdm["propulsion/engine/map-inhg"],
+        "power_w": fdm["propulsion/engine/power-hp"] * HP_W,
+        "thrust_n": fdm["propulsion/engine/thrust-lbs"] * LBF_N,
+        "fuel_kgps": fdm["propulsion/engine/fuel-flow-rate-pps"] * LB_KG,
+    }
+
+
+@pytest.mark.parametrize("lever", [0.75, 0.5])
+def test_static_runup_matches_jsbsim(lever):
+    """The whole simulation (engine, governor, gear, brakes) on the default scenario's
+    airfield (378 m) on the parking brake, full throttle, for 20 s: RPM, blade angle,
+    manifold pressure, power, thrust and fuel flow within 2 % of JSBSim's pa28, both
+    governed (2200 and 1700 rpm). (At
+    lever 1 the thrust, 3.4 kN, is at the limit of both models' brakes: JSBSim's hold
+    it, ours let go; the next test compares the engine there.)"""
+    from sitl.runtime import scenario
+    from sitl.runtime.sim import Simulation
+
+    sc = scenario.load("default", vehicle="pa28", start="runway")
+    sim = Simulation(sc)
+    js = _jsbsim_static(lever, float(sim.env.params[environment.E_GROUND_H_M]))
+    fleet = sim.fleets[0]
+    fleet.u[0, C.U_THROTTLE] = 1.0
+    fleet.u[0, C.U_PROPELLER] = lever
+    sim.step(20 * 120)
+    out = sim.outputs()[0][1][0]
+    ours = {
+        "rpm": out[D.O_RPM],
+        "blade_deg": math.degrees(fleet.x[0, S.ENGINE + P.EC_BLADE_RAD]),
+        "map_inhg": out[D.O_MANIFOLD_INHG],
+        "power_w": out[D.O_SHAFT_POWER_W],
+        "thrust_n": out[D.O_THRUST_N],
+        "fuel_kgps": out[D.O_FUEL_FLOW_KGPS],
+    }
+    print(f"\npa28 static run-up, lever {lever}:")
+    for k, v in ours.items():
+        print(f"  {k:10s} ours {v:10.4f}  JSBSim {js[k]:10.4f}  ({v / js[k] - 1.0:+.2%})")
+    assert np.linalg.norm(out[[D.O_VN_MPS, D.O_VE_MPS]]) < 0.01  # held by the brakes
+    for k, v in ours.items():
+        assert v == pytest.approx(js[k], rel=0.02), k
+
+
+def test_static_full_power_on_the_fine_stop_matches_jsbsim(pa28):
+    """Lever 1 (2700 rpm) at full throttle, standing: the governor cannot reach 2700 rpm
+    and the blade sits on its 11 deg stop in both models; our steady state there is
+    within 2 % of JSBSim's RPM, manifold pressure, power, thrust and fuel flow."""
+    js = _jsbsim_static(1.0, 0.0)
+    assert js["blade_deg"] == pytest.approx(11.0)
+    m = pa28.model
+    air = environment.air(0.0, environment.standard_env().params)
+    r = P.steady_state(
+        m.eng_params,
+        m.eng_tables,
+        1.0,
+        1.0,
+        air[2],
+        air[1],
+        air[0],
+        0.0,
+        blade_rad=math.radians(11.0),
+    )
+    ours = {
+        "rpm": r["rpm"],
+        "map_inhg": r["manifold_pa"] / INHG_PA,
+        "power_w": r["shaft_power_w"],
+        "thrust_n": r["thrust_n"],
+        "fuel_kgps": r["fuel_flow_kgps"],
+    }
+    print("\npa28 static, sea level, full throttle, blade 11 deg:")
+    for k, v in ours.items():
+        print(f"  {k:10s} ours {v:10.4f}  JSBSim {js[k]:10.4f}  ({v / js[k] - 1.0:+.2%})")
+    for k, v in ours.items():
+        assert v == pytest.approx(js[k], rel=0.02), k
+
+
+def test_cruise_80_kcas_on_the_coarse_stop_matches_jsbsim(pa28):
+    """JSBSim's pa28 trims at 80 KCAS, 4000 ft with its default lever (governed at
+    700 rpm: the blade on its 27 deg stop). Our trim with the lever at 0 lands on the same
+    stop; at JSBSim's throttle our engine and propeller settle within 2 % of its RPM,
+    power, thrust and fuel flow (propulsion.steady_state, the same airspeed and air)."""
+    fdm = jsbsim_trim("pa28", 80.0, ALT_FT)
+    air = {
+        "rho_kgpm3": fdm["atmosphere/rho-slugs_ft3"] * 515.3788183931961,
+        "p_pa": fdm["atmosphere/P-psf"] * 47.88025898033584,
+        "t_k": fdm["atmosphere/T-R"] * 5.0 / 9.0,
+    }
+    assert fdm["propulsion/engine/blade-angle"] == pytest.approx(27.0)
+    m = pa28.model
+    r = P.steady_state(
+        m.eng_params,
+        m.eng_tables,
+        fdm["fcs/throttle-cmd-norm"],
+        fdm["fcs/mixture-cmd-norm"],
+        air["rho_kgpm3"],
+        air["p_pa"],
+        air["t_k"],
+        fdm["velocities/u-aero-fps"] * FT_M,
+        blade_rad=math.radians(27.0),
+    )
+    ours = {
+        "rpm": r["rpm"],
+        "map_inhg": r["manifold_pa"] / INHG_PA,
+        "power_w": r["shaft_power_w"],
+        "thrust_n": r["thrust_n"],
+        "fuel_kgps": r["fuel_flow_kgps"],
+    }
+    js = {
+        "rpm": fdm["propulsion/engine/engine-rpm"],
+        "map_inhg": fdm["propulsion/engine/map-inhg"],
+        "power_w": fdm["propulsion/engine/power-hp"] * HP_W,
+        "thrust_n": fdm["propulsion/engine/thrust-lbs"] * LBF_N,
+        "fuel_kgps": fdm["propulsion/engine/fuel-flow-rate-pps"] * LB_KG,
+    }
+    print(f"\npa28 80 KCAS, throttle {fdm['fcs/throttle-cmd-norm']:.4f}, blade 27 deg:")
+    for k, v in ours.items():
+        print(f"  {k:10s} ours {v:10.4f}  JSBSim {js[k]:10.4f}  ({v / js[k] - 1.0:+.2%})")
+    for k, v in ours.items():
+        assert v == pytest.approx(js[k], rel=0.02), k
+
+
+@pytest.mark.parametrize(("lever", "governed"), [(1.0, True), (0.75, True), (0.0, False)])
+def test_trim_holds_the_governed_speed_or_sits_on_a_stop(pa28, lever, governed):
+    """Trim with a constant-speed propeller: at 90 KCAS the lever's speed is held with
+    the blade between its stops (governor at rest); with the lever at 0 (700 rpm) the
+    engine cannot fly level on the coarse stop at 90 KCAS and the trim says so. A
+    governed trim then flies 10 s hands-off with the blade still."""
+    env = environment.standard_env()
+    u0 = C.DEFAULTS.copy()
+    u0[C.U_PROPELLER] = lever
+    h_m = ALT_FT * FT_M
+    if not governed:
+        with pytest.raises(RuntimeError, match="did not converge"):
+            trim.trim_kcas(pa28.model, env, 90.0, h_m, u0=u0)
+        return
+    t = trim.trim_kcas(pa28.model, env, 90.0, h_m, u0=u0)
+    eng = pa28.model.eng_params
+    rpm = t.x[S.ENGINE + P.EC_OMEGA_RADPS] * P.RPM_PER_RADPS
+    blade = t.x[S.ENGINE + P.EC_BLADE_RAD]
+    assert rpm == pytest.approx(700.0 + lever * 2000.0, rel=1e-12)
+    assert eng[P.EP_BLADE_MIN_RAD] < blade < eng[P.EP_BLADE_MAX_RAD]
+    dx, _out = trim._evaluate(t.x, t.u, pa28.model, env)
+    assert abs(dx[S.ENGINE + P.EC_BLADE_RAD]) < 1e-9
+    xs, us = t.x[None, :].copy(), t.u[None, :].copy()
+    dx_prev = np.zeros_like(xs)
+    method = integrators.METHODS["ab2"]
+    for _ in range(round(10.0 / DT_S)):
+        assert integrators.advance(xs, us, dx_prev, pa28.model, env, DT_S, 1, method, 1) == 0
+    drift_deg = math.degrees(xs[0, S.ENGINE + P.EC_BLADE_RAD] - blade)
+    drift_rpm = xs[0, S.ENGINE + P.EC_OMEGA_RADPS] * P.RPM_PER_RADPS - rpm
+    print(
+        f"\npa28 lever {lever}: {rpm:.0f} rpm, blade {math.degrees(blade):.3f} deg; after 10 s "
+        f"hands-off {drift_rpm:+.3f} rpm, blade {drift_deg:+.4f} deg"
+    )
+    assert abs(drift_rpm) < 1.0 and abs(drift_deg) < 0.05

@@ -261,10 +261,11 @@ def test_nan_number_fails(path, tmp_path):
 TABLE_FILES = [p for p in VEHICLE_FILES if _tables(p)]
 
 
-def _inline_values_span(text, k):
-    """(start, end) of the list after the k-th ``values = [`` in ``text``."""
-    starts = [m.end() - 1 for m in re.finditer(r"(?m)^values = \[", text)]
-    start = starts[k]
+def _inline_values_span(text, i):
+    """(start, end) of the list after ``values = [`` in aerodynamic table i, an inline one
+    (the first such line after the i-th ``[[aerodynamics.tables]]`` header)."""
+    headers = [m.end() for m in re.finditer(r"(?m)^\[\[aerodynamics\.tables\]\]", text)]
+    start = re.compile(r"(?m)^values = \[").search(text, headers[i]).end() - 1
     depth = 0
     for i in range(start, len(text)):
         if text[i] == "[":
@@ -284,9 +285,9 @@ def test_wrong_table_fails(path, tmp_path):
     inline = [i for i, t in enumerate(tabs) if "values" in t]
     from_csv = [i for i, t in enumerate(tabs) if "values_csv" in t]
     assert inline or from_csv
-    for k, i in enumerate(inline):
+    for i in inline:
         copy = _copy(path, tmp_path)
-        start, end = _inline_values_span(text, k)
+        start, end = _inline_values_span(text, i)
         values = tomllib.loads("v = " + text[start:end])["v"]
         # One value (1-D) or row (2-D) too few, then a NaN value.
         copy.write_text(text[:start] + repr(values[:-1]) + text[end:])

@@ -3,7 +3,9 @@
 Trim solves the six body-axis accelerations (u', v', w', p', q', r') for zero, plus the
 flight-path condition, by damped Newton iteration with a finite-difference Jacobian.
 Unknowns: alpha, beta, pitch, bank (only in a turn), elevator, aileron and rudder
-commands (pilot units, -1..1), and throttle (0..1). Straight flight holds the wings
+commands (pilot units, -1..1), throttle (0..1) and, with an engine, the shaft speed
+(a constant-speed propeller: the blade angle at its governed speed, or the shaft speed
+with the blade on a pitch stop). Straight flight holds the wings
 level; a turn holds the given turn rate and is coordinated (zero lateral specific
 force).
 
@@ -130,6 +132,13 @@ def _has_engine(model):
     return model.eng_params.shape[0] > 0
 
 
+def _governed_omega_radps(eng_params, lever):
+    """Shaft speed, rad/s, a constant-speed governor holds for the propeller lever (0..1)."""
+    lo = eng_params[propulsion.EP_GOV_OMEGA_MIN_RADPS]
+    c = min(max(float(lever), 0.0), 1.0)
+    return lo + c * (eng_params[propulsion.EP_GOV_OMEGA_MAX_RADPS] - lo)
+
+
 def _evaluate(x, u, model, env):
     dx = np.zeros(S.NX)
     out = np.zeros(dynamics.N_OUT)
@@ -159,23 +168,60 @@ def trim(
     # z = [alpha, beta, theta, phi, pitch, roll, yaw, throttle, shaft speed / 100 rad/s,
     #      stick-free elevator deflection rad]
     engine = _has_engine(model)
-    z = np.array([0.05, 0.0, 0.05 + gamma_rad, 0.0, 0.0, 0.0, 0.0, 0.5, 2.4])
-    if engine:
-        T_K, p_pa, rho, *_ = environment.air(h_msl_m, env.params)
-        z[8] = (
-            propulsion.steady_state(
-                model.eng_params,
-                model.eng_tables,
-                z[7],
-                u_base[C.U_MIXTURE],
-                rho,
-                p_pa,
-                T_K,
-                v_tas_mps,
-            )["rpm"]
-            / propulsion.RPM_PER_RADPS
-            / OMEGA_SCALE_RADPS
+    eng = model.eng_params
+    # A constant-speed propeller is trimmed at the shaft speed its governor holds, with
+    # the blade angle as the unknown; on a pitch stop the governor cannot hold it, and
+    # the shaft speed is the unknown with the blade on that stop.
+    governed = engine and int(eng[propulsion.EP_PITCH_CONTROL]) == propulsion.PITCH_CONSTANT_SPEED
+    omega_gov = _governed_omega_radps(eng, u_base[C.U_PROPELLER]) if governed else 0.0
+    blade_lo, blade_hi, blade_fixed = (
+        (
+            eng[propulsion.EP_BLADE_MIN_RAD],
+            eng[propulsion.EP_BLADE_MAX_RAD],
+            eng[propulsion.EP_BLADE_FIXED_RAD],
         )
+        if engine
+        else (0.0, 0.0, 0.0)
+    )
+    z = np.array([0.05, 0.0, 0.05 + gamma_rad, 0.0, 0.0, 0.0, 0.0, 0.5, 2.4])
+    T_K, p_pa, rho, *_ = environment.air(h_msl_m, env.params)
+
+    def steady_omega(throttle, blade_rad):
+        r = propulsion.steady_state(
+            eng,
+            model.eng_tables,
+            throttle,
+            u_base[C.U_MIXTURE],
+            rho,
+            p_pa,
+            T_K,
+            v_tas_mps,
+            blade_rad=blade_rad,
+        )
+        return r["rpm"] / propulsion.RPM_PER_RADPS / OMEGA_SCALE_RADPS
+
+    # engine_unknown: "omega" (z[8] = shaft speed / OMEGA_SCALE_RADPS, at blade_rad) or
+    # "blade" (z[8] = blade angle, rad, at omega_gov).
+    setting = {"engine_unknown": "omega", "blade_rad": blade_fixed}
+    if governed:
+        # Start from the engine's equilibrium at the first throttle guess: the blade
+        # angle where it runs at the governed speed (bisection: the speed falls as the
+        # blade coarsens), or the stop where it comes nearest.
+        w_gov = omega_gov / OMEGA_SCALE_RADPS
+        lo, hi = blade_lo, blade_hi
+        if omega_gov <= eng[propulsion.EP_GOV_ACTIVE_OMEGA_RADPS] or steady_omega(z[7], lo) < w_gov:
+            setting["blade_rad"] = lo
+        elif steady_omega(z[7], hi) > w_gov:
+            setting["blade_rad"] = hi
+        else:
+            for _ in range(50):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if steady_omega(z[7], mid) > w_gov else (lo, mid)
+            setting["engine_unknown"] = "blade"
+    if setting["engine_unknown"] == "blade":
+        z[8] = 0.5 * (lo + hi)
+    elif engine:
+        z[8] = steady_omega(z[7], setting["blade_rad"])
     if turning:
         z[3] = math.atan(v_tas_mps * turn_rate_radps / G0_MPS2)
     stick_free = model.params[dynamics.VP_FREE_ELEVATOR] > 0.0
@@ -205,8 +251,12 @@ def trim(
         )
         u = u_base.copy()
         u[C.U_PITCH], u[C.U_ROLL], u[C.U_YAW], u[C.U_THROTTLE] = z[4], z[5], z[6], z[7]
-        if engine:
+        if setting["engine_unknown"] == "blade":
+            x[S.ENGINE + propulsion.EC_OMEGA_RADPS] = omega_gov
+            x[S.ENGINE + propulsion.EC_BLADE_RAD] = z[8]
+        elif engine:
             x[S.ENGINE + propulsion.EC_OMEGA_RADPS] = z[8] * OMEGA_SCALE_RADPS
+            x[S.ENGINE + propulsion.EC_BLADE_RAD] = setting["blade_rad"]
         x[S.ELEVATOR_FREE] = z[9]
         return x, u
 
@@ -230,37 +280,69 @@ def trim(
             r.append(dx[S.ELEVATOR_FREE + 1] / 100.0)
         return np.array(r)
 
-    r = residual(z)
-    for _ in range(max_iter):
-        if np.max(np.abs(r)) < tol:
-            break
-        jac = np.zeros((len(r), len(free)))
-        for k, i in enumerate(free):
-            # Step inward at a command's upper bound, where the input is clamped.
-            h = -1e-6 if 4 <= i <= 7 and z[i] + 1e-6 > (1.0 if i == 7 else 1.0) else 1e-6
-            zp = z.copy()
-            zp[i] += h
-            jac[:, k] = (residual(zp) - r) / h
-        # Levenberg-Marquardt: Gauss-Newton steps, damped more while they fail to reduce
-        # the sum of squared residuals.
-        jtj, jtr = jac.T @ jac, jac.T @ r
-        cost = r @ r
-        improved = False
-        for mu in (0.0, 1e-6, 1e-4, 1e-2, 1.0, 1e2):
-            a = jtj + mu * np.diag(np.diag(jtj) + 1e-12)
-            step = np.linalg.lstsq(a, -jtr, rcond=None)[0]
-            zn = z.copy()
-            zn[free] += step
-            # Commands stay in their ranges (a clamped input has no slope to follow).
-            zn[4:7] = np.clip(zn[4:7], -1.0, 1.0)
-            zn[7] = min(max(zn[7], 0.0), 1.0)
-            rn = residual(zn)
-            if rn @ rn < cost:
-                z, r = zn, rn
-                improved = True
+    def upper(i):
+        """The upper bound of unknown i, or None."""
+        if 4 <= i <= 7:
+            return 1.0
+        return blade_hi if i == 8 and setting["engine_unknown"] == "blade" else None
+
+    def solve(z):
+        r = residual(z)
+        for _ in range(max_iter):
+            if np.max(np.abs(r)) < tol:
                 break
-        if not improved:
+            jac = np.zeros((len(r), len(free)))
+            for k, i in enumerate(free):
+                # Step inward at an upper bound, where the input is clamped.
+                h = -1e-6 if upper(i) is not None and z[i] + 1e-6 > upper(i) else 1e-6
+                zp = z.copy()
+                zp[i] += h
+                jac[:, k] = (residual(zp) - r) / h
+            # Levenberg-Marquardt: Gauss-Newton steps, damped more while they fail to
+            # reduce the sum of squared residuals.
+            jtj, jtr = jac.T @ jac, jac.T @ r
+            cost = r @ r
+            improved = False
+            for mu in (0.0, 1e-6, 1e-4, 1e-2, 1.0, 1e2):
+                a = jtj + mu * np.diag(np.diag(jtj) + 1e-12)
+                step = np.linalg.lstsq(a, -jtr, rcond=None)[0]
+                zn = z.copy()
+                zn[free] += step
+                # Commands stay in their ranges (a clamped input has no slope to follow),
+                # a governed blade between its stops.
+                zn[4:7] = np.clip(zn[4:7], -1.0, 1.0)
+                zn[7] = min(max(zn[7], 0.0), 1.0)
+                if setting["engine_unknown"] == "blade":
+                    zn[8] = min(max(zn[8], blade_lo), blade_hi)
+                rn = residual(zn)
+                if rn @ rn < cost:
+                    z, r = zn, rn
+                    improved = True
+                    break
+            if not improved:
+                break
+        return z, r
+
+    z, r = solve(z)
+    for _ in range(3 if governed else 0):
+        if setting["engine_unknown"] == "blade" and not blade_lo < z[8] < blade_hi:
+            # On a stop: the governor cannot hold its speed; the shaft speed settles.
+            setting["engine_unknown"], setting["blade_rad"] = "omega", z[8]
+            z[8] = steady_omega(z[7], setting["blade_rad"])
+        elif (
+            setting["engine_unknown"] == "omega"
+            and omega_gov > eng[propulsion.EP_GOV_ACTIVE_OMEGA_RADPS]
+        ):
+            # Off the stop when the governor would move the blade away from it.
+            omega = z[8] * OMEGA_SCALE_RADPS
+            on_fine = setting["blade_rad"] <= blade_lo and omega > omega_gov
+            on_coarse = setting["blade_rad"] >= blade_hi and omega < omega_gov
+            if not (on_fine or on_coarse):
+                break
+            setting["engine_unknown"], z[8] = "blade", setting["blade_rad"]
+        else:
             break
+        z, r = solve(z)
     worst = float(np.max(np.abs(r)))
     if worst > 1e-6:
         raise RuntimeError(
