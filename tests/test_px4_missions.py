@@ -18,8 +18,9 @@ from sitl.runtime import vehicle_file
 from sitl.tools import mission
 
 ROOT = Path(__file__).resolve().parents[1]
-FLOWN = ("c172", "c172_multipoint", "skywalker_2013")
-"""The airplanes PX4 flies (each has a PX4 parameter file)."""
+FLOWN = ("c172", "c172_multipoint", "skywalker_2013", "pa28")
+"""The airplanes PX4 flies (each has a PX4 parameter file); the PA-28 in calm air only
+(its parameter file says why)."""
 
 
 def params_of(name):
