@@ -415,28 +415,43 @@ def test_cruise_80_kcas_on_the_coarse_stop_matches_jsbsim(pa28):
         assert v == pytest.approx(js[k], rel=0.02), k
 
 
-@pytest.mark.parametrize(("lever", "governed"), [(1.0, True), (0.75, True), (0.0, False)])
-def test_trim_holds_the_governed_speed_or_sits_on_a_stop(pa28, lever, governed):
-    """Trim with a constant-speed propeller: at 90 KCAS the lever's speed is held with
-    the blade between its stops (governor at rest); with the lever at 0 (700 rpm) the
-    engine cannot fly level on the coarse stop at 90 KCAS and the trim says so. A
-    governed trim then flies 10 s hands-off with the blade still."""
+@pytest.mark.parametrize(
+    ("kcas", "lever", "expect"),
+    [
+        (90.0, 1.0, "governed"),
+        (90.0, 0.75, "governed"),
+        (70.0, 1.0, "fine stop"),
+        (90.0, 0.0, "fails"),
+    ],
+)
+def test_trim_holds_the_governed_speed_or_sits_on_a_stop(pa28, kcas, lever, expect):
+    """Trim with a constant-speed propeller at 4000 ft: at 90 KCAS the lever's speed is
+    held with the blade between its stops; at 70 KCAS the lever's 2700 rpm cannot be
+    reached, the blade sits on its fine stop and the shaft turns slower; with the lever
+    at 0 (700 rpm) the engine cannot fly level on the coarse stop at 90 KCAS and the
+    trim says so. Each trim then flies 10 s hands-off with the governor and the shaft
+    at rest."""
     env = environment.standard_env()
     u0 = C.DEFAULTS.copy()
     u0[C.U_PROPELLER] = lever
     h_m = ALT_FT * FT_M
-    if not governed:
+    if expect == "fails":
         with pytest.raises(RuntimeError, match="did not converge"):
-            trim.trim_kcas(pa28.model, env, 90.0, h_m, u0=u0)
+            trim.trim_kcas(pa28.model, env, kcas, h_m, u0=u0)
         return
-    t = trim.trim_kcas(pa28.model, env, 90.0, h_m, u0=u0)
+    t = trim.trim_kcas(pa28.model, env, kcas, h_m, u0=u0)
     eng = pa28.model.eng_params
     rpm = t.x[S.ENGINE + P.EC_OMEGA_RADPS] * P.RPM_PER_RADPS
     blade = t.x[S.ENGINE + P.EC_BLADE_RAD]
-    assert rpm == pytest.approx(700.0 + lever * 2000.0, rel=1e-12)
-    assert eng[P.EP_BLADE_MIN_RAD] < blade < eng[P.EP_BLADE_MAX_RAD]
+    if expect == "governed":
+        assert rpm == pytest.approx(700.0 + lever * 2000.0, rel=1e-12)
+        assert eng[P.EP_BLADE_MIN_RAD] < blade < eng[P.EP_BLADE_MAX_RAD]
+    else:
+        assert blade == eng[P.EP_BLADE_MIN_RAD]
+        assert 2000.0 < rpm < 2700.0 - 10.0
     dx, _out = trim._evaluate(t.x, t.u, pa28.model, env)
     assert abs(dx[S.ENGINE + P.EC_BLADE_RAD]) < 1e-9
+    assert abs(dx[S.ENGINE + P.EC_OMEGA_RADPS]) < 1e-6
     xs, us = t.x[None, :].copy(), t.u[None, :].copy()
     dx_prev = np.zeros_like(xs)
     method = integrators.METHODS["ab2"]
@@ -445,7 +460,7 @@ def test_trim_holds_the_governed_speed_or_sits_on_a_stop(pa28, lever, governed):
     drift_deg = math.degrees(xs[0, S.ENGINE + P.EC_BLADE_RAD] - blade)
     drift_rpm = xs[0, S.ENGINE + P.EC_OMEGA_RADPS] * P.RPM_PER_RADPS - rpm
     print(
-        f"\npa28 lever {lever}: {rpm:.0f} rpm, blade {math.degrees(blade):.3f} deg; after 10 s "
-        f"hands-off {drift_rpm:+.3f} rpm, blade {drift_deg:+.4f} deg"
+        f"\npa28 {kcas:.0f} KCAS, lever {lever}: {rpm:.0f} rpm, blade {math.degrees(blade):.3f} "
+        f"deg; after 10 s hands-off {drift_rpm:+.3f} rpm, blade {drift_deg:+.4f} deg"
     )
     assert abs(drift_rpm) < 1.0 and abs(drift_deg) < 0.05

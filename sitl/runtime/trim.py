@@ -165,8 +165,8 @@ def trim(
         raise ValueError("trim works on a flat Earth only")
     u_base = np.array(C.DEFAULTS if u0 is None else u0, dtype=float)
     turning = turn_rate_radps != 0.0
-    # z = [alpha, beta, theta, phi, pitch, roll, yaw, throttle, shaft speed / 100 rad/s,
-    #      stick-free elevator deflection rad]
+    # z = [alpha, beta, theta, phi, pitch, roll, yaw, throttle, engine unknown (shaft
+    #      speed / 100 rad/s, or a governed blade angle rad), stick-free elevator rad]
     engine = _has_engine(model)
     eng = model.eng_params
     # A constant-speed propeller is trimmed at the shaft speed its governor holds, with
@@ -281,7 +281,7 @@ def trim(
         return np.array(r)
 
     def upper(i):
-        """The upper bound of unknown i, or None."""
+        """The upper bound of unknown i (a command's 1, a governed blade's stop), or None."""
         if 4 <= i <= 7:
             return 1.0
         return blade_hi if i == 8 and setting["engine_unknown"] == "blade" else None
