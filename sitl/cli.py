@@ -30,6 +30,13 @@ def _positive(text):
     return value
 
 
+def _unit_interval(text):
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must lie in 0..1, got {text!r}")
+    return value
+
+
 def cmd_run(args):
     import json
     import math
@@ -222,23 +229,34 @@ def cmd_trim(args):
     import json
     import math
 
-    from sitl.physics import environment
+    from sitl.physics import controls as C
+    from sitl.physics import dynamics as D
+    from sitl.physics import environment, propulsion
+    from sitl.physics import state as S
     from sitl.runtime import trim
 
     vehicle = vehicle_file.load(args.vehicle)
     env = environment.standard_env()
     h_m = args.alt_ft * units.FT_M
-    t = trim.trim_kcas(
-        vehicle.model,
-        env,
-        args.kcas,
-        h_m,
-        gamma_rad=math.radians(args.gamma_deg),
-        turn_rate_radps=math.radians(args.turn_rate_dps),
-    )
+    u0 = C.DEFAULTS.copy()
+    u0[C.U_PROPELLER] = args.propeller
+    try:
+        t = trim.trim_kcas(
+            vehicle.model,
+            env,
+            args.kcas,
+            h_m,
+            gamma_rad=math.radians(args.gamma_deg),
+            turn_rate_radps=math.radians(args.turn_rate_dps),
+            u0=u0,
+        )
+    except RuntimeError as e:
+        print(
+            f"sitl trim: {vehicle.file}: no trim at {args.kcas:g} KCAS, {args.alt_ft:g} ft: {e}",
+            file=sys.stderr,
+        )
+        return 1
     _, out = trim._evaluate(t.x, t.u, vehicle.model, env)
-    from sitl.physics import controls as C
-    from sitl.physics import dynamics as D
 
     result = {
         "vehicle": vehicle.name,
@@ -256,6 +274,8 @@ def cmd_trim(args):
         "throttle": t.u[C.U_THROTTLE],
         "thrust_n": out[D.O_THRUST_N],
         "rpm": out[D.O_RPM],
+        "blade_deg": math.degrees(t.x[S.ENGINE + propulsion.EC_BLADE_RAD]),
+        "manifold_inhg": out[D.O_MANIFOLD_INHG],
         "residual": t.residual,
         "modes": [m.as_dict() for m in t.modes],
     }
@@ -434,6 +454,12 @@ def build_parser():
     t.add_argument("--alt-ft", type=float, default=0.0, help="altitude MSL, ft")
     t.add_argument("--gamma-deg", type=float, default=0.0, help="flight-path angle, deg")
     t.add_argument("--turn-rate-dps", type=float, default=0.0, help="turn rate, deg/s")
+    t.add_argument(
+        "--propeller",
+        type=_unit_interval,
+        default=1.0,
+        help="propeller lever 0..1 (a constant-speed propeller's governed rpm; default 1)",
+    )
     t.add_argument("--json", action="store_true", help="print one JSON object")
     t.set_defaults(func=cmd_trim)
     b = sub.add_parser("bench", help="print the physics' speed figures (and JSBSim's)")

@@ -1,4 +1,4 @@
-"""The command line: sitl run --vehicle/--start, sitl vehicles, the embedded default."""
+"""The command line: sitl run --vehicle/--start, sitl trim, sitl vehicles, the embedded default."""
 
 import numpy as np
 import pytest
@@ -66,3 +66,28 @@ def test_vehicles_lists_airplanes(sitl):
 def test_unknown_start_or_vehicle_is_a_clear_error(sitl):
     proc = sitl("run", "--vehicle", "no_such_plane", "--duration", 1, "--no-mavlink", check=False)
     assert proc.returncode == 2 and "no_such_plane" in proc.stderr
+
+
+def test_trim_sets_the_propeller_lever_and_prints_blade_and_manifold(sitl):
+    import json
+
+    proc = sitl("trim", "--vehicle", "pa28", "--kcas", 90, "--alt-ft", 4000)
+    assert "blade_deg" in proc.stdout and "manifold_inhg" in proc.stdout
+    args = ("trim", "--vehicle", "pa28", "--kcas", 90, "--alt-ft", 4000, "--json")
+    r = json.loads(sitl(*args, "--propeller", 0.75).stdout)
+    assert r["rpm"] == pytest.approx(2200.0)  # 700 + 0.75 (2700 - 700): governed
+    assert 11.0 < r["blade_deg"] < 27.0
+    assert 15.0 < r["manifold_inhg"] < 26.0
+    bad = sitl(*args, "--propeller", 1.5, check=False)
+    assert bad.returncode == 2 and "--propeller" in bad.stderr and "1.5" in bad.stderr
+
+
+def test_trim_that_cannot_be_flown_says_why_without_a_traceback(sitl):
+    """70 KCAS at 4000 ft with the PA-28's governor at 1700 rpm: more power than the
+    engine gives there."""
+    args = ("trim", "--vehicle", "pa28", "--kcas", 70, "--alt-ft", 4000, "--propeller", 0.5)
+    proc = sitl(*args, check=False)
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr
+    assert "pa28.toml" in proc.stderr and "70 KCAS" in proc.stderr
+    assert "throttle full" in proc.stderr

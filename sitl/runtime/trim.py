@@ -183,6 +183,7 @@ def trim(
         if engine
         else (0.0, 0.0, 0.0)
     )
+    omega_stall = eng[propulsion.EP_STALL_OMEGA_RADPS] / OMEGA_SCALE_RADPS if engine else 0.0
     z = np.array([0.05, 0.0, 0.05 + gamma_rad, 0.0, 0.0, 0.0, 0.0, 0.5, 2.4])
     T_K, p_pa, rho, *_ = environment.air(h_msl_m, env.params)
 
@@ -314,6 +315,8 @@ def trim(
                 zn[7] = min(max(zn[7], 0.0), 1.0)
                 if setting["engine_unknown"] == "blade":
                     zn[8] = min(max(zn[8], blade_lo), blade_hi)
+                elif engine:  # a running engine turns faster than its stall speed
+                    zn[8] = max(zn[8], omega_stall)
                 rn = residual(zn)
                 if rn @ rn < cost:
                     z, r = zn, rn
@@ -345,9 +348,20 @@ def trim(
         z, r = solve(z)
     worst = float(np.max(np.abs(r)))
     if worst > 1e-6:
+        limits = [
+            what
+            for what, hit in (
+                ("throttle full (more power than the engine gives here)", z[7] >= 1.0),
+                ("elevator on its stop", abs(z[4]) >= 1.0),
+                ("aileron on its stop", abs(z[5]) >= 1.0),
+                ("rudder on its stop", abs(z[6]) >= 1.0),
+            )
+            if hit
+        ]
         raise RuntimeError(
-            f"trim did not converge: worst residual {worst:.3g}; residuals {np.round(r, 6)}"
-            f" at unknowns {z}"
+            f"trim did not converge: worst residual {worst:.3g}"
+            + (f"; {', '.join(limits)}" if limits else "")
+            + f"; residuals {np.round(r, 6)} at unknowns {z}"
         )
     x, u = build(z)
     if engine:
