@@ -464,3 +464,50 @@ def test_trim_holds_the_governed_speed_or_sits_on_a_stop(pa28, kcas, lever, expe
         f"deg; after 10 s hands-off {drift_rpm:+.3f} rpm, blade {drift_deg:+.4f} deg"
     )
     assert abs(drift_rpm) < 1.0 and abs(drift_deg) < 0.05
+
+
+def test_propeller_tables_interpolate_as_jsbsims_fgtable(pa28):
+    """JSBSim's pa28 running up on the ground (J below the table's 0.1: clamped), then
+    flying from its 80 KCAS trim with the governor moved to 1900 rpm and the throttle
+    stepped: at every step its thrust coefficient is its C_THRUST table at its advance
+    ratio and blade angle (FGTable: bilinear, clamped). Our packed table at the same
+    (J, blade) gives the same value to 1e-12: the data and the table semantics are
+    JSBSim's."""
+    from sitl.physics.aero import tables
+
+    m = pa28.model
+    off = int(m.eng_params[P.EP_TAB_CT])
+    samples = []
+
+    def fly(fdm, throttle, seconds):
+        fdm["fcs/throttle-cmd-norm"] = throttle
+        for _ in range(round(seconds * 120)):
+            fdm.run()
+            j = fdm["propulsion/engine/advance-ratio"]
+            blade = fdm["propulsion/engine/blade-angle"]
+            ours = tables.packed2(m.eng_tables, off, j, math.radians(blade))
+            samples.append((j, blade, ours - fdm["propulsion/engine/thrust-coefficient"]))
+
+    ground = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
+    ground.set_debug_level(0)
+    ground.load_model("pa28")
+    ground["ic/h-agl-ft"] = 5.0
+    ground["ic/u-fps"] = 0.0
+    ground.run_ic()
+    ground["propulsion/set-running"] = -1
+    ground["fcs/mixture-cmd-norm"] = 1.0
+    ground["fcs/advance-cmd-norm"] = 0.6
+    fly(ground, 1.0, 5.0)
+    air = jsbsim_trim("pa28", 80.0, ALT_FT)
+    air["fcs/advance-cmd-norm"] = 0.6
+    fly(air, 1.0, 15.0)
+    fly(air, 0.6, 10.0)
+    j, blade, diff = np.array(samples).T
+    worst = np.max(np.abs(diff))
+    print(
+        f"\npa28 C_T over J {j.min():.3f}..{j.max():.3f}, blade {blade.min():.2f}.."
+        f"{blade.max():.2f} deg: worst |ours - JSBSim's| {worst:.2e}"
+    )
+    assert j.min() < 0.1 < 0.5 < j.max()  # clamped below the table and well inside it
+    assert blade.max() - blade.min() > 8.0  # across blade-angle columns
+    assert worst < 1e-12

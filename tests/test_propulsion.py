@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from sitl.physics import propulsion as P
+from sitl.physics.aero import tables as T
 from sitl.runtime.config import ConfigError, Section
 
 FT_M = 0.3048
@@ -806,9 +807,9 @@ def test_c172_example_loads(c172):
     np.testing.assert_allclose(params[P.EP_PROP_Y_AXIS_B : P.EP_PROP_Y_AXIS_B + 3], [0, 1, 0])
     np.testing.assert_allclose(params[P.EP_PROP_Z_AXIS_B : P.EP_PROP_Z_AXIS_B + 3], [0, 0, 1])
     # the tables read back as JSBSim's
-    assert P.table2(tables, int(params[P.EP_TAB_CT]), 0.75, 0.0) == pytest.approx(0.050)
-    assert P.table2(tables, int(params[P.EP_TAB_CP]), 9.0, 0.0) == pytest.approx(0.0493)
-    assert P.table1(tables, int(params[P.EP_TAB_MIXTURE_EFF]), 0.08) == 1.0
+    assert T.packed2(tables, int(params[P.EP_TAB_CT]), 0.75, 0.0) == pytest.approx(0.050)
+    assert T.packed2(tables, int(params[P.EP_TAB_CP]), 9.0, 0.0) == pytest.approx(0.0493)
+    assert T.packed1(tables, int(params[P.EP_TAB_MIXTURE_EFF]), 0.08) == 1.0
 
 
 def _bad(path_key, value):
@@ -860,6 +861,7 @@ import json, sys, tomllib
 import numpy as np
 sys.path.insert(0, sys.argv[1])
 from sitl.physics import propulsion as P
+from sitl.physics.aero import tables as T
 from sitl.runtime.config import Section
 src = json.loads(sys.argv[2])
 out = []

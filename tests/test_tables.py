@@ -568,3 +568,51 @@ np.save(__import__("sys").argv[1], out)
         results[flag] = np.load(path)
     np.testing.assert_allclose(results["0"], results["1"], rtol=1e-14, atol=1e-14)
     assert np.all(np.isfinite(results["0"]))
+
+
+# ------------------------------------------------------------------ packed 1-D, 2-D tables
+def _packed_and_tableset(nx, ny, seed):
+    """The same random table in both layouts: (tab, off) packed, (meta, bp, val) TableSet."""
+    rng = np.random.default_rng(seed)
+    xs = np.cumsum(rng.uniform(0.1, 1.0, nx)) - 2.0
+    ys = np.cumsum(rng.uniform(0.1, 1.0, ny)) - 1.0
+    values = rng.normal(size=(nx, ny))  # values[i, j] = v(xs[i], ys[j])
+    pt = T.PackedTables()
+    pt.add1([0.0, 1.0], [5.0, 6.0])  # something before, so offsets are not 0
+    if ny == 1:
+        off = pt.add1(xs, values[:, 0])
+        ts_axes = [(0, xs)]
+        ts_values = values[:, 0]
+    else:
+        off = pt.add2(xs, ys, values.T)
+        ts_axes = [(0, xs), (1, ys)]
+        ts_values = values
+    ts = TableSet()
+    ts.add(ts_axes, ts_values)
+    return pt.array(), int(off), ts.arrays(), xs, ys
+
+
+@pytest.mark.parametrize(("nx", "ny"), [(5, 1), (6, 4), (2, 2)])
+def test_packed_tables_give_lookups_bits(nx, ny):
+    """A packed table and the same data in a LINEAR, CLAMP TableSet table give the same
+    value, bit for bit, inside, on the breakpoints, outside (clamped) and for NaN."""
+    tab, off, (meta, bp, val), xs, ys = _packed_and_tableset(nx, ny, seed=nx * 10 + ny)
+    rng = np.random.default_rng(7)
+    px = np.concatenate([xs, rng.uniform(xs[0] - 1.0, xs[-1] + 1.0, 200), [np.nan]])
+    py_ = np.concatenate([ys, rng.uniform(ys[0] - 1.0, ys[-1] + 1.0, 200 + len(xs) - len(ys))])
+    py_ = np.concatenate([py_, [0.0]])
+    for x, y in zip(px, py_, strict=True):
+        ref = lookup(meta, bp, val, 0, np.array([x, y]))[0]
+        got = T.packed1(tab, off, x) if ny == 1 else T.packed2(tab, off, x, y)
+        if np.isnan(ref):
+            assert np.isnan(got)
+        else:
+            assert got == ref, (x, y, got, ref)
+
+
+def test_packed_2d_with_one_y_is_linear_in_x_and_ignores_y():
+    pt = T.PackedTables()
+    off = int(pt.add2([0.0, 2.0], [0.4], [[1.0, 3.0]]))
+    tab = pt.array()
+    assert T.packed2(tab, off, 0.5, -9.0) == 1.5
+    assert T.packed2(tab, off, 5.0, 9.0) == 3.0  # clamped

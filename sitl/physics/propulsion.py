@@ -86,14 +86,10 @@ Vehicle state for one engine (the integrator holds it):
 Kernels: :func:`propulsion_evaluate` once per derivative evaluation,
 :func:`engine_mode_step` once per physics step (after the step; write back what it
 returns). The building blocks are public kernels too. Tables: one float64 array
-``tables``; each table starts at an offset held in ``params[EP_TAB_*]`` (-1 = absent):
-
-- 1-D: ``[n, x_0 .. x_{n-1}, y_0 .. y_{n-1}]``, x strictly increasing;
-- 2-D (propeller, J x blade angle): ``[n_j, n_b, J_0 .. J_{n_j-1}, b_0 .. b_{n_b-1},
-  v(b_0, J_0) .. v(b_0, J_{n_j-1}), v(b_1, J_0) ..]`` (J fastest), blade angles in rad;
-  n_b = 1 for a fixed-pitch propeller.
-
-Interpolation is linear and clamps at the end breakpoints (JSBSim's FGTable).
+``tables`` of packed tables (:mod:`sitl.physics.aero.tables`: 1-D, and 2-D over J and
+the blade angle in rad, J fastest, one blade angle for a fixed-pitch propeller), each at
+an offset held in ``params[EP_TAB_*]`` (-1 = absent); interpolated by the table module,
+linearly and clamped at the end breakpoints (JSBSim's FGTable).
 
 Vehicle-file keys (:func:`load_engine` reads the ``[propulsion]`` table)::
 
@@ -165,7 +161,7 @@ import math
 
 import numpy as np
 
-from sitl.physics.aero.tables import interval
+from sitl.physics.aero.tables import PackedTables, packed1, packed2
 from sitl.physics.environment.atmosphere import GAMMA, R_JPKGK
 from sitl.physics.jit import inline_kernel, kernel
 from sitl.physics.units import P0_PA
@@ -339,54 +335,6 @@ OUTPUT_NAMES = (
 
 RPM_PER_RADPS = 60.0 / _TWO_PI
 
-# ----------------------------------------------------------------------------- tables
-
-
-@kernel
-def _locate(tables, xs, n, x):
-    """(i, t): x between breakpoints i and i+1 at fraction t in [0, 1], clamped (the
-    table module's binary search over ``tables[xs:xs+n]``)."""
-    if n < 2:
-        return 0, 0.0
-    if x <= tables[xs]:
-        return 0, 0.0
-    if x >= tables[xs + n - 1]:
-        return n - 2, 1.0
-    lo = interval(tables, xs, n, x)
-    x0 = tables[xs + lo]
-    return lo, (x - x0) / (tables[xs + lo + 1] - x0)
-
-
-@kernel
-def table1(tables, off, x):
-    """Value at x of the 1-D table at ``off`` (linear, clamped)."""
-    n = int(tables[off])
-    i, t = _locate(tables, off + 1, n, x)
-    ys = off + 1 + n
-    if n < 2:
-        return tables[ys]
-    return tables[ys + i] + t * (tables[ys + i + 1] - tables[ys + i])
-
-
-@kernel
-def table2(tables, off, x, y):
-    """Value at (x = J, y = blade angle) of the 2-D table at ``off`` (bilinear, clamped)."""
-    nx = int(tables[off])
-    ny = int(tables[off + 1])
-    xs = off + 2
-    ys = xs + nx
-    vs = ys + ny
-    i, tx = _locate(tables, xs, nx, x)
-    k, ty = _locate(tables, ys, ny, y)
-    r0 = vs + k * nx
-    a = tables[r0 + i] + tx * (tables[r0 + i + 1] - tables[r0 + i])
-    if ny < 2:
-        return a
-    r1 = r0 + nx
-    b = tables[r1 + i] + tx * (tables[r1 + i + 1] - tables[r1 + i])
-    return a + ty * (b - a)
-
-
 # ---------------------------------------------------------------- throttle (eq. 66/67)
 
 
@@ -443,7 +391,7 @@ def throttle_mass_flow_slope(cd_area_m2, p_amb_pa, p_m_pa, t_k):
 def throttle_cd_area_m2(throttle, params, tables):
     """C_D (A_leak + A_max g(throttle)), throttle clamped to [0, 1]."""
     t = min(max(throttle, 0.0), 1.0)
-    g = table1(tables, int(params[EP_TAB_THROTTLE_AREA]), t)
+    g = packed1(tables, int(params[EP_TAB_THROTTLE_AREA]), t)
     return params[EP_DISCHARGE_COEF] * (
         params[EP_THROTTLE_AREA_LEAK_M2] + params[EP_THROTTLE_AREA_MAX_M2] * g
     )
@@ -557,7 +505,7 @@ def mixture_efficiency(fa, params, tables):
     """ME(F/A) from the table; 0 outside (lean limit, rich limit)."""
     if not (fa > params[EP_FA_LEAN_LIMIT] and fa < params[EP_FA_RICH_LIMIT]):
         return 0.0
-    return max(table1(tables, int(params[EP_TAB_MIXTURE_EFF]), fa), 0.0)
+    return max(packed1(tables, int(params[EP_TAB_MIXTURE_EFF]), fa), 0.0)
 
 
 @kernel
@@ -621,12 +569,12 @@ def engine_shaft_torque_nm(
 @kernel
 def propeller_coefficients(j, blade_rad, tip_mach, params, tables):
     """(C_T, C_P) at advance ratio j, blade angle (rad) and helical tip Mach."""
-    ct = table2(tables, int(params[EP_TAB_CT]), j, blade_rad)
-    cp = table2(tables, int(params[EP_TAB_CP]), j, blade_rad)
+    ct = packed2(tables, int(params[EP_TAB_CT]), j, blade_rad)
+    cp = packed2(tables, int(params[EP_TAB_CP]), j, blade_rad)
     if params[EP_TAB_CT_MACH] >= 0.0:
-        ct *= table1(tables, int(params[EP_TAB_CT_MACH]), tip_mach)
+        ct *= packed1(tables, int(params[EP_TAB_CT_MACH]), tip_mach)
     if params[EP_TAB_CP_MACH] >= 0.0:
-        cp *= table1(tables, int(params[EP_TAB_CP_MACH]), tip_mach)
+        cp *= packed1(tables, int(params[EP_TAB_CP_MACH]), tip_mach)
     return ct, cp
 
 
@@ -1065,23 +1013,6 @@ def _read_table2(sec):
     return js, [math.radians(b) for b in bs], vals
 
 
-class _Packer:
-    def __init__(self):
-        self.data = []
-
-    def add1(self, xs, ys):
-        off = len(self.data)
-        self.data += [float(len(xs)), *xs, *ys]
-        return float(off)
-
-    def add2(self, js, bs, rows):
-        off = len(self.data)
-        self.data += [float(len(js)), float(len(bs)), *js, *bs]
-        for r in rows:
-            self.data += r
-        return float(off)
-
-
 def _unit(sec, key, vec):
     norm = math.sqrt(sum(c * c for c in vec))
     if norm < 1e-9:
@@ -1095,7 +1026,7 @@ def load_engine(sec):
     the module docstring. Errors (:class:`sitl.runtime.config.ConfigError`) name the file, the
     key and the value; unknown keys are errors."""
     params = np.zeros(N_EP)
-    pack = _Packer()
+    pack = PackedTables()
     sec.choice("type", ("piston_propeller",))
     tanks = sec.raw("feed_tanks")
     if (
@@ -1272,7 +1203,7 @@ def load_engine(sec):
     pr.close()
     sec.close()
 
-    tables = np.array(pack.data, dtype=np.float64)
+    tables = pack.array()
     _check_rated_power(sec, params, tables)
     return params, tables
 

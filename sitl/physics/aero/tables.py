@@ -64,6 +64,19 @@ for the simulator's domain-of-accuracy checker.
 
 Kernels index without bounds checks: ``x`` must have more than the largest variable id
 (:attr:`TableSet.n_vars`) elements and ``i_table`` must be a valid row.
+
+Packed tables (the engine's, :mod:`sitl.physics.propulsion`): 1-D and 2-D tables with
+their breakpoints in one float64 array, each at an offset the caller keeps, built with
+:class:`PackedTables`:
+
+- 1-D: ``[n, x_0 .. x_{n-1}, y_0 .. y_{n-1}]``, x strictly increasing;
+- 2-D: ``[n_x, n_y, x_0 .. x_{n_x-1}, y_0 .. y_{n_y-1}, v(x_0, y_0) .. v(x_{n_x-1}, y_0),
+  v(x_0, y_1) ..]`` (x fastest); n_y may be 1 (then a 1-D table in x).
+
+:func:`packed1` and :func:`packed2` interpolate them as :func:`lookup` does a LINEAR,
+CLAMP table: the same binary search, clamping and weights, summed over the corners in
+the same order, so the same data give the same bits in either layout. That is
+JSBSim's FGTable: linear between breakpoints, the edge value outside.
 """
 
 import operator
@@ -219,6 +232,58 @@ def lookup(tab_meta, tab_bp, tab_val, i_table, x):
     return total, out
 
 
+@inline_kernel
+def _packed_segment(tab, off, n, xv):
+    """(k, t) of ``xv`` over the breakpoints ``tab[off:off+n]`` as :func:`lookup` finds
+    them for a CLAMP axis: the input clamped to the range, segment k, fraction t."""
+    lo = tab[off]
+    hi = tab[off + n - 1]
+    if xv < lo:
+        xv = lo
+    elif xv > hi:
+        xv = hi
+    k = interval(tab, off, n, xv)
+    x0 = tab[off + k]
+    return k, (xv - x0) / (tab[off + k + 1] - x0)
+
+
+@kernel
+def packed1(tab, off, x):
+    """Value at ``x`` of the packed 1-D table at ``tab[off]`` (linear, clamped)."""
+    n = int(tab[off])
+    k, t = _packed_segment(tab, off + 1, n, x)
+    ys = off + 1 + n + k
+    total = 0.0
+    total += (1.0 - t) * tab[ys]
+    total += t * tab[ys + 1]
+    return total
+
+
+@kernel
+def packed2(tab, off, x, y):
+    """Value at (``x``, ``y``) of the packed 2-D table at ``tab[off]`` (bilinear,
+    clamped; linear in x when the table has one y)."""
+    nx = int(tab[off])
+    ny = int(tab[off + 1])
+    xs = off + 2
+    i, tx = _packed_segment(tab, xs, nx, x)
+    vs = xs + nx + ny
+    if ny < 2:
+        total = 0.0
+        total += (1.0 - tx) * tab[vs + i]
+        total += tx * tab[vs + i + 1]
+        return total
+    k, ty = _packed_segment(tab, xs + nx, ny, y)
+    r0 = vs + k * nx + i
+    r1 = r0 + nx
+    total = 0.0
+    total += (1.0 - tx) * (1.0 - ty) * tab[r0]
+    total += tx * (1.0 - ty) * tab[r0 + 1]
+    total += (1.0 - tx) * ty * tab[r1]
+    total += tx * ty * tab[r1 + 1]
+    return total
+
+
 @kernel
 def buildup_range(terms_int, terms_scale, start, stop, tab_meta, tab_bp, tab_val, x):
     """Sum of the terms ``start`` to ``stop - 1`` of a build-up (seed eq. 64).
@@ -350,6 +415,35 @@ def _breakpoints(bp, axis, var):
             f"{float(arr[i])!r} is not greater than breakpoint [{i - 1}] = {float(arr[i - 1])!r}"
         )
     return arr
+
+
+class PackedTables:
+    """Builder of packed 1-D and 2-D tables (the module docstring's layout).
+
+    >>> pt = PackedTables()
+    >>> off = pt.add1([0.0, 1.0], [0.0, 2.0])
+    >>> tab = pt.array()
+    """
+
+    def __init__(self):
+        self._data = []
+
+    def add1(self, xs, ys):
+        """Add a 1-D table; returns its offset (float, for a params slot)."""
+        off = len(self._data)
+        self._data += [float(len(xs)), *map(float, xs), *map(float, ys)]
+        return float(off)
+
+    def add2(self, xs, ys, rows):
+        """Add a 2-D table with ``rows[j][i]`` = v(xs[i], ys[j]); returns its offset."""
+        off = len(self._data)
+        self._data += [float(len(xs)), float(len(ys)), *map(float, xs), *map(float, ys)]
+        for r in rows:
+            self._data += map(float, r)
+        return float(off)
+
+    def array(self):
+        return np.array(self._data, dtype=np.float64)
 
 
 class TableSet:
