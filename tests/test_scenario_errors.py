@@ -285,11 +285,13 @@ def test_a_copy_of_the_good_files_passes(tmp_path):
         (["--vehicle", "nesc_brick"], "vehicles/nesc_brick.toml", "[[gear]] = 0"),
         (["--scenario", "nesc_01", "--start", "runway"], "nesc_sphere_nodrag.toml", "[[gear]]"),
         (["--scenario", "nesc_01", "--start", "air"], "nesc_01.toml", "initial.trim_kcas"),
+        (["--vehicle", "nesc_sphere", "--start", "air"], "default.toml", "initial.trim_kcas"),
     ],
 )
 def test_a_start_the_vehicle_or_earth_cannot_take_is_named(args, named, key):
-    """A runway start for a vehicle without gear, or a trimmed start on a round Earth:
-    exit 2 with the file and key, not a traceback."""
+    """A runway start for a vehicle without gear, a trimmed start on a round Earth, or
+    one the vehicle cannot fly (a sphere has no lift): exit 2 with the file and key, not
+    a traceback."""
     proc = run_sitl(
         "run", *args, "--duration", "1", "--no-view", "--no-zenoh", "--no-mavlink",
         check=False, timeout=120,

@@ -41,7 +41,13 @@ class Start:
         self.on_ground = spec.initial.on_ground
         if spec.initial.trim_kcas is not None:
             self.x, self.u = sim_mod.trimmed_start(
-                self.x, self.u, self.model, self.env, spec.initial
+                self.x,
+                self.u,
+                self.model,
+                self.env,
+                spec.initial,
+                scenario.file,
+                "vehicle[0].initial.trim_kcas",
             )
 
 

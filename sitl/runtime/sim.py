@@ -25,6 +25,7 @@ from sitl.physics.environment import (
     EARTH_ROUND,
     geodesy,
 )
+from sitl.runtime.config import ConfigError
 
 
 def initial_state(initial, env_params, vehicle_id, vehicle=None, throttle=0.0):
@@ -112,16 +113,22 @@ def _initial_systems(x, initial, ep, vehicle, throttle):
         x[S.ENGINE_MODE : S.ENGINE_MODE + propulsion.N_ENGINE_DISC] = disc
 
 
-def trimmed_start(x, u, model, env, initial):
+def trimmed_start(x, u, model, env, initial, file, key):
     """(x, u) for a start in trimmed level flight at initial.trim_kcas, in still air,
-    at x's position and the initial yaw (flat Earth)."""
+    at x's position and the initial yaw (flat Earth). A condition that cannot be
+    trimmed is a ConfigError naming ``file`` and ``key`` (where trim_kcas was given)."""
     from sitl.runtime import trim
 
     if env.params[environment.E_EARTH] != environment.EARTH_FLAT:
-        raise ValueError("trim_kcas needs a flat Earth")
+        raise ConfigError(file, key, initial.trim_kcas, "a trimmed start needs a flat Earth")
     h = initial.position[3]
     still = environment.make_env(env.params, np.zeros_like(env.wind), env.thermals[:0])
-    t = trim.trim_kcas(model, still, initial.trim_kcas, h, u0=u)
+    try:
+        t = trim.trim_kcas(model, still, initial.trim_kcas, h, u0=u)
+    except RuntimeError as e:
+        raise ConfigError(
+            file, key, initial.trim_kcas, f"no trimmed level flight at {h:g} m MSL: {e}"
+        ) from None
     out = t.x.copy()
     out[S.POS : S.POS + 3] = x[S.POS : S.POS + 3]
     psi = initial.attitude[3] if initial.attitude[0] == "euler" else 0.0
@@ -289,7 +296,10 @@ class Simulation:
             if spec.initial.on_ground:
                 x0 = settle_on_ground(x0, u0, spec.vehicle.model, self.env, self.dt_s)
             if spec.initial.trim_kcas is not None:
-                x0, u0 = trimmed_start(x0, u0, spec.vehicle.model, self.env, spec.initial)
+                where = f"vehicle[{index}].initial.trim_kcas"
+                x0, u0 = trimmed_start(
+                    x0, u0, spec.vehicle.model, self.env, spec.initial, scenario.file, where
+                )
             groups[key][2].append(x0)
             groups[key][3].append(u0)
         for model, names, rows, u0 in groups.values():

@@ -159,7 +159,8 @@ def trim(
 ):
     """Trim ``model`` in ``env`` (flat Earth) at true airspeed and altitude.
 
-    Returns a :class:`Trim`; raises RuntimeError naming the residual when it fails.
+    Returns a :class:`Trim`; raises RuntimeError naming the residual (and a control that
+    ran out, or an engine that cannot run there) when it fails.
     """
     if env.params[environment.E_EARTH] != environment.EARTH_FLAT:
         raise ValueError("trim works on a flat Earth only")
@@ -188,17 +189,20 @@ def trim(
     T_K, p_pa, rho, *_ = environment.air(h_msl_m, env.params)
 
     def steady_omega(throttle, blade_rad):
-        r = propulsion.steady_state(
-            eng,
-            model.eng_tables,
-            throttle,
-            u_base[C.U_MIXTURE],
-            rho,
-            p_pa,
-            T_K,
-            v_tas_mps,
-            blade_rad=blade_rad,
-        )
+        try:
+            r = propulsion.steady_state(
+                eng,
+                model.eng_tables,
+                throttle,
+                u_base[C.U_MIXTURE],
+                rho,
+                p_pa,
+                T_K,
+                v_tas_mps,
+                blade_rad=blade_rad,
+            )
+        except ValueError as e:
+            raise RuntimeError(f"trim did not converge: at throttle {throttle:.3g}, {e}") from e
         return r["rpm"] / propulsion.RPM_PER_RADPS / OMEGA_SCALE_RADPS
 
     # engine_unknown: "omega" (z[8] = shaft speed / OMEGA_SCALE_RADPS, at blade_rad) or
