@@ -272,6 +272,38 @@ def test_parked_on_its_gear_as_jsbsim():
 # --------------------------------------------------------------- engine and propeller
 
 
+def _ours(r):
+    """The engine figures compared with JSBSim's, from a propulsion.steady_state result."""
+    return {
+        "rpm": r["rpm"],
+        "map_inhg": r["manifold_pa"] / INHG_PA,
+        "power_w": r["shaft_power_w"],
+        "thrust_n": r["thrust_n"],
+        "fuel_kgps": r["fuel_flow_kgps"],
+    }
+
+
+def _jsbsims(fdm):
+    """The same figures of JSBSim's engine and propeller, SI."""
+    return {
+        "rpm": fdm["propulsion/engine/engine-rpm"],
+        "blade_deg": fdm["propulsion/engine/blade-angle"],
+        "map_inhg": fdm["propulsion/engine/map-inhg"],
+        "power_w": fdm["propulsion/engine/power-hp"] * HP_W,
+        "thrust_n": fdm["propulsion/engine/thrust-lbs"] * LBF_N,
+        "fuel_kgps": fdm["propulsion/engine/fuel-flow-rate-pps"] * LB_KG,
+    }
+
+
+def _within(title, ours, js, rel):
+    """Print each figure against JSBSim's and assert it within ``rel``."""
+    print(f"\n{title}:")
+    for k, v in ours.items():
+        print(f"  {k:10s} ours {v:10.4f}  JSBSim {js[k]:10.4f}  ({v / js[k] - 1.0:+.2%})")
+    for k, v in ours.items():
+        assert v == pytest.approx(js[k], rel=rel), k
+
+
 def _jsbsim_static(lever, ground_h_m):
     """JSBSim's pa28 on its brakes on ground ``ground_h_m`` above sea level (ISA), full
     throttle and mixture, the propeller lever [fcs/advance-cmd-norm] at ``lever``, after
@@ -292,14 +324,7 @@ def _jsbsim_static(lever, ground_h_m):
     for _ in range(20 * 120):
         fdm.run()
     assert abs(fdm["velocities/u-aero-fps"]) < 0.01
-    return {
-        "rpm": fdm["propulsion/engine/engine-rpm"],
-        "blade_deg": fdm["propulsion/engine/blade-angle"],
-        "map_inhg": fdm["propulsion/engine/map-inhg"],
-        "power_w": fdm["propulsion/engine/power-hp"] * HP_W,
-        "thrust_n": fdm["propulsion/engine/thrust-lbs"] * LBF_N,
-        "fuel_kgps": fdm["propulsion/engine/fuel-flow-rate-pps"] * LB_KG,
-    }
+    return _jsbsims(fdm)
 
 
 @pytest.mark.parametrize("lever", [0.75, 0.5])
@@ -307,9 +332,9 @@ def test_static_runup_matches_jsbsim(lever):
     """The whole simulation (engine, governor, gear, brakes) on the default scenario's
     airfield (378 m) on the parking brake, full throttle, for 20 s: RPM, blade angle,
     manifold pressure, power, thrust and fuel flow within 2 % of JSBSim's pa28, both
-    governed (2200 and 1700 rpm). (At
-    lever 1 the thrust, 3.4 kN, is at the limit of both models' brakes: JSBSim's hold
-    it, ours let go; the next test compares the engine there.)"""
+    governed (2200 and 1700 rpm). (At lever 1 the thrust, 3.4 kN, is at the limit of
+    both models' brakes: JSBSim's hold it, ours let go; the next test compares the
+    engine there.)"""
     from sitl.runtime import scenario
     from sitl.runtime.sim import Simulation
 
@@ -329,12 +354,8 @@ def test_static_runup_matches_jsbsim(lever):
         "thrust_n": out[D.O_THRUST_N],
         "fuel_kgps": out[D.O_FUEL_FLOW_KGPS],
     }
-    print(f"\npa28 static run-up, lever {lever}:")
-    for k, v in ours.items():
-        print(f"  {k:10s} ours {v:10.4f}  JSBSim {js[k]:10.4f}  ({v / js[k] - 1.0:+.2%})")
     assert np.linalg.norm(out[[D.O_VN_MPS, D.O_VE_MPS]]) < 0.01  # held by the brakes
-    for k, v in ours.items():
-        assert v == pytest.approx(js[k], rel=0.02), k
+    _within(f"pa28 static run-up, lever {lever}", ours, js, 0.02)
 
 
 def test_static_full_power_on_the_fine_stop_matches_jsbsim(pa28):
@@ -356,18 +377,7 @@ def test_static_full_power_on_the_fine_stop_matches_jsbsim(pa28):
         0.0,
         blade_rad=math.radians(11.0),
     )
-    ours = {
-        "rpm": r["rpm"],
-        "map_inhg": r["manifold_pa"] / INHG_PA,
-        "power_w": r["shaft_power_w"],
-        "thrust_n": r["thrust_n"],
-        "fuel_kgps": r["fuel_flow_kgps"],
-    }
-    print("\npa28 static, sea level, full throttle, blade 11 deg:")
-    for k, v in ours.items():
-        print(f"  {k:10s} ours {v:10.4f}  JSBSim {js[k]:10.4f}  ({v / js[k] - 1.0:+.2%})")
-    for k, v in ours.items():
-        assert v == pytest.approx(js[k], rel=0.02), k
+    _within("pa28 static, sea level, full throttle, blade 11 deg", _ours(r), js, 0.02)
 
 
 def test_cruise_80_kcas_on_the_coarse_stop_matches_jsbsim(pa28):
@@ -394,25 +404,10 @@ def test_cruise_80_kcas_on_the_coarse_stop_matches_jsbsim(pa28):
         fdm["velocities/u-aero-fps"] * FT_M,
         blade_rad=math.radians(27.0),
     )
-    ours = {
-        "rpm": r["rpm"],
-        "map_inhg": r["manifold_pa"] / INHG_PA,
-        "power_w": r["shaft_power_w"],
-        "thrust_n": r["thrust_n"],
-        "fuel_kgps": r["fuel_flow_kgps"],
-    }
-    js = {
-        "rpm": fdm["propulsion/engine/engine-rpm"],
-        "map_inhg": fdm["propulsion/engine/map-inhg"],
-        "power_w": fdm["propulsion/engine/power-hp"] * HP_W,
-        "thrust_n": fdm["propulsion/engine/thrust-lbs"] * LBF_N,
-        "fuel_kgps": fdm["propulsion/engine/fuel-flow-rate-pps"] * LB_KG,
-    }
-    print(f"\npa28 80 KCAS, throttle {fdm['fcs/throttle-cmd-norm']:.4f}, blade 27 deg:")
-    for k, v in ours.items():
-        print(f"  {k:10s} ours {v:10.4f}  JSBSim {js[k]:10.4f}  ({v / js[k] - 1.0:+.2%})")
-    for k, v in ours.items():
-        assert v == pytest.approx(js[k], rel=0.02), k
+    js = _jsbsims(fdm)
+    del js["blade_deg"]
+    title = f"pa28 80 KCAS, throttle {fdm['fcs/throttle-cmd-norm']:.4f}, blade 27 deg"
+    _within(title, _ours(r), js, 0.02)
 
 
 @pytest.mark.parametrize(

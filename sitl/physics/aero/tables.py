@@ -247,16 +247,21 @@ def _packed_segment(tab, off, n, xv):
     return k, (xv - x0) / (tab[off + k + 1] - x0)
 
 
+@inline_kernel
+def _packed_linear(tab, at, t):
+    """(1 - t) tab[at] + t tab[at + 1], summed as :func:`lookup` sums a 1-D cell."""
+    total = 0.0
+    total += (1.0 - t) * tab[at]
+    total += t * tab[at + 1]
+    return total
+
+
 @kernel
 def packed1(tab, off, x):
     """Value at ``x`` of the packed 1-D table at ``tab[off]`` (linear, clamped)."""
     n = int(tab[off])
     k, t = _packed_segment(tab, off + 1, n, x)
-    ys = off + 1 + n + k
-    total = 0.0
-    total += (1.0 - t) * tab[ys]
-    total += t * tab[ys + 1]
-    return total
+    return _packed_linear(tab, off + 1 + n + k, t)
 
 
 @kernel
@@ -269,10 +274,7 @@ def packed2(tab, off, x, y):
     i, tx = _packed_segment(tab, xs, nx, x)
     vs = xs + nx + ny
     if ny < 2:
-        total = 0.0
-        total += (1.0 - tx) * tab[vs + i]
-        total += tx * tab[vs + i + 1]
-        return total
+        return _packed_linear(tab, vs + i, tx)
     k, ty = _packed_segment(tab, xs + nx, ny, y)
     r0 = vs + k * nx + i
     r1 = r0 + nx
