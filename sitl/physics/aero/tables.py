@@ -144,6 +144,24 @@ def interval(tab_bp, off, n, xv):
 
 
 @inline_kernel
+def _segment(tab, off, n, xv, clamp):
+    """(k, t, h) of ``xv`` over the breakpoints ``tab[off:off+n]``: segment k (as
+    :func:`interval`), the fraction t along it and its width h; with ``clamp`` the input
+    is first clamped to the range (t in [0, 1]), else t may lie outside."""
+    if clamp:
+        lo = tab[off]
+        hi = tab[off + n - 1]
+        if xv < lo:
+            xv = lo
+        elif xv > hi:
+            xv = hi
+    k = interval(tab, off, n, xv)
+    x0 = tab[off + k]
+    h = tab[off + k + 1] - x0
+    return k, (xv - x0) / h, h
+
+
+@inline_kernel
 def _pick(c, m, a0, a1, b0, b1):
     """Weight of corner ``c`` (0/1) and derivative order ``m`` (0/1) along one axis."""
     if m == 0:
@@ -184,15 +202,7 @@ def lookup(tab_meta, tab_bp, tab_val, i_table, x):
         hi = tab_bp[off + n - 1]
         if not (xv >= lo and xv <= hi):
             out = True
-            if clamp:
-                if xv < lo:
-                    xv = lo
-                elif xv > hi:
-                    xv = hi
-        k = interval(tab_bp, off, n, xv)
-        x0 = tab_bp[off + k]
-        h = tab_bp[off + k + 1] - x0
-        t = (xv - x0) / h
+        k, t, h = _segment(tab_bp, off, n, xv, clamp)
         if not smooth:
             wp, wq, wr, wu = 1.0 - t, t, 0.0, 0.0
         elif t < 0.0:  # tangent line at the left end (only when extrapolating)
@@ -233,21 +243,6 @@ def lookup(tab_meta, tab_bp, tab_val, i_table, x):
 
 
 @inline_kernel
-def _packed_segment(tab, off, n, xv):
-    """(k, t) of ``xv`` over the breakpoints ``tab[off:off+n]`` as :func:`lookup` finds
-    them for a CLAMP axis: the input clamped to the range, segment k, fraction t."""
-    lo = tab[off]
-    hi = tab[off + n - 1]
-    if xv < lo:
-        xv = lo
-    elif xv > hi:
-        xv = hi
-    k = interval(tab, off, n, xv)
-    x0 = tab[off + k]
-    return k, (xv - x0) / (tab[off + k + 1] - x0)
-
-
-@inline_kernel
 def _packed_linear(tab, at, t):
     """(1 - t) tab[at] + t tab[at + 1], summed as :func:`lookup` sums a 1-D cell."""
     total = 0.0
@@ -260,7 +255,7 @@ def _packed_linear(tab, at, t):
 def packed1(tab, off, x):
     """Value at ``x`` of the packed 1-D table at ``tab[off]`` (linear, clamped)."""
     n = int(tab[off])
-    k, t = _packed_segment(tab, off + 1, n, x)
+    k, t, _h = _segment(tab, off + 1, n, x, True)
     return _packed_linear(tab, off + 1 + n + k, t)
 
 
@@ -271,11 +266,11 @@ def packed2(tab, off, x, y):
     nx = int(tab[off])
     ny = int(tab[off + 1])
     xs = off + 2
-    i, tx = _packed_segment(tab, xs, nx, x)
+    i, tx, _h = _segment(tab, xs, nx, x, True)
     vs = xs + nx + ny
     if ny < 2:
         return _packed_linear(tab, vs + i, tx)
-    k, ty = _packed_segment(tab, xs + nx, ny, y)
+    k, ty, _h = _segment(tab, xs + nx, ny, y, True)
     r0 = vs + k * nx + i
     r1 = r0 + nx
     total = 0.0
