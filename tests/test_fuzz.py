@@ -3,6 +3,7 @@ atheris; ``make fuzz`` runs 10^6): no crash, no NaN state, and some inputs accep
 (the fuzzer gets past the checks). The targets are in ``tests/fuzz/targets.py``."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -34,3 +35,17 @@ def test_fuzz_target(name):
     assert report["outcomes"].get("accepted", 0) > 0, report
     dropped = sum(v for k, v in report["outcomes"].items() if k.startswith("dropped:"))
     assert dropped > 0, report  # and refused, with a reason
+
+
+def test_a_fresh_machine_compiles_before_the_clock(tmp_path):
+    """With an empty numba cache (a fresh clone), the kernels the first input reaches
+    compile for tens of seconds: that happens before libFuzzer times each input, so a
+    short per-input timeout is met and no compilation is reported as a hang."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    argv = [sys.executable, HERE / "fuzz" / "run.py", "scenario_toml", "--runs", "3"]
+    proc = subprocess.run(
+        [*argv, "--timeout", "5", "--json"], capture_output=True, text=True, env=env, timeout=900
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    report = json.loads([ln for ln in proc.stdout.splitlines() if ln.startswith("{")][-1])
+    assert report["inputs"] == 3 and report["crashes"] == 0, report

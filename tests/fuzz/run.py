@@ -1,7 +1,7 @@
 """Run one fuzz target (``tests/fuzz/targets.py``) with atheris (libFuzzer, coverage
 guided) and print what happened to its inputs:
 
-    python tests/fuzz/run.py TARGET [--runs N] [--seed S] [--json]
+    python tests/fuzz/run.py TARGET [--runs N] [--seed S] [--timeout S] [--json]
     python tests/fuzz/run.py all [--runs N]        # every target, one process each
 
 The starting corpus is the target's seeds plus the interesting inputs kept in
@@ -57,7 +57,17 @@ def _report(name, counts):
     return text, {"target": name, **counts, "outcomes": outcomes}
 
 
-def fuzz(name, runs, seed, as_json):
+def _warm(one, data):
+    """Run a seed once before libFuzzer's clock starts: numba compiles the kernels an
+    input reaches on first use (a minute on a fresh machine, past the per-input timeout).
+    Not counted; libFuzzer runs every seed again, and what it does then is reported."""
+    try:
+        one(data)
+    except Exception:  # noqa: BLE001 - reported when libFuzzer runs the seed
+        pass
+
+
+def fuzz(name, runs, seed, as_json, timeout_s=60):
     import atheris
 
     _import_kernels()
@@ -73,7 +83,6 @@ def fuzz(name, runs, seed, as_json):
                 counts["outcomes"][k] = counts["outcomes"].get(k, 0) + v
         except Exception as e:  # noqa: BLE001 - counted, kept, and the run goes on
             counts["nan_states" if isinstance(e, T.NanState) else "crashes"] += 1
-            crashes.mkdir(exist_ok=True)
             path = crashes / f"{name}-{hashlib.sha1(data).hexdigest()[:12]}"
             if not path.exists():
                 path.write_bytes(data)
@@ -84,11 +93,13 @@ def fuzz(name, runs, seed, as_json):
             print(json.dumps(obj) if as_json else text, flush=True)
             os._exit(1 if counts["crashes"] or counts["nan_states"] else 0)
 
+    crashes.mkdir(exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f"sitl-fuzz-{name}-"))
     longest = 0
     for file_name, data in T.seeds(name).items():
         (work / file_name).write_bytes(data)
         longest = max(longest, len(data))
+        _warm(one, data)
     kept = HERE / "corpus" / name
     corpora = [str(work)] + ([str(kept)] if kept.is_dir() else [])
     flags = [
@@ -96,8 +107,9 @@ def fuzz(name, runs, seed, as_json):
         f"-seed={seed}",
         f"-max_len={max(4096, 2 * longest)}",
         "-rss_limit_mb=6144",
+        f"-artifact_prefix={crashes}/{name}-",  # libFuzzer's own finds: timeouts, slow inputs
     ]
-    flags += ["-timeout=60", "-print_final_stats=0"]
+    flags += [f"-timeout={timeout_s}", "-print_final_stats=0"]
     atheris.Setup([sys.argv[0], *flags, *corpora], test_one_input)
     atheris.Fuzz()
 
@@ -108,13 +120,17 @@ def main():
     p.add_argument("--runs", type=int, default=10**6, help="inputs per target (default 10^6)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", action="store_true", help="print the report as one JSON line")
+    p.add_argument(
+        "--timeout", type=int, default=60, help="seconds one input may take (default 60)"
+    )
     args = p.parse_args()
     if args.target != "all":
-        fuzz(args.target, args.runs, args.seed, args.json)
+        fuzz(args.target, args.runs, args.seed, args.json, args.timeout)
         return 0
     worst = 0
     for name in T.TARGETS:
         argv = [sys.executable, __file__, name, "--runs", str(args.runs), "--seed", str(args.seed)]
+        argv += ["--timeout", str(args.timeout)]
         worst = max(worst, subprocess.run(argv + (["--json"] if args.json else [])).returncode)
     return worst
 
