@@ -10,8 +10,10 @@ their ratio is how much of it sitl leaves to the autopilot.
   one servo packet and its JSON reply (ArduPlane's SIM_RATE_HZ frames per simulated
   second).
 - PX4: a ``px4_sitl_default`` build, airframe 1030, stock parameters; a frame is one
-  HIL_SENSOR (4 ms) and its HIL_ACTUATOR_CONTROLS, with HIL_GPS at 10 Hz and
-  SYSTEM_TIME and HEARTBEAT at 1 Hz.
+  HIL_SENSOR (4 ms) and its HIL_ACTUATOR_CONTROLS, with HIL_GPS at 10 Hz,
+  DISTANCE_SENSOR at 20 Hz, HIL_STATE_QUATERNION at the rate PX4 asks for (its
+  SET_MESSAGE_INTERVAL) and SYSTEM_TIME and HEARTBEAT at 1 Hz: the responder sends
+  what sitl sends, so that PX4 does the same work against both.
 
 The autopilots run as instance :data:`INSTANCE` (ArduPlane UDP 9072, TCP 5830; PX4
 TCP 4567), clear of a simulator a user runs on the default instance. Frames are counted
@@ -220,10 +222,11 @@ def px4_on_sitl(build, seconds, folder):
         bridge.close()
 
 
-def _px4_frames(framer, y, t_us, step):
+def _px4_frames(framer, y, t_us, step, hsq):
     """The frames a constant-state simulator sends PX4 at step ``step`` (time t_us):
-    HIL_SENSOR (magnetometer and barometer every 5th), HIL_GPS every 25th, SYSTEM_TIME
-    and HEARTBEAT every 250th, the readings always ``y``."""
+    HIL_SENSOR (magnetometer and barometer every 5th), HIL_GPS every 25th,
+    DISTANCE_SENSOR every 12th, HIL_STATE_QUATERNION when ``hsq``, SYSTEM_TIME and
+    HEARTBEAT every 250th, the readings always ``y``."""
     fields = PX.ACCEL_BITS | PX.GYRO_BITS
     if step % 5 == 0:
         fields |= PX.MAG_BITS | PX.BARO_BITS | PX.DIFF_PRESS_BIT
@@ -259,6 +262,16 @@ def _px4_frames(framer, y, t_us, step):
             0,
         )
         out.append(framer.frame(mavlink.MAVLINK_MSG_ID_HIL_GPS, gps))
+    if step % 12 == 0:
+        t_ms = t_us // 1000 & 0xFFFFFFFF
+        distance = PX.DISTANCE.pack(t_ms, 20, 1000, 1001, 0, 0, 25, 255, *[0.0] * 6, 0)
+        out.append(framer.frame(mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR, distance))
+    if hsq:
+        lat, lon = round(y[SN.Y_GPS_LAT_DEG] * 1e7), round(y[SN.Y_GPS_LON_DEG] * 1e7)
+        alt_mm = round(y[SN.Y_GPS_ALT_M] * 1000.0)
+        q_rates = (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        hsq = PX.HIL_STATE_Q.pack(t_us, *q_rates, lat, lon, alt_mm, 0, 0, 0, 0, 0, 0, 0, -1000)
+        out.append(framer.frame(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, hsq))
     if step % 250 == 0:
         t_s = (t_us - PX.T0_US) * 1e-6
         system_time = PX.SYSTEM_TIME.pack(
@@ -270,6 +283,23 @@ def _px4_frames(framer, y, t_us, step):
         )
         out.append(framer.message(heartbeat))
     return b"".join(out)
+
+
+def _hsq_interval(framer, conn, head, frame):
+    """A COMMAND_LONG from PX4 answered as the bridge answers it: SET_MESSAGE_INTERVAL of
+    HIL_STATE_QUATERNION gives its period in microseconds (None: stop), anything else
+    False."""
+    msg = mavlink.MAVLink_command_long_message.unpacker.unpack(
+        wire.padded(head.payload(frame), head.msgid)
+    )
+    p1, p2, command = msg[0], msg[1], msg[7]
+    if command != mavlink.MAV_CMD_SET_MESSAGE_INTERVAL or int(p1) != 115:
+        return False
+    ack = mavlink.MAVLink_command_ack_message(command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 0, 0)
+    conn.sendall(framer.message(ack))
+    if p2 < 0:
+        return None
+    return 20_000 if p2 == 0 else round(p2)
 
 
 def px4_ceiling(build, seconds, folder, y):
@@ -298,7 +328,8 @@ def px4_ceiling(build, seconds, folder, y):
         conn.settimeout(PX.STEP_S)
         buf = bytearray()
         step, lockstep, frames = 0, False, 0
-        conn.sendall(_px4_frames(framer, y, PX.T0_US, step))
+        hsq_us = next_hsq_us = None  # HIL_STATE_QUATERNION's period, once PX4 asks
+        conn.sendall(_px4_frames(framer, y, PX.T0_US, step, False))
         while not counter.done(frames, time.monotonic()):
             ap.check("PX4 reached no lockstep")
             answered = False
@@ -308,15 +339,24 @@ def px4_ceiling(build, seconds, folder, y):
                     raise RuntimeError(f"PX4 closed its simulator link; see {ap.log_path}")
                 buf += data
                 for frame in wire.split_frames(buf, lambda reason, n_bytes: None, True):
-                    if wire.Header(frame).msgid == PX.ID_HIL_ACT:
+                    head = wire.Header(frame)
+                    if head.msgid == PX.ID_HIL_ACT:
                         answered = True
+                    elif head.msgid == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
+                        asked = _hsq_interval(framer, conn, head, frame)
+                        if asked is not False:
+                            hsq_us, next_hsq_us = asked, PX.T0_US + step * step_us
             except TimeoutError:
                 pass
             lockstep = lockstep or answered
             if answered or not lockstep:
                 step += 1
                 frames += lockstep
-                conn.sendall(_px4_frames(framer, y, PX.T0_US + step * step_us, step))
+                t_us = PX.T0_US + step * step_us
+                hsq = hsq_us is not None and t_us >= next_hsq_us
+                if hsq:  # as the bridge schedules it
+                    next_hsq_us = max(next_hsq_us + hsq_us, t_us)
+                conn.sendall(_px4_frames(framer, y, t_us, step, hsq))
         return counter.rate
     finally:
         if conn is not None:
