@@ -30,8 +30,10 @@ each connection, kept so across a simulation reset)
   ``1500 - 500 x``: stick back low, as a Mode 2 transmitter), throttle
   ``1000 + 1000 x``.
 
-Sensor failures (``sim.failures``, set through Zenoh's ``cmd/fail``) reach these
-messages: see :meth:`PX4Bridge._fail`.
+HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION and DISTANCE_SENSOR are written by compiled
+code (:func:`bridge.px4_frames.write_step_frames`), the rest by
+:class:`bridge.mavlink_wire.Framer`. Sensor failures (``sim.failures``, set through
+Zenoh's ``cmd/fail``) reach these messages: see :meth:`PX4Bridge._fail`.
 
 From PX4: HIL_ACTUATOR_CONTROLS (93)
 ------------------------------------
@@ -85,6 +87,7 @@ import struct
 import sys
 import time
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge import mavlink_wire as wire
@@ -95,12 +98,18 @@ from bridge.autopilot import (
     reset_vehicle,
     set_physics_step,
 )
+from bridge.px4_frames import (
+    COMPONENT_ID,
+    EPOCH_UNIX_S,
+    FRAMES_BYTES,
+    SYSTEM_ID,
+    write_step_frames,
+)
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
 from sitl.physics import environment as E
-from sitl.physics import frames
+from sitl.physics import jit
 from sitl.physics import sensors as SN
-from sitl.physics.units import G0_MPS2
 from sitl.runtime.loop import (
     SEV_INFO,
     SEV_NOTICE,
@@ -114,7 +123,6 @@ from sitl.runtime.loop import (
 DEFAULT_PORT = 4560
 STEP_S = 0.004
 T0_US = 1_000_000
-EPOCH_UNIX_S = 1751328000  # 2025-07-01 00:00:00 UTC, the sensors' default date
 PEER_TIMEOUT_S = 10.0
 WAIT_REPORT_S = 2.0
 SERVE_WINDOW_S = 0.05
@@ -122,8 +130,6 @@ TX_MAX_BYTES = 1 << 20
 """Bytes that may wait for a PX4 that does not read (its socket full) before the link is
 dropped as dead: the loop never waits on a write (lockstep sends nothing new to a PX4
 that does not answer; booting, this is ~40 s of sensor messages)."""
-SYSTEM_ID = 1
-COMPONENT_ID = 51  # MAV_COMP_ID_... a simulator component (jMAVSim uses 51)
 
 PX4_FAILABLE = {
     "imu": (*range(SN.Y_ACC, SN.Y_ACC + 3), *range(SN.Y_GYRO, SN.Y_GYRO + 3)),
@@ -167,10 +173,6 @@ REASONS = (
 )
 
 # ------------------------------------------------------------- message layouts
-HIL_SENSOR = struct.Struct(mavlink.MAVLink_hil_sensor_message.unpacker.format)
-HIL_GPS = struct.Struct(mavlink.MAVLink_hil_gps_message.unpacker.format)
-HIL_STATE_Q = struct.Struct(mavlink.MAVLink_hil_state_quaternion_message.unpacker.format)
-DISTANCE = struct.Struct(mavlink.MAVLink_distance_sensor_message.unpacker.format)
 HIL_ACT = struct.Struct(mavlink.MAVLink_hil_actuator_controls_message.unpacker.format)
 RC_CHANNELS = struct.Struct(mavlink.MAVLink_rc_channels_message.unpacker.format)
 SYSTEM_TIME = struct.Struct(mavlink.MAVLink_system_time_message.unpacker.format)
@@ -268,6 +270,28 @@ class PX4Bridge:
         self.print_stats = False
         self._mav = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self._steps_since_slow = 0
+        self._frames = np.zeros(FRAMES_BYTES, dtype=np.uint8)
+        self._scratch = np.zeros(256, dtype=np.uint8)
+        self._range_cm = [
+            np.array([round(c.rng_min_m * 100), round(c.rng_max_m * 100)], dtype=np.int64)
+            for c in self.sensors.configs
+        ]
+        # compiled (or loaded) now, not while the first PX4 frame waits
+        self._write_frames = jit.bind(
+            write_step_frames,
+            self._frames,
+            self._scratch,
+            0,
+            0,
+            np.zeros(SN.N_Y),
+            np.zeros(D.N_OUT),
+            0,
+            False,
+            False,
+            False,
+            0,
+            np.zeros(2, dtype=np.int64),
+        )
 
     # ----------------------------------------------------------------- sockets
     def open(self):
@@ -555,8 +579,7 @@ class PX4Bridge:
 
     def _send_sensors(self, inst, slow):
         fi, i = inst.fleet_index, inst.row
-        y = self.sensors.ys[fi][i].tolist()
-        o = self.sensors.outs[fi][i].tolist()
+        y, o = self.sensors.ys[fi][i], self.sensors.outs[fi][i]
         t_us = self._time_us(inst)
         t = self.sim.t_s
         fields = ACCEL_BITS | GYRO_BITS
@@ -564,46 +587,43 @@ class PX4Bridge:
             fields |= MAG_BITS | BARO_BITS | DIFF_PRESS_BIT
         failed = self.sim.failures[inst.k].get("sensor")
         if failed or inst.frozen:
+            y = y.copy()
             fields = self._fail(inst, y, fields, failed or {})
-        payload = HIL_SENSOR.pack(
-            t_us,
-            y[SN.Y_ACC],
-            y[SN.Y_ACC + 1],
-            y[SN.Y_ACC + 2],
-            y[SN.Y_GYRO],
-            y[SN.Y_GYRO + 1],
-            y[SN.Y_GYRO + 2],
-            y[SN.Y_MAG],
-            y[SN.Y_MAG + 1],
-            y[SN.Y_MAG + 2],
-            y[SN.Y_BARO_PA] * 0.01,
-            y[SN.Y_DIFF_PA] * 0.01,
-            y[SN.Y_BARO_ALT_M],
-            y[SN.Y_BARO_T_K] - 273.15,
-            fields,
-            0,
-        )
-        out = [inst.framer.frame(mavlink.MAVLINK_MSG_ID_HIL_SENSOR, payload)]
-        self.counters["hil_sensor"] += 1
-        if y[SN.Y_GPS_NEW] > 0.0:
-            out.append(inst.framer.frame(mavlink.MAVLINK_MSG_ID_HIL_GPS, self._gps(y, t)))
-            self.counters["hil_gps"] += 1
-        if inst.hsq_interval_s is not None and t >= inst.next_hsq_t - 1e-9:
+        gps = bool(y[SN.Y_GPS_NEW] > 0.0)
+        hsq = inst.hsq_interval_s is not None and t >= inst.next_hsq_t - 1e-9
+        if hsq:
             inst.next_hsq_t = max(inst.next_hsq_t + inst.hsq_interval_s, t)
-            out.append(inst.framer.frame(115, self._state_q(inst, o, t_us)))
-            self.counters["hil_state_quaternion"] += 1
         step = self.sim.steps
         per_s = round(1.0 / self.sim.dt_s)
-        if step % max(1, per_s // 20) == 0:
-            out.append(inst.framer.frame(132, self._distance(inst, y, t)))
-            self.counters["distance_sensor"] += 1
+        distance = step % max(1, per_s // 20) == 0
+        framer = inst.framer
+        n = self._write_frames(
+            self._frames,
+            self._scratch,
+            framer.seq,
+            t_us,
+            y,
+            o,
+            fields,
+            gps,
+            hsq,
+            distance,
+            int(t * 1000) & 0xFFFFFFFF,
+            self._range_cm[fi],
+        )
+        framer.seq = (framer.seq + 1 + gps + hsq + distance) & 0xFF
+        self.counters["hil_sensor"] += 1
+        self.counters["hil_gps"] += gps
+        self.counters["hil_state_quaternion"] += hsq
+        self.counters["distance_sensor"] += distance
+        out = [self._frames[:n].tobytes()]
         if step % max(1, per_s // 50) == 0:
             rc = self._rc(inst, t)
             if rc is not None:
                 out.append(rc)
         if step % per_s == 0:
             out.append(
-                inst.framer.frame(
+                framer.frame(
                     2, SYSTEM_TIME.pack(int((EPOCH_UNIX_S + t) * 1e6), int(t * 1000) & 0xFFFFFFFF)
                 )
             )
@@ -612,11 +632,11 @@ class PX4Bridge:
 
     def _fail(self, inst, y, fields, failed):
         """Apply the sensor failures (``sim.failures``, shared with Zenoh's cmd/fail) to
-        the readings ``y`` (a list, changed in place); returns the HIL_SENSOR fields that
-        still carry news. Dead: the IMU reads zeros, the pitot zero (blocked), the
-        rangefinder no return, the GPS no fix (0 satellites), and the magnetometer and
-        barometer stop updating (their fields_updated bits cleared). Frozen: a sensor
-        repeats its readings from when it froze."""
+        the readings ``y`` (a copy of the vehicle's row, changed in place); returns the
+        HIL_SENSOR fields that still carry news. Dead: the IMU reads zeros, the pitot
+        zero (blocked), the rangefinder no return, the GPS no fix (0 satellites), and the
+        magnetometer and barometer stop updating (their fields_updated bits cleared).
+        Frozen: a sensor repeats its readings from when it froze."""
         for name, index in PX4_FAILABLE.items():
             mode = failed.get(name)
             if mode is None:
@@ -633,77 +653,6 @@ class PX4Bridge:
                 for j in index:
                     y[j] = -1.0 if name == "rangefinder" else 0.0
         return fields
-
-    def _gps(self, y, t):
-        vn, ve, vd = y[SN.Y_GPS_VN], y[SN.Y_GPS_VE], y[SN.Y_GPS_VD]
-        gs = math.hypot(vn, ve)
-        cog = 65535 if gs < 0.5 else round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100) % 36000
-        return HIL_GPS.pack(
-            int((EPOCH_UNIX_S + y[SN.Y_GPS_T_VALID_S]) * 1e6),
-            round(y[SN.Y_GPS_LAT_DEG] * 1e7),
-            round(y[SN.Y_GPS_LON_DEG] * 1e7),
-            round(y[SN.Y_GPS_ALT_M] * 1000.0),
-            _u16(y[SN.Y_GPS_HDOP] * 100.0),
-            _u16(y[SN.Y_GPS_VDOP] * 100.0),
-            _u16(gs * 100.0),
-            _i16(vn * 100.0),
-            _i16(ve * 100.0),
-            _i16(vd * 100.0),
-            cog,
-            int(y[SN.Y_GPS_FIX]),
-            int(y[SN.Y_GPS_SATS]),
-            0,
-            0,
-        )
-
-    def _state_q(self, inst, o, t_us):
-        q = frames.euler_to_quat(
-            math.radians(o[D.O_ROLL_DEG]),
-            math.radians(o[D.O_PITCH_DEG]),
-            math.radians(o[D.O_YAW_DEG]),
-        )
-        g = G0_MPS2
-        return HIL_STATE_Q.pack(
-            t_us,
-            *q,
-            o[D.O_P_RADPS],
-            o[D.O_Q_RADPS],
-            o[D.O_R_RADPS],
-            round(o[D.O_LAT_DEG] * 1e7),
-            round(o[D.O_LON_DEG] * 1e7),
-            round(o[D.O_H_MSL_M] * 1000.0),
-            _i16(o[D.O_VN_MPS] * 100.0),
-            _i16(o[D.O_VE_MPS] * 100.0),
-            _i16(o[D.O_VD_MPS] * 100.0),
-            _u16(o[D.O_AIRSPEED_MPS] * math.sqrt(o[D.O_RHO_KGPM3] / 1.225) * 100.0),
-            _u16(o[D.O_AIRSPEED_MPS] * 100.0),
-            _i16(o[D.O_AX_B_MPS2] / g * 1000.0),
-            _i16(o[D.O_AY_B_MPS2] / g * 1000.0),
-            _i16(o[D.O_AZ_B_MPS2] / g * 1000.0),
-        )
-
-    def _distance(self, inst, y, t):
-        p = self.sensors.configs[inst.fleet_index]  # its own rangefinder's range
-        lo, hi = round(p.rng_min_m * 100), round(p.rng_max_m * 100)
-        r = y[SN.Y_RNG_M]
-        cur = hi + 1 if r < 0.0 else round(r * 100)
-        return DISTANCE.pack(
-            int(t * 1000) & 0xFFFFFFFF,
-            lo,
-            hi,
-            min(cur, 65535),
-            mavlink.MAV_DISTANCE_SENSOR_LASER,
-            0,
-            mavlink.MAV_SENSOR_ROTATION_PITCH_270,
-            255,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0,
-        )
 
     def _rc(self, inst, t):
         """RC_CHANNELS from a live pilot source below the autopilot, or None."""
@@ -808,14 +757,6 @@ class PX4Bridge:
                 for i in self.instances
             ],
         }
-
-
-def _u16(v):
-    return min(max(round(v), 0), 65534)
-
-
-def _i16(v):
-    return min(max(round(v), -32767), 32767)
 
 
 def _pwm(v):

@@ -13,9 +13,12 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from bridge import mavlink_wire as wire
 from bridge import px4 as PX
+from bridge import px4_frames as PF
 from bridge.autopilot import set_physics_step
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
+from sitl.physics import frames
+from sitl.physics import sensors as SN
 from sitl.runtime import loop as L
 from sitl.runtime import scenario
 from sitl.runtime.sim import Simulation
@@ -302,6 +305,93 @@ def test_framer_crc_matches_pymavlink():
     assert [wire.check(f, wire.Header(f)) for f in frames] == ["bad_crc", None]
 
 
+def _pymavlink_step_frames(seq, t_us, y, o, fields, gps, hsq, distance, t_ms, range_cm):
+    """What :func:`bridge.px4.write_step_frames` must send, packed by pymavlink from the
+    conversions the module docstring states."""
+    mav = mavlink.MAVLink(None, srcSystem=PX.SYSTEM_ID, srcComponent=PX.COMPONENT_ID)
+
+    def u16(v):
+        return min(max(round(v), 0), 65534)
+
+    def i16(v):
+        return min(max(round(v), -32767), 32767)
+
+    acc, gyro, mag = (y[i : i + 3] for i in (SN.Y_ACC, SN.Y_GYRO, SN.Y_MAG))
+    msgs = [
+        mavlink.MAVLink_hil_sensor_message(
+            t_us, *acc, *gyro, *mag, y[SN.Y_BARO_PA] * 0.01, y[SN.Y_DIFF_PA] * 0.01,
+            y[SN.Y_BARO_ALT_M], y[SN.Y_BARO_T_K] - 273.15, fields, 0,
+        )
+    ]  # fmt: skip
+    if gps:
+        vn, ve, vd = y[SN.Y_GPS_VN], y[SN.Y_GPS_VE], y[SN.Y_GPS_VD]
+        gs = math.hypot(vn, ve)
+        cog = 65535 if gs < 0.5 else round(math.degrees(math.atan2(ve, vn)) % 360 * 100) % 36000
+        msgs.append(
+            mavlink.MAVLink_hil_gps_message(
+                int((PX.EPOCH_UNIX_S + y[SN.Y_GPS_T_VALID_S]) * 1e6),
+                int(y[SN.Y_GPS_FIX]), round(y[SN.Y_GPS_LAT_DEG] * 1e7),
+                round(y[SN.Y_GPS_LON_DEG] * 1e7), round(y[SN.Y_GPS_ALT_M] * 1000),
+                u16(y[SN.Y_GPS_HDOP] * 100), u16(y[SN.Y_GPS_VDOP] * 100), u16(gs * 100),
+                i16(vn * 100), i16(ve * 100), i16(vd * 100), cog, int(y[SN.Y_GPS_SATS]),
+            )
+        )  # fmt: skip
+    if hsq:
+        angles = (math.radians(o[i]) for i in (D.O_ROLL_DEG, D.O_PITCH_DEG, D.O_YAW_DEG))
+        tas = o[D.O_AIRSPEED_MPS]
+        acc_mg = (i16(o[i] / 9.80665 * 1000) for i in (D.O_AX_B_MPS2, D.O_AY_B_MPS2, D.O_AZ_B_MPS2))
+        msgs.append(
+            mavlink.MAVLink_hil_state_quaternion_message(
+                t_us, list(frames.euler_to_quat(*angles)), o[D.O_P_RADPS], o[D.O_Q_RADPS],
+                o[D.O_R_RADPS], round(o[D.O_LAT_DEG] * 1e7), round(o[D.O_LON_DEG] * 1e7),
+                round(o[D.O_H_MSL_M] * 1000), i16(o[D.O_VN_MPS] * 100),
+                i16(o[D.O_VE_MPS] * 100), i16(o[D.O_VD_MPS] * 100),
+                u16(tas * math.sqrt(o[D.O_RHO_KGPM3] / 1.225) * 100), u16(tas * 100), *acc_mg,
+            )
+        )  # fmt: skip
+    if distance:
+        r = y[SN.Y_RNG_M]
+        cur = min(range_cm[1] + 1 if r < 0 else round(r * 100), 65535)
+        msgs.append(
+            mavlink.MAVLink_distance_sensor_message(
+                t_ms, int(range_cm[0]), int(range_cm[1]), cur, mavlink.MAV_DISTANCE_SENSOR_LASER,
+                0, mavlink.MAV_SENSOR_ROTATION_PITCH_270, 255,
+            )
+        )  # fmt: skip
+    out = []
+    for k, m in enumerate(msgs):
+        mav.seq = (seq + k) & 0xFF  # pymavlink numbers in send(), not in pack()
+        out.append(m.pack(mav))
+    return b"".join(out)
+
+
+def test_the_compiled_step_frames_are_pymavlinks_bytes():
+    """Random readings and outputs (large ones clamped, slow and negative ground speeds,
+    no rangefinder return), every combination of the optional messages: the compiled
+    frames are byte for byte what pymavlink packs."""
+    rng = np.random.default_rng(7)
+    buf = np.zeros(PF.FRAMES_BYTES, dtype=np.uint8)
+    scratch = np.zeros(256, dtype=np.uint8)
+    for trial in range(400):
+        scale = 10.0 ** rng.integers(-1, 5)
+        y = rng.normal(size=SN.N_Y) * scale
+        o = rng.normal(size=D.N_OUT) * scale
+        y[SN.Y_GPS_LAT_DEG], y[SN.Y_GPS_LON_DEG] = rng.uniform(-89, 89), rng.uniform(-180, 180)
+        y[SN.Y_GPS_T_VALID_S] = abs(y[SN.Y_GPS_T_VALID_S])
+        y[SN.Y_GPS_HDOP], y[SN.Y_GPS_VDOP] = abs(y[SN.Y_GPS_HDOP]), abs(y[SN.Y_GPS_VDOP])
+        y[SN.Y_GPS_FIX], y[SN.Y_GPS_SATS] = rng.integers(0, 4), rng.integers(0, 20)
+        o[D.O_LAT_DEG], o[D.O_LON_DEG] = y[SN.Y_GPS_LAT_DEG], y[SN.Y_GPS_LON_DEG]
+        o[D.O_RHO_KGPM3], o[D.O_AIRSPEED_MPS] = rng.uniform(0.5, 1.3), abs(o[D.O_AIRSPEED_MPS])
+        y[SN.Y_RNG_M] = -1.0 if trial % 5 == 0 else abs(y[SN.Y_RNG_M])
+        seq, t_us, t_ms = trial % 256, int(rng.integers(1, 2**62)), int(rng.integers(0, 2**32))
+        fields = int(rng.integers(0, 2**13))
+        gps, hsq, distance = (bool(trial >> b & 1) for b in range(3))
+        range_cm = np.array([20, int(rng.integers(100, 4000))], dtype=np.int64)
+        args = (seq, t_us, y, o, fields, gps, hsq, distance, t_ms, range_cm)
+        n = PF.write_step_frames(buf, scratch, *args)
+        assert buf[:n].tobytes() == _pymavlink_step_frames(*args), (trial, args)
+
+
 # ----------------------------------------------------------- closed loop
 def euler(q):
     w, x, y, z = q
@@ -396,8 +486,8 @@ def test_free_running_mode_paces_by_the_wall_clock(rig):
 
 
 def test_struct_layouts_match_pymavlink():
-    assert PX.HIL_SENSOR.size == 65 and PX.HIL_ACT.size == 81
-    assert struct.calcsize(mavlink.MAVLink_hil_gps_message.unpacker.format) == PX.HIL_GPS.size
+    assert PF.HIL_SENSOR.size == 65 and PX.HIL_ACT.size == 81
+    assert struct.calcsize(mavlink.MAVLink_hil_gps_message.unpacker.format) == PF.HIL_GPS.size
 
 
 def test_rc_channels_carry_a_live_pilot_source_and_stop_without_one(rig):

@@ -33,6 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from bridge import ardupilot as AP
 from bridge import mavlink_wire as wire
 from bridge import px4 as PX
+from bridge import px4_frames as PF
 from bridge.autopilot import set_physics_step
 from sitl.physics import sensors as SN
 from sitl.runtime import loop as L
@@ -230,7 +231,7 @@ def _px4_frames(framer, y, t_us, step, hsq):
     fields = PX.ACCEL_BITS | PX.GYRO_BITS
     if step % 5 == 0:
         fields |= PX.MAG_BITS | PX.BARO_BITS | PX.DIFF_PRESS_BIT
-    sensor = PX.HIL_SENSOR.pack(
+    sensor = PF.HIL_SENSOR.pack(
         t_us,
         *y[SN.Y_ACC : SN.Y_ACC + 3],
         *y[SN.Y_GYRO : SN.Y_GYRO + 3],
@@ -244,7 +245,7 @@ def _px4_frames(framer, y, t_us, step, hsq):
     )
     out = [framer.frame(mavlink.MAVLINK_MSG_ID_HIL_SENSOR, sensor)]
     if step % 25 == 0:
-        gps = PX.HIL_GPS.pack(
+        gps = PF.HIL_GPS.pack(
             PX.EPOCH_UNIX_S * 1_000_000 + t_us,
             round(y[SN.Y_GPS_LAT_DEG] * 1e7),
             round(y[SN.Y_GPS_LON_DEG] * 1e7),
@@ -264,13 +265,13 @@ def _px4_frames(framer, y, t_us, step, hsq):
         out.append(framer.frame(mavlink.MAVLINK_MSG_ID_HIL_GPS, gps))
     if step % 12 == 0:
         t_ms = t_us // 1000 & 0xFFFFFFFF
-        distance = PX.DISTANCE.pack(t_ms, 20, 1000, 1001, 0, 0, 25, 255, *[0.0] * 6, 0)
+        distance = PF.DISTANCE.pack(t_ms, 20, 1000, 1001, 0, 0, 25, 255, *[0.0] * 6, 0)
         out.append(framer.frame(mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR, distance))
     if hsq:
         lat, lon = round(y[SN.Y_GPS_LAT_DEG] * 1e7), round(y[SN.Y_GPS_LON_DEG] * 1e7)
         alt_mm = round(y[SN.Y_GPS_ALT_M] * 1000.0)
         q_rates = (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        hsq = PX.HIL_STATE_Q.pack(t_us, *q_rates, lat, lon, alt_mm, 0, 0, 0, 0, 0, 0, 0, -1000)
+        hsq = PF.HIL_STATE_Q.pack(t_us, *q_rates, lat, lon, alt_mm, 0, 0, 0, 0, 0, 0, 0, -1000)
         out.append(framer.frame(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, hsq))
     if step % 250 == 0:
         t_s = (t_us - PX.T0_US) * 1e-6
