@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from bridge import ardupilot as AP
+from bridge import ardupilot_reply as AR
 from bridge.autopilot import set_physics_step
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
@@ -235,7 +236,7 @@ def test_servo_packet_and_reply_fields_and_units(rig, channels):
     assert sim.steps == 1 and sim.dt_s == pytest.approx(1 / 1200)
     assert fields["timestamp"] == pytest.approx(1 / 1200, abs=1e-9)
     home = np.array([40.8543, -77.8391, 378.0])
-    want = AP.ardupilot_offsets(o[D.O_LAT_DEG], o[D.O_LON_DEG], o[D.O_H_MSL_M], home)
+    want = AR.ardupilot_offsets(o[D.O_LAT_DEG], o[D.O_LON_DEG], o[D.O_H_MSL_M], home)
     np.testing.assert_allclose(fields["position"], want, atol=1e-4)
     np.testing.assert_allclose(fields["position"], o[[D.O_N_M, D.O_E_M, D.O_D_M]], atol=0.01)
     assert fields["position"][2] == pytest.approx(378.0 - o[D.O_H_MSL_M], abs=1e-3)  # NED
@@ -600,7 +601,7 @@ def test_compiled_reply_numbers_are_the_fixed_decimal_text_of_the_values():
     decimals, as Python's fixed format writes it (negative zero and non-finite values
     excepted: "0.000" and 0)."""
     rng = np.random.default_rng(7)
-    buf = np.zeros(AP.REPLY_BYTES, dtype=np.uint8)
+    buf = np.zeros(AR.REPLY_BYTES, dtype=np.uint8)
     cases = [
         rng.normal(0.0, 10.0 ** rng.integers(-6, 7, size=SN.N_Y + D.N_OUT + 5)) for _ in range(200)
     ]
@@ -610,9 +611,9 @@ def test_compiled_reply_numbers_are_the_fixed_decimal_text_of_the_values():
         y, o, q, t = v[: SN.N_Y], v[SN.N_Y : SN.N_Y + D.N_OUT], v[-5:-1], abs(v[-1])
         home = np.array([40.85, -77.84, 378.0])
         o[[D.O_LAT_DEG, D.O_LON_DEG]] = home[:2] + rng.normal(0.0, 0.05, 2)
-        n = AP.write_reply(buf, t, y, o, q, home)
+        n = AR.write_reply(buf, t, y, o, q, home)
         text = buf[:n].tobytes()
-        ned = AP.ardupilot_offsets(o[D.O_LAT_DEG], o[D.O_LON_DEG], o[D.O_H_MSL_M], home)
+        ned = AR.ardupilot_offsets(o[D.O_LAT_DEG], o[D.O_LON_DEG], o[D.O_H_MSL_M], home)
         assert text.startswith(b"\n{") and text.endswith(b"}\n") and b" " not in text
         values = [t, *y[[SN.Y_GYRO, SN.Y_GYRO + 1, SN.Y_GYRO + 2]]]
         values += [*y[[SN.Y_ACC, SN.Y_ACC + 1, SN.Y_ACC + 2]]]
@@ -620,16 +621,16 @@ def test_compiled_reply_numbers_are_the_fixed_decimal_text_of_the_values():
         values += [*q, y[SN.Y_IAS_MPS]]
         values += [*o[[D.O_WIND_N_MPS, D.O_WIND_E_MPS, D.O_WIND_D_MPS]], y[SN.Y_RNG_M]]
         numbers = re.findall(rb"(?<=[:\[,])-?\d+\.\d+", text)
-        assert len(numbers) == len(values) == len(AP.REPLY_KEYS)
-        for m, value, (_, decimals) in zip(numbers, values, AP.REPLY_KEYS, strict=True):
+        assert len(numbers) == len(values) == len(AR.REPLY_KEYS)
+        for m, value, (_, decimals) in zip(numbers, values, AR.REPLY_KEYS, strict=True):
             expected = f"{value:.{decimals}f}".encode()
             if expected.startswith(b"-") and float(expected) == 0.0:
                 expected = expected[1:]  # "-0.000" is written "0.000"
             assert m == expected or abs(float(m) - value) <= 0.5000001 * 10.0**-decimals
             checked += 1
-    assert checked == len(cases) * len(AP.REPLY_KEYS)
+    assert checked == len(cases) * len(AR.REPLY_KEYS)
     bad = np.full(SN.N_Y + D.N_OUT + 5, np.nan)
-    n = AP.write_reply(
+    n = AR.write_reply(
         buf, 1.0, bad[: SN.N_Y], bad[SN.N_Y : SN.N_Y + D.N_OUT], bad[-5:-1], np.zeros(3)
     )
     assert b"nan" not in buf[:n].tobytes()
@@ -658,7 +659,7 @@ def test_positions_are_where_ardupilots_own_conversion_puts_them(distance_km):
         lat = home[0] + distance_km * 1e3 * math.cos(bearing) / 111_000.0
         lon = home[1] + distance_km * 1e3 * math.sin(bearing) / 84_000.0
         h = 378.0 + rng.uniform(-300.0, 3000.0)
-        n, e, d = AP.ardupilot_offsets(lat, lon, h, home)
+        n, e, d = AR.ardupilot_offsets(lat, lon, h, home)
         lat_ap, lon_ap, h_ap = _ardupilot_location(home, n, e, d)
         err_m = math.hypot((lat_ap - lat) * 111_000.0, (lon_ap - lon) * 84_000.0)
         worst_m = max(worst_m, err_m)

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge.ardupilot import LOCATION_SCALING_M_PER_DEG
+from bridge.ardupilot_reply import LOCATION_SCALING_M_PER_DEG
 from bridge.autopilot import home_text
 from sitl.runtime import scenario, vehicle_file
 

@@ -30,7 +30,7 @@ import targets as T  # noqa: E402
 
 INSTRUMENT = ["bridge", "sitl"]
 """Packages whose Python the fuzzer sees branch by branch."""
-PLAIN = ["bridge.ardupilot", "bridge.px4_frames"]
+PLAIN = ["bridge.ardupilot_reply", "bridge.px4_frames"]
 """Modules with numba kernels outside sitl.physics: imported, like every module of
 sitl.physics, before the instrumentation starts (numba compiles kernels from their
 plain bytecode)."""

@@ -1,0 +1,149 @@
+"""The JSON reply ArduPilot's SITL reads every frame (:mod:`bridge.ardupilot` states its
+keys, frames and units), written by a compiled kernel (:func:`write_reply`) into a
+preallocated buffer: fixed decimals per number (``REPLY_KEYS``), no formatting or
+allocation per number.
+
+A module of its own so that the fuzzer can instrument :mod:`bridge.ardupilot` (numba
+compiles a kernel from its plain bytecode).
+"""
+
+import math
+
+import numpy as np
+
+from sitl.physics import dynamics as D
+from sitl.physics import sensors as SN
+from sitl.physics.jit import kernel
+
+REPLY_KEYS = (
+    ('\n{"timestamp":', 9),
+    (',"imu":{"gyro":[', 7),
+    (",", 7),
+    (",", 7),
+    ('],"accel_body":[', 6),
+    (",", 6),
+    (",", 6),
+    (']},"position":[', 4),
+    (",", 4),
+    (",", 4),
+    ('],"velocity":[', 5),
+    (",", 5),
+    (",", 5),
+    ('],"quaternion":[', 8),
+    (",", 8),
+    (",", 8),
+    (",", 8),
+    ('],"airspeed":', 4),
+    (',"velocity_wind":[', 4),
+    (",", 4),
+    (",", 4),
+    ('],"rng_1":', 4),
+)
+"""The reply as (text before a number, the number's decimals), in order; then "}\n"."""
+REPLY_TAIL = "}\n"
+_TEXT = np.frombuffer("".join(t for t, _ in REPLY_KEYS).encode() + REPLY_TAIL.encode(), np.uint8)
+_TEXT_END = np.cumsum([len(t) for t, _ in REPLY_KEYS] + [len(REPLY_TAIL)]).astype(np.int64)
+_DECIMALS = np.array([d for _, d in REPLY_KEYS], dtype=np.int64)
+_POW10 = 10.0 ** np.arange(19)
+REPLY_BYTES = 1024
+"""Room for a reply: 22 numbers of at most 40 characters and the keys."""
+
+
+@kernel
+def _put_fixed(buf, pos, v, decimals):
+    """Write v with ``decimals`` digits after the point at buf[pos:] (ASCII, as
+    ``"%.*f" % (decimals, v)`` up to the rounding of exact halves); returns the end. A
+    value that is not finite is written as 0, beyond +-9e18 / 10**decimals clamped."""
+    if not math.isfinite(v):
+        v = 0.0
+    scale = _POW10[decimals]
+    m = min(abs(v) * scale + 0.5, 9.0e18)
+    n = np.int64(m)
+    if v < 0.0 and n != 0:
+        buf[pos] = 45  # '-'
+        pos += 1
+    whole = n // np.int64(scale)
+    frac = n - whole * np.int64(scale)
+    digits = 1
+    w = whole
+    while w >= 10:
+        w //= 10
+        digits += 1
+    for j in range(digits - 1, -1, -1):
+        buf[pos + j] = 48 + whole % 10
+        whole //= 10
+    pos += digits
+    if decimals > 0:
+        buf[pos] = 46  # '.'
+        for j in range(decimals, 0, -1):
+            buf[pos + j] = 48 + frac % 10
+            frac //= 10
+        pos += decimals + 1
+    return pos
+
+
+LOCATION_SCALING_M_PER_DEG = 0.011131884502145034 * 1e7
+"""ArduPilot's LOCATION_SCALING_FACTOR (AP_Common/Location.h): m per deg of latitude."""
+
+
+@kernel
+def ardupilot_offsets(lat_deg, lon_deg, h_m, home):
+    """(north, east, down) offsets (m) from ``home`` = (lat0_deg, lon0_deg, h0_m) that
+    ArduPilot's SITL turns back into (lat_deg, lon_deg, h_m): it sets
+    ``lat = lat0 + n / S``, ``lon = lon0 + e / (S cos((lat0 + lat) / 2))`` (S in m per
+    deg) and ``alt = h0 - d`` (SIM_Aircraft::update_position, Location::offset_latlng)."""
+    dlat = lat_deg - home[0]
+    dlon = (lon_deg - home[1] + 540.0) % 360.0 - 180.0
+    mid = math.radians(home[0] + 0.5 * dlat)
+    north = dlat * LOCATION_SCALING_M_PER_DEG
+    east = dlon * LOCATION_SCALING_M_PER_DEG * math.cos(mid)
+    return north, east, home[2] - h_m
+
+
+@kernel
+def write_reply(buf, t_s, y, o, q, home):
+    """The JSON reply for one vehicle into buf (uint8); returns its length in bytes.
+
+    t_s simulated time (s); y the vehicle's ``sitl.physics.sensors`` readings (N_Y); o its
+    ``sitl.physics.dynamics`` outputs (N_OUT); q its attitude quaternion body -> NED (w x y z);
+    home ArduPilot's home (lat0_deg, lon0_deg, h0_m), the scenario origin.
+    """
+    n_m, e_m, d_m = ardupilot_offsets(o[D.O_LAT_DEG], o[D.O_LON_DEG], o[D.O_H_MSL_M], home)
+    values = (
+        t_s,
+        y[SN.Y_GYRO],
+        y[SN.Y_GYRO + 1],
+        y[SN.Y_GYRO + 2],
+        y[SN.Y_ACC],
+        y[SN.Y_ACC + 1],
+        y[SN.Y_ACC + 2],
+        n_m,
+        e_m,
+        d_m,
+        o[D.O_VN_MPS],
+        o[D.O_VE_MPS],
+        o[D.O_VD_MPS],
+        q[0],
+        q[1],
+        q[2],
+        q[3],
+        y[SN.Y_IAS_MPS],
+        o[D.O_WIND_N_MPS],
+        o[D.O_WIND_E_MPS],
+        o[D.O_WIND_D_MPS],
+        y[SN.Y_RNG_M],
+    )
+    pos = 0
+    begin = 0
+    k = 0
+    for v in values:
+        for j in range(begin, _TEXT_END[k]):
+            buf[pos] = _TEXT[j]
+            pos += 1
+        begin = _TEXT_END[k]
+        pos = _put_fixed(buf, pos, v, _DECIMALS[k])
+        k += 1
+    for j in range(begin, _TEXT_END[k]):
+        buf[pos] = _TEXT[j]
+        pos += 1
+    return pos
