@@ -40,6 +40,10 @@ def test_bench_json_prints_every_figure(sitl):
         if not os.environ.get(env):
             assert not any(k in r for k in keys), keys
             continue
-        on_sitl, ceiling, ratio = (r[k] for k in keys)
+        on_sitl, ceiling, ratio = (r[k] for k in keys[:3])
         assert on_sitl > 0 and ceiling > 0, (on_sitl, ceiling)
         assert math.isclose(ratio, on_sitl / ceiling)
+        if autopilot == "px4":  # both sides of a frame cost CPU time
+            cpu = r["px4_cpu_us_per_frame"]
+            assert set(cpu) == {"sitl", "px4_on_sitl", "responder", "px4_on_responder"}
+            assert all(0 < v < 1e6 for v in cpu.values()), cpu

@@ -25,7 +25,8 @@ Prints, or with ``--json`` one JSON object with:
   constant-state responder, and their ratio (:mod:`sitl.tools.bench_autopilot`):
   ``arduplane_json_frames_per_s``, ``arduplane_ceiling_frames_per_s``,
   ``arduplane_vs_ceiling``, ``px4_frames_per_s``, ``px4_ceiling_frames_per_s``,
-  ``px4_vs_ceiling``.
+  ``px4_vs_ceiling``, and ``px4_cpu_us_per_frame``: the CPU time of a frame (us) in
+  sitl, in PX4 against sitl, in the responder and in PX4 against the responder.
 The figures depend on the machine and its load; they are measurements, not test results.
 """
 
@@ -62,6 +63,7 @@ AUTOPILOT_KEYS = (
     "px4_frames_per_s",
     "px4_ceiling_frames_per_s",
     "px4_vs_ceiling",
+    "px4_cpu_us_per_frame",
 )
 
 
@@ -321,6 +323,10 @@ def main(args):
     cold = r["startup_cold_s"]
     print(f"startup_cold_s       {'skipped' if cold is None else f'{cold:.1f}':>12}")
     for key in AUTOPILOT_KEYS:
-        if key in r:
+        if key not in r:
+            continue
+        if isinstance(r[key], dict):
+            print(f"{key:31s} " + ", ".join(f"{k} {v:.0f}" for k, v in r[key].items()))
+        else:
             print(f"{key:31s} {r[key]:8.{2 if key.endswith('_vs_ceiling') else 0}f}")
     return 0

@@ -17,11 +17,14 @@ their ratio is how much of it sitl leaves to the autopilot.
 
 The autopilots run as instance :data:`INSTANCE` (ArduPlane UDP 9072, TCP 5830; PX4
 TCP 4567), clear of a simulator a user runs on the default instance. Frames are counted
-over ``seconds`` of wall time after ``WARM_S`` from the first frame (boot).
+over ``seconds`` of wall time after ``WARM_S`` from the first frame (boot). On a machine
+with few cores the autopilot and the simulator share them, so a frame's CPU time on
+either side (``px4_cpu_us_per_frame``) costs frames.
 """
 
 import math
 import os
+import resource
 import socket
 import tempfile
 import threading
@@ -96,13 +99,30 @@ def _drain_tcp(port, stop):
                 return
 
 
-class _Counter:
-    """Frames counted from WARM_S after the first one, for ``seconds`` of wall time."""
+def _cpu_s(pid=None):
+    """CPU seconds (user + system) used so far by this process (every thread), or by
+    process ``pid`` (every thread; Linux's /proc)."""
+    if pid is None:
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        return r.ru_utime + r.ru_stime
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
-    def __init__(self, seconds):
+
+class _Counter:
+    """Frames counted from WARM_S after the first one, for ``seconds`` of wall time;
+    with ``pid`` (the autopilot's), also the CPU time per counted frame of this process
+    (``cpu_us``, us) and of the autopilot (``autopilot_cpu_us``)."""
+
+    def __init__(self, seconds, pid=None):
         self.seconds = seconds
+        self.pid = pid
         self.first = self.t0 = None
         self.n0 = 0
+        self.cpu_us = self.autopilot_cpu_us = math.nan
+
+    def _cpu(self):
+        return (_cpu_s(), _cpu_s(self.pid)) if self.pid is not None else (0.0, 0.0)
 
     def done(self, frames, now):
         """True once the window is over; ``frames`` is the running frame count."""
@@ -111,9 +131,13 @@ class _Counter:
         if self.first is None:
             self.first = now
         if self.t0 is None and now - self.first >= WARM_S:
-            self.t0, self.n0 = now, frames
+            self.t0, self.n0, self.cpu0 = now, frames, self._cpu()
         if self.t0 is not None and now - self.t0 >= self.seconds:
-            self.rate = (frames - self.n0) / (now - self.t0)
+            n = frames - self.n0
+            self.rate = n / (now - self.t0)
+            if self.pid is not None and n > 0:
+                ours, autopilot = (b - a for a, b in zip(self.cpu0, self._cpu(), strict=True))
+                self.cpu_us, self.autopilot_cpu_us = ours / n * 1e6, autopilot / n * 1e6
             return True
         return False
 
@@ -204,20 +228,21 @@ def _px4(build, folder, tag, seconds):
 
 
 def px4_on_sitl(build, seconds, folder):
-    """Frames per second of the real PX4 against sitl (one C172, in flight), counted
-    from lockstep on; also returns one step's readings (for the ceiling)."""
+    """The real PX4 against sitl (one C172, in flight), frames counted from lockstep on:
+    (its :class:`_Counter`: rate and CPU per frame, one step's readings (for the
+    ceiling))."""
     sim = _scenario(folder)
     loop = L.Loop(sim, lockstep=True)
     set_physics_step(sim, loop, PX.STEP_S)
     bridge = PX.PX4Bridge(sim, loop, instance=INSTANCE, log=lambda text: None)
     bridge.open()
     ap = _px4(build, folder, "sitl", seconds)
-    counter = _Counter(seconds)
+    counter = _Counter(seconds, ap.proc.pid)
     try:
         while not counter.done(bridge.counters["steps"], time.monotonic()):
             ap.check("PX4 reached no lockstep")
             bridge.serve(0.05)
-        return counter.rate, bridge.sensors.ys[0][0].tolist()
+        return counter, bridge.sensors.ys[0][0].tolist()
     finally:
         ap.close()
         bridge.close()
@@ -304,7 +329,7 @@ def _hsq_interval(framer, conn, head, frame):
 
 
 def px4_ceiling(build, seconds, folder, y):
-    """Frames per second of the same PX4 against a constant-state responder: readings
+    """The same PX4 against a constant-state responder (its :class:`_Counter`): readings
     ``y`` (one step of sitl's) at every step, the next step sent as soon as PX4's
     HIL_ACTUATOR_CONTROLS for the last one arrives (before that, while PX4 boots, at
     4 ms of wall time per step)."""
@@ -316,7 +341,7 @@ def px4_ceiling(build, seconds, folder, y):
     ap = _px4(build, folder, "ceiling", seconds)
     framer = wire.Framer(PX.SYSTEM_ID, PX.COMPONENT_ID)
     step_us = round(PX.STEP_S * 1e6)
-    counter = _Counter(seconds)
+    counter = _Counter(seconds, ap.proc.pid)
     conn = None
     try:
         while conn is None:
@@ -358,7 +383,7 @@ def px4_ceiling(build, seconds, folder, y):
                 if hsq:  # as the bridge schedules it
                     next_hsq_us = max(next_hsq_us + hsq_us, t_us)
                 conn.sendall(_px4_frames(framer, y, t_us, step, hsq))
-        return counter.rate
+        return counter
     finally:
         if conn is not None:
             conn.close()
@@ -370,7 +395,8 @@ def measure(seconds, arduplane=None, px4_build=None):
     """The real autopilots' figures (see the module docstring) as a dict: for each of
     ``arduplane`` (a binary) and ``px4_build`` (a px4_sitl_default folder) that is
     given, frames per second against sitl, against the constant-state responder, and
-    their ratio."""
+    their ratio; for PX4 also the CPU time per frame (us, user + system, every thread)
+    of sitl and of PX4 against sitl, and of the responder and of PX4 against it."""
     out = {}
     with tempfile.TemporaryDirectory(prefix="sitl-bench-") as folder:
         if arduplane:
@@ -382,7 +408,13 @@ def measure(seconds, arduplane=None, px4_build=None):
         if px4_build:
             on_sitl, y = px4_on_sitl(px4_build, seconds, folder)
             ceiling = px4_ceiling(px4_build, seconds, folder, y)
-            out["px4_frames_per_s"] = on_sitl
-            out["px4_ceiling_frames_per_s"] = ceiling
-            out["px4_vs_ceiling"] = on_sitl / ceiling if ceiling > 0 else math.nan
+            out["px4_frames_per_s"] = on_sitl.rate
+            out["px4_ceiling_frames_per_s"] = ceiling.rate
+            out["px4_vs_ceiling"] = on_sitl.rate / ceiling.rate if ceiling.rate > 0 else math.nan
+            out["px4_cpu_us_per_frame"] = {
+                "sitl": on_sitl.cpu_us,
+                "px4_on_sitl": on_sitl.autopilot_cpu_us,
+                "responder": ceiling.cpu_us,
+                "px4_on_responder": ceiling.autopilot_cpu_us,
+            }
     return out
