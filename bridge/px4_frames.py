@@ -44,17 +44,10 @@ def _offsets(layout):
 
 _AT_SENSOR, _AT_GPS = _offsets(HIL_SENSOR), _offsets(HIL_GPS)
 _AT_HSQ, _AT_DISTANCE = _offsets(HIL_STATE_Q), _offsets(DISTANCE)
-_CRC_EXTRA = {
-    m.id: m.crc_extra
-    for m in (
-        mavlink.MAVLink_hil_sensor_message,
-        mavlink.MAVLink_hil_gps_message,
-        mavlink.MAVLink_hil_state_quaternion_message,
-        mavlink.MAVLink_distance_sensor_message,
-    )
-}
-_CRC_SENSOR, _CRC_GPS = _CRC_EXTRA[107], _CRC_EXTRA[113]
-_CRC_HSQ, _CRC_DISTANCE = _CRC_EXTRA[115], _CRC_EXTRA[132]
+_CRC_SENSOR = mavlink.MAVLink_hil_sensor_message.crc_extra
+_CRC_GPS = mavlink.MAVLink_hil_gps_message.crc_extra
+_CRC_HSQ = mavlink.MAVLink_hil_state_quaternion_message.crc_extra
+_CRC_DISTANCE = mavlink.MAVLink_distance_sensor_message.crc_extra
 _N_SENSOR, _N_GPS = HIL_SENSOR.size, HIL_GPS.size
 _N_HSQ, _N_DISTANCE = HIL_STATE_Q.size, DISTANCE.size
 FRAMES_BYTES = 4 * (12 + 255)
