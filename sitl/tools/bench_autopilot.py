@@ -228,9 +228,9 @@ def _px4(build, folder, tag, seconds):
 
 
 def px4_on_sitl(build, seconds, folder):
-    """The real PX4 against sitl (one C172, in flight), frames counted from lockstep on:
-    (its :class:`_Counter`: rate and CPU per frame, one step's readings (for the
-    ceiling))."""
+    """The real PX4 against sitl (one C172, in flight), frames counted from lockstep on.
+    Returns its :class:`_Counter` (rate, CPU per frame) and one step's readings (for
+    the ceiling)."""
     sim = _scenario(folder)
     loop = L.Loop(sim, lockstep=True)
     set_physics_step(sim, loop, PX.STEP_S)
