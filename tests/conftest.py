@@ -89,14 +89,21 @@ def run_interpreted(*args, timeout, input=None):
     return proc
 
 
-def jsbsim_trim(model, kcas, alt_ft):
-    """JSBSim's ``model`` trimmed (full trim) in level flight at ``kcas`` and ``alt_ft``,
-    heading north, its engine running."""
+def jsbsim_model(model):
+    """A quiet JSBSim FDM with its aircraft ``model`` (e.g. "c172p", "pa28") loaded, before
+    its initial conditions."""
     import jsbsim
 
     fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
     fdm.set_debug_level(0)
     fdm.load_model(model)
+    return fdm
+
+
+def jsbsim_trim(model, kcas, alt_ft):
+    """JSBSim's ``model`` trimmed (full trim) in level flight at ``kcas`` and ``alt_ft``,
+    heading north, its engine running."""
+    fdm = jsbsim_model(model)
     fdm["ic/h-sl-ft"] = alt_ft
     fdm["ic/vc-kts"] = kcas
     fdm["ic/gamma-deg"] = 0.0

@@ -18,9 +18,9 @@ import csv
 import json
 import math
 
-import jsbsim
 import numpy as np
 import pytest
+from conftest import jsbsim_trim
 
 from sitl import cli
 from sitl.physics import environment
@@ -279,20 +279,6 @@ def test_collinear_and_constant_regressors_warn_by_name(tmp_path):
     assert len(chosen & {"aileron", "elevator"}) == 1
 
 
-# ------------------------------------------------------------------------ JSBSim
-def jsbsim_trim_alpha_deg(kcas):
-    fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
-    fdm.set_debug_level(0)
-    fdm.load_model("c172p")
-    fdm["ic/h-sl-ft"] = ALT_FT
-    fdm["ic/vc-kts"] = kcas
-    fdm["ic/gamma-deg"] = 0.0
-    fdm.run_ic()
-    fdm["propulsion/set-running"] = -1
-    fdm["simulation/do_simple_trim"] = 1
-    return fdm["aero/alpha-deg"]
-
-
 @pytest.fixture(scope="module")
 def jsbsim_flights(tmp_path_factory):
     d = tmp_path_factory.mktemp("jsbsim")
@@ -336,7 +322,7 @@ def test_fitted_c172_trims_within_0_05_deg_of_jsbsim(jsbsim_fit, tmp_path):
     v = vehicle_file.load(out)
     t = trim.trim_kcas(v.model, environment.standard_env(), 100.0, ALT_FT * FT_M)
     ours = math.degrees(t.alpha_rad)
-    theirs = jsbsim_trim_alpha_deg(100.0)
+    theirs = jsbsim_trim("c172p", 100.0, ALT_FT)["aero/alpha-deg"]
     print(f"\ntrim alpha at 100 KCAS, 4000 ft: fitted {ours:.4f} deg, JSBSim {theirs:.4f} deg")
     assert abs(ours - theirs) < 0.05  # measured 0.003 deg
 

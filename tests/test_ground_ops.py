@@ -10,9 +10,9 @@ dt = 1/120 s with the "ab2" integrator. Contacts 0 nose, 1 left main, 2 right ma
 
 import math
 
-import jsbsim
 import numpy as np
 import pytest
+from conftest import jsbsim_model
 
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
@@ -491,9 +491,7 @@ def _takeoff_ours(tmp_path):
 
 
 def _takeoff_jsbsim(runup_s=5.0):
-    fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
-    fdm.set_debug_level(0)
-    fdm.load_model("c172p")
+    fdm = jsbsim_model("c172p")
     fdm["ic/h-agl-ft"] = 4.7
     fdm["ic/terrain-elevation-ft"] = 0.0
     fdm["ic/lat-geod-deg"] = 40.0

@@ -18,10 +18,9 @@ Run with ``pytest -s tests/test_pa28.py`` to see the figures.
 
 import math
 
-import jsbsim
 import numpy as np
 import pytest
-from conftest import jsbsim_trim
+from conftest import jsbsim_model, jsbsim_trim
 
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
@@ -87,9 +86,7 @@ def test_loads(pa28):
 
 
 def test_mass_properties_with_the_tank_full_are_jsbsims(pa28):
-    fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
-    fdm.set_debug_level(0)
-    fdm.load_model("pa28")
+    fdm = jsbsim_model("pa28")
     fdm.run_ic()
     m = pa28.model
     total = mass.mass_properties(
@@ -239,9 +236,7 @@ def test_parked_on_its_gear_as_jsbsim():
     from sitl.runtime import scenario
     from sitl.runtime.sim import Simulation
 
-    fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
-    fdm.set_debug_level(0)
-    fdm.load_model("pa28")
+    fdm = jsbsim_model("pa28")
     fdm.set_dt(1.0 / 120.0)
     fdm["ic/h-agl-ft"] = 4.5
     fdm["ic/vc-kts"] = 0.0
@@ -308,9 +303,7 @@ def _jsbsim_static(lever, ground_h_m):
     """JSBSim's pa28 on its brakes on ground ``ground_h_m`` above sea level (ISA), full
     throttle and mixture, the propeller lever [fcs/advance-cmd-norm] at ``lever``, after
     20 s."""
-    fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
-    fdm.set_debug_level(0)
-    fdm.load_model("pa28")
+    fdm = jsbsim_model("pa28")
     fdm["ic/h-agl-ft"] = 5.0
     fdm["ic/terrain-elevation-ft"] = ground_h_m / FT_M
     fdm["ic/u-fps"] = 0.0
@@ -483,9 +476,7 @@ def test_propeller_tables_interpolate_as_jsbsims_fgtable(pa28):
             ours = tables.packed2(m.eng_tables, off, j, math.radians(blade))
             samples.append((j, blade, ours - fdm["propulsion/engine/thrust-coefficient"]))
 
-    ground = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
-    ground.set_debug_level(0)
-    ground.load_model("pa28")
+    ground = jsbsim_model("pa28")
     ground["ic/h-agl-ft"] = 5.0
     ground["ic/u-fps"] = 0.0
     ground.run_ic()

@@ -12,9 +12,9 @@ import subprocess
 import sys
 import tomllib
 
-import jsbsim
 import numpy as np
 import pytest
+from conftest import jsbsim_model
 
 from sitl.physics import propulsion as P
 from sitl.physics.aero import tables as T
@@ -443,13 +443,6 @@ def test_c172_throttle_calibration_reproduces_jsbsim_minmp_and_maxmp(c172):
 # -------------------------------------------------------------------- JSBSim reference
 
 
-def _jsbsim():
-    fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
-    fdm.set_debug_level(0)
-    fdm.load_model("c172p")
-    return fdm
-
-
 def _jsbsim_air(fdm):
     return {
         "rho_kgpm3": fdm["atmosphere/rho-slugs_ft3"] * SLUGFT3_KGPM3,
@@ -462,7 +455,7 @@ def _jsbsim_air(fdm):
 def jsbsim_static():
     """JSBSim's c172p on the runway (sea level, brakes on), engine running, full throttle
     and mixture, after 12 s."""
-    fdm = _jsbsim()
+    fdm = jsbsim_model("c172p")
     fdm["ic/h-agl-ft"] = 4.7
     fdm["ic/terrain-elevation-ft"] = 0.0
     fdm["ic/u-fps"] = 0.0
@@ -488,7 +481,7 @@ def jsbsim_static():
 @pytest.fixture(scope="module")
 def jsbsim_cruise():
     """JSBSim's c172p trimmed level at 100 KCAS, 4000 ft (the extract's procedure)."""
-    fdm = _jsbsim()
+    fdm = jsbsim_model("c172p")
     fdm["ic/h-sl-ft"] = 4000.0
     fdm["ic/vc-kts"] = 100.0
     fdm["ic/gamma-deg"] = 0.0

@@ -3,9 +3,9 @@ C172's mass properties as JSBSim's c172p loads them."""
 
 import math
 
-import jsbsim
 import numpy as np
 import pytest
+from conftest import jsbsim_model
 
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
@@ -55,9 +55,7 @@ def test_coordinated_turn(c172):
 
 
 def test_c172_mass_properties_match_jsbsim(c172):
-    fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
-    fdm.set_debug_level(0)
-    fdm.load_model("c172p")
+    fdm = jsbsim_model("c172p")
     fdm.run_ic()
     m = c172.model
     total = mass.mass_properties(
