@@ -593,13 +593,20 @@ def induced_velocity_mps(thrust_n, v_axial_mps, rho_kgpm3, diameter_m):
 
 
 @kernel
+def governed_omega_radps(params, ctrl_propeller):
+    """Shaft speed, rad/s, the constant-speed governor holds for the propeller lever
+    (0..1, clamped)."""
+    c = min(max(ctrl_propeller, 0.0), 1.0)
+    w_min = params[EP_GOV_OMEGA_MIN_RADPS]
+    return w_min + c * (params[EP_GOV_OMEGA_MAX_RADPS] - w_min)
+
+
+@kernel
 def _governor_rate(omega, blade, ctrl_propeller, params):
     """Blade-angle rate of the constant-speed governor, rad/s (0 for fixed pitch)."""
     if params[EP_PITCH_CONTROL] < 0.5 or omega <= params[EP_GOV_ACTIVE_OMEGA_RADPS]:
         return 0.0
-    c = min(max(ctrl_propeller, 0.0), 1.0)
-    w_min = params[EP_GOV_OMEGA_MIN_RADPS]
-    w_cmd = w_min + c * (params[EP_GOV_OMEGA_MAX_RADPS] - w_min)
+    w_cmd = governed_omega_radps(params, ctrl_propeller)
     rate_max = params[EP_GOV_RATE_MAX_RADPS]
     rate = min(max(params[EP_GOV_GAIN] * (omega - w_cmd), -rate_max), rate_max)
     if blade >= params[EP_BLADE_MAX_RAD] and rate > 0.0:

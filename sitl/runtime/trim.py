@@ -132,13 +132,6 @@ def _has_engine(model):
     return model.eng_params.shape[0] > 0
 
 
-def _governed_omega_radps(eng_params, lever):
-    """Shaft speed, rad/s, a constant-speed governor holds for the propeller lever (0..1)."""
-    lo = eng_params[propulsion.EP_GOV_OMEGA_MIN_RADPS]
-    c = min(max(float(lever), 0.0), 1.0)
-    return lo + c * (eng_params[propulsion.EP_GOV_OMEGA_MAX_RADPS] - lo)
-
-
 def _evaluate(x, u, model, env):
     dx = np.zeros(S.NX)
     out = np.zeros(dynamics.N_OUT)
@@ -174,7 +167,9 @@ def trim(
     # the blade angle as the unknown; on a pitch stop the governor cannot hold it, and
     # the shaft speed is the unknown with the blade on that stop.
     governed = engine and int(eng[propulsion.EP_PITCH_CONTROL]) == propulsion.PITCH_CONSTANT_SPEED
-    omega_gov = _governed_omega_radps(eng, u_base[C.U_PROPELLER]) if governed else 0.0
+    omega_gov = (
+        propulsion.governed_omega_radps(eng, float(u_base[C.U_PROPELLER])) if governed else 0.0
+    )
     blade_lo, blade_hi, blade_fixed = (
         (
             eng[propulsion.EP_BLADE_MIN_RAD],
