@@ -14,7 +14,7 @@ from sitl.runtime import vehicle_file
 from sitl.tools import mission
 
 DATA = Path(__file__).resolve().parent / "data" / "arduplane"
-FLOWN = ("c172", "c172_multipoint", "skywalker_2013")
+FLOWN = ("c172", "c172_multipoint", "pa28", "skywalker_2013")
 """The airplanes ArduPlane flies (each has <name>.arduplane.parm beside its file)."""
 
 
@@ -91,6 +91,8 @@ def fly(tmp_path, vehicle, **kw):
     mission.plot({vehicle: flight}, runway, circuit, tmp_path / "flight.png", vehicle)
     failed = [name for name, ok in mission.verdict(fig, circuit) if not ok]
     assert not failed, f"{vehicle}: {failed}; figures {fig}; logs in {tmp_path}"
+    far_m = float(np.max(np.hypot(flight.x_m, flight.y_m)))
+    assert far_m < 5000.0, f"the recorded track reaches {far_m:.0f} m from the threshold"
     return fig
 
 
@@ -103,7 +105,7 @@ def test_auto_mission(tmp_path, vehicle):
 
 @pytest.mark.autopilot
 @needs_arduplane
-@pytest.mark.parametrize("vehicle", ["c172", "skywalker_2013"])
+@pytest.mark.parametrize("vehicle", ["c172", "pa28", "skywalker_2013"])
 def test_auto_mission_in_crosswind_and_light_turbulence(tmp_path, vehicle):
     """5 m/s straight across runway 24 (from 326 deg true), MIL-F-8785C light turbulence."""
     fly(

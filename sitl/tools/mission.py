@@ -175,6 +175,10 @@ def mission_items(runway, circuit, autopilot="arduplane"):
 
 
 # ------------------------------------------------------------------ the record
+FAR_M = 100e3
+"""Samples farther than this from the threshold (m) are dropped (see :func:`_fly_mission`)."""
+
+
 @dataclass
 class Flight:
     """One flight, sampled at the autopilot's SIM_STATE rate (arrays of equal length)."""
@@ -1097,6 +1101,12 @@ def _fly_mission(
         raise RuntimeError(f"no position received from the autopilot ({autopilot})")
     a = np.array(rows, dtype=float)
     x, y = runway.to_runway(a[:, 1], a[:, 2])
+    # While ArduPlane boots, before its home is set, its SIM_STATE places the airplane
+    # about (0, 0) deg; those samples are not this flight's.
+    here = np.hypot(x, y) < FAR_M
+    a, x, y = a[here], x[here], y[here]
+    if not len(a):
+        raise RuntimeError(f"no position within {FAR_M:g} m of the runway from {autopilot}")
     return Flight(
         t_s=a[:, 0],
         x_m=x,
