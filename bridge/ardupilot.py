@@ -262,6 +262,36 @@ def read_params(path):
     return out
 
 
+def sim_rate_hz(vehicle):
+    """The SIM_RATE_HZ (Hz) of the vehicle's ArduPlane parameter file, or ArduPilot's
+    default when it has no file or the file sets none. Raises ValueError naming the file
+    and the value when it is not a whole number in RATE_VALID."""
+    params = vehicle.autopilot_params("arduplane")
+    value = None if params is None else read_params(params).get("SIM_RATE_HZ")
+    if value is None:
+        return DEFAULT_RATE_HZ
+    if value != int(value) or not RATE_VALID[0] <= value <= RATE_VALID[1]:
+        raise ValueError(
+            f"{params}: SIM_RATE_HZ {value:g}: must be a whole number of Hz, "
+            f"{RATE_VALID[0]}..{RATE_VALID[1]}"
+        )
+    return int(value)
+
+
+def scenario_rate_hz(sim):
+    """The frame rate sitl's physics step follows when ``--ardupilot-rate`` is not given:
+    the SIM_RATE_HZ the vehicles' parameter files agree on (:func:`sim_rate_hz`), so that
+    one ArduPlane frame is one physics step. Raises ValueError when they differ."""
+    rates = {spec.vehicle.file: sim_rate_hz(spec.vehicle) for spec in sim.scenario.vehicles}
+    if len(set(rates.values())) > 1:
+        said = ", ".join(f"{Path(f).name} {r} Hz" for f, r in rates.items())
+        raise ValueError(
+            f"the vehicles' ArduPlane files set different SIM_RATE_HZ ({said}): "
+            "give --ardupilot-rate"
+        )
+    return next(iter(rates.values()))
+
+
 def start_lines(host, instance, home, vehicle):
     """The two ways to start ArduPlane for one instance: the binary's own arguments, and
     ``sim_vehicle.py``'s equivalent. ``home`` is (lat, lon, alt, heading); the
@@ -382,7 +412,7 @@ class ArduPilotBridge:
         self._view = memoryview(self._buf)
         self._socks = []
         self.steps_per_frame = 1
-        self._rate_warned = set()
+        self._rate_warned = False
         self.opened = False
         self.print_stats = False
 
@@ -662,11 +692,15 @@ class ArduPilotBridge:
     def _steps_for(self, rate):
         frame_s = 1.0 / rate
         n = max(1, round(frame_s / self.sim.dt_s))
-        if abs(n * self.sim.dt_s - frame_s) > 1e-9 * frame_s and rate not in self._rate_warned:
-            self._rate_warned.add(rate)
+        if abs(n * self.sim.dt_s - frame_s) > 1e-9 * frame_s and not self._rate_warned:
+            # Said once: ArduPilot moves its rate 1 Hz a frame towards SIM_RATE_HZ, so a
+            # change of rate passes through hundreds of rates.
+            self._rate_warned = True
             self._report(
                 f"ArduPilot frame rate {rate} Hz is not a multiple of the physics step "
-                f"{self.sim.dt_s:.6g} s: each frame advances {n} step(s)",
+                f"{self.sim.dt_s:.6g} s: each frame advances {n} step(s), and the clock "
+                "ArduPilot follows runs at that pace; start sitl with --ardupilot-rate "
+                "equal to SIM_RATE_HZ (further rates are not reported)",
                 SEV_WARNING,
             )
         self.steps_per_frame = n
@@ -754,9 +788,9 @@ def add_arguments(parser):
     g.add_argument(
         "--ardupilot-rate",
         type=int,
-        default=DEFAULT_RATE_HZ,
         metavar="HZ",
-        help=f"ArduPilot's SIM_RATE_HZ, the physics step (default {DEFAULT_RATE_HZ})",
+        help="ArduPilot's SIM_RATE_HZ, the physics step (default: the vehicle's ArduPlane "
+        f"parameter file's, else {DEFAULT_RATE_HZ})",
     )
     g.add_argument(
         "--ardupilot-restart",
@@ -779,10 +813,13 @@ def attach(args, loop, sim):
     or None; raises OSError when a port is in use."""
     if not getattr(args, "ardupilot", False):
         return None
-    if not RATE_VALID[0] <= args.ardupilot_rate <= RATE_VALID[1]:
+    rate = args.ardupilot_rate
+    if rate is None:
+        rate = scenario_rate_hz(sim)
+    elif not RATE_VALID[0] <= rate <= RATE_VALID[1]:
         raise ValueError(f"--ardupilot-rate must be {RATE_VALID[0]}..{RATE_VALID[1]} Hz")
     quiet_mavlink_for_autopilot(args)
-    k = set_physics_step(sim, loop, 1.0 / args.ardupilot_rate)
+    k = set_physics_step(sim, loop, 1.0 / rate)
     bridge = ArduPilotBridge(
         sim,
         loop,
@@ -796,7 +833,7 @@ def attach(args, loop, sim):
     loop.inputs.append(bridge)
     print(
         f"sitl: ArduPilot JSON backend in lockstep, physics step {sim.dt_s:.6g} s "
-        f"({k} per frame at {args.ardupilot_rate} Hz)",
+        f"({k} per frame at {rate} Hz)",
         flush=True,
     )
     host = args.ardupilot_bind if args.ardupilot_bind != "0.0.0.0" else "127.0.0.1"

@@ -392,6 +392,23 @@ def test_repeated_frame_gets_the_same_reply_and_no_step(rig):
     assert sim_json_parse(n)[0]["timestamp"] > sim_json_parse(a)[0]["timestamp"]
 
 
+def test_a_frame_rate_going_down_to_sim_rate_hz_warns_once_and_steps_whole_steps(rig):
+    """ArduPilot moves its frame rate 1 Hz a frame towards SIM_RATE_HZ: from 1200 Hz
+    frames (one 1/1200 s step each) through 1199..1101 Hz (one step each, one warning
+    for all) to 600 Hz (two steps each, exactly)."""
+    r = rig()
+    c = r.client()
+    count = 0
+    for rate in [1200] + list(range(1199, 1100, -1)) + [600] * 5:
+        before = r.sim.steps
+        reply = r.exchange(c, packet(count, [1500] * 4, rate=rate))
+        count += 1
+        assert r.sim.steps - before == (2 if rate == 600 else 1)
+    assert sim_json_parse(reply)[0]["timestamp"] == pytest.approx((100 + 10) / 1200, abs=1e-9)
+    warned = [e for e in r.events if "not a multiple" in e]
+    assert len(warned) == 1 and "1199 Hz" in warned[0] and "--ardupilot-rate" in warned[0]
+
+
 def test_frame_count_going_back_is_a_restart_that_resets_the_vehicle(rig):
     r = rig(start="air")
     c = r.client()

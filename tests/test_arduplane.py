@@ -2,6 +2,7 @@
 ``sitl run --ardupilot`` prints, and (with ``ARDUPLANE`` set to a binary built by
 ``make arduplane``) whole AUTO missions flown by the real ArduPlane."""
 
+import argparse
 import os
 import re
 import shutil
@@ -10,7 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl.runtime import vehicle_file
+from bridge import ardupilot as AP
+from sitl.runtime import loop as L
+from sitl.runtime import scenario, vehicle_file
+from sitl.runtime.sim import Simulation
 from sitl.tools import mission
 
 DATA = Path(__file__).resolve().parent / "data" / "arduplane"
@@ -76,6 +80,47 @@ def test_run_prints_the_arduplane_arguments(sitl_process):
     assert f"--add-param-file={want}" in sv and "-I37" in sv
 
 
+@pytest.mark.parametrize("name", FLOWN)
+def test_the_physics_step_follows_the_parameter_files_sim_rate_hz(name):
+    want = read_parm(vehicle_file.load(name).autopilot_params("arduplane")).get(
+        "SIM_RATE_HZ", AP.DEFAULT_RATE_HZ
+    )
+    sim = Simulation(scenario.load("default", vehicle=name))
+    loop = L.Loop(sim)
+    args = argparse.Namespace(
+        ardupilot=True,
+        ardupilot_rate=None,
+        instance=58,
+        ardupilot_bind="127.0.0.1",
+        ardupilot_restart="reset",
+        mavlink=False,
+    )
+    bridge = AP.attach(args, loop, sim)
+    try:
+        assert sim.dt_s == pytest.approx(1.0 / want, rel=1e-12)
+    finally:
+        bridge.close()
+
+
+def test_a_bad_or_disagreeing_sim_rate_hz_is_named(tmp_path):
+    src = vehicle_file.resolve("c172")
+    parm = tmp_path / "c172.arduplane.parm"
+    parm.write_text(
+        Path(src.parent / "c172.arduplane.parm")
+        .read_text()
+        .replace("SIM_RATE_HZ     400", "SIM_RATE_HZ 400.5")
+    )
+    (tmp_path / src.name).write_text(src.read_text())
+    with pytest.raises(ValueError) as err:
+        AP.sim_rate_hz(vehicle_file.load(tmp_path / src.name))
+    assert str(parm) in str(err.value) and "SIM_RATE_HZ 400.5" in str(err.value)
+    sim = Simulation(scenario.load("default", vehicle="skywalker_2013", vehicles=2))
+    sim.scenario.vehicles[1].vehicle = vehicle_file.load("c172")
+    with pytest.raises(ValueError) as err:
+        AP.scenario_rate_hz(sim)
+    assert "different SIM_RATE_HZ" in str(err.value) and "--ardupilot-rate" in str(err.value)
+
+
 # ------------------------------------------------------------- the real ArduPlane
 ARDUPLANE = os.environ.get("ARDUPLANE")
 needs_arduplane = pytest.mark.skipif(
@@ -93,6 +138,7 @@ def fly(tmp_path, vehicle, **kw):
     assert not failed, f"{vehicle}: {failed}; figures {fig}; logs in {tmp_path}"
     far_m = float(np.max(np.hypot(flight.x_m, flight.y_m)))
     assert far_m < 5000.0, f"the recorded track reaches {far_m:.0f} m from the threshold"
+    assert flight.h_m.min() > -20.0, f"the recorded track goes {-flight.h_m.min():.0f} m below"
     return fig
 
 

@@ -15,7 +15,7 @@ from test_px4 import Px4Peer
 
 from bridge import ardupilot as AP
 from bridge import px4 as PX
-from sitl.runtime import scenario
+from sitl.runtime import scenario, vehicle_file
 
 INSTANCE = 41
 COMMON = ("--no-view", "--no-zenoh", "--no-progress", "--vehicles", "2")
@@ -55,13 +55,14 @@ def test_ardupilot_two_vehicles_two_instances_from_the_command_line(sitl_process
         c.connect(("127.0.0.1", port))
         clients.append(c)
     idle = [1500, 1500, 1000, 1500]
+    rate = AP.sim_rate_hz(vehicle_file.load("c172"))  # the stand-ins fly the C172's file
     replies = []
     for count in range(50):
         for c in clients:  # the barrier: both frames, then both replies
-            c.send(packet(count, idle))
+            c.send(packet(count, idle, rate=rate))
         replies.append([json.loads(c.recv(65536)) for c in clients])
     first, last = replies[0], replies[-1]
-    assert last[0]["timestamp"] == pytest.approx(50 / 1200, abs=1e-9)
+    assert last[0]["timestamp"] == pytest.approx(50 / rate, abs=1e-9)
     assert last[1]["timestamp"] == last[0]["timestamp"]
     gap = math.dist(last[0]["position"][:2], last[1]["position"][:2])
     assert gap == pytest.approx(30.0, abs=0.5)  # two airplanes, one behind the other

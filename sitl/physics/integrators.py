@@ -260,8 +260,10 @@ def _advance_lane(xs, us, dx_prev, model, lanes, env, i, dt, n_steps, method, no
     m = lane_model(model, lane_vp, i)
     e = lane_env(env, lane_params, lane_wind, lane_ground, i)
     st = 0
-    for _ in range(n_steps):
-        st |= step_vehicle(xs[i], us[i], dx_prev[i], m, e, dt, method, normalize, work, out[i])
+    for j in range(n_steps):
+        # Only the last step's outputs are kept: the others skip computing them.
+        o = out[i] if j == n_steps - 1 else out[i, :0]
+        st |= step_vehicle(xs[i], us[i], dx_prev[i], m, e, dt, method, normalize, work, o)
     return st
 
 

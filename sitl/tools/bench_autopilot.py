@@ -6,9 +6,9 @@ constant-state responder (the least a simulator can do per frame: answer at once
 readings that never change). The second is the autopilot's own ceiling on this machine;
 their ratio is how much of it sitl leaves to the autopilot.
 
-- ArduPlane: ``--model JSON --speedup 100`` with the C172's parameter file; a frame is
-  one servo packet and its JSON reply (ArduPlane's SIM_RATE_HZ frames per simulated
-  second).
+- ArduPlane: ``--model JSON --speedup 100`` with the C172's parameter file at its
+  SIM_RATE_HZ (or another rate given), sitl's physics step one frame; a frame is one
+  servo packet and its JSON reply (SIM_RATE_HZ frames per simulated second).
 - PX4: a ``px4_sitl_default`` build, airframe 1030, stock parameters; a frame is one
   HIL_SENSOR (4 ms) and its HIL_ACTUATOR_CONTROLS, with HIL_GPS at 10 Hz,
   DISTANCE_SENSOR at 20 Hz, HIL_STATE_QUATERNION at the rate PX4 asks for (its
@@ -149,11 +149,22 @@ def _scenario(folder):
 
 
 # ----------------------------------------------------------------------- ArduPlane
-def _arduplane(binary, folder, tag, home, params, seconds):
+def _c172_rate_hz(rate_hz):
+    """rate_hz, or when None the SIM_RATE_HZ of the C172's ArduPlane file."""
+    return AP.sim_rate_hz(vehicle_file.load("c172")) if rate_hz is None else rate_hz
+
+
+def _arduplane(binary, folder, tag, home, seconds, rate_hz):
+    """ArduPlane with the C172's parameter file, then SIM_RATE_HZ = rate_hz."""
     cwd = Path(folder) / f"arduplane-{tag}"
     cwd.mkdir()
+    (cwd / "sim_rate.parm").write_text(f"SIM_RATE_HZ {rate_hz:d}\n")
+    params = [
+        str(vehicle_file.load("c172").autopilot_params("arduplane")),
+        str(cwd / "sim_rate.parm"),
+    ]
     argv = [binary, "--model", "JSON:127.0.0.1", f"-I{INSTANCE}", "--home", home]
-    argv += ["--defaults", str(params), "--speedup", "100", "-w"]
+    argv += ["--defaults", ",".join(params), "--speedup", "100", "-w"]
     ap = _Autopilot(argv, cwd, seconds)
     stop = threading.Event()
     port = 5760 + AP.PORT_STRIDE * INSTANCE
@@ -161,17 +172,18 @@ def _arduplane(binary, folder, tag, home, params, seconds):
     return ap, stop
 
 
-def arduplane_on_sitl(binary, seconds, folder):
-    """Frames per second of the real ArduPlane against sitl (one C172, in flight), its
-    last JSON reply and the home it was started from."""
+def arduplane_on_sitl(binary, seconds, folder, rate_hz=None):
+    """Frames per second of the real ArduPlane at SIM_RATE_HZ ``rate_hz`` (default the
+    C172 file's) against sitl (one C172, in flight, one physics step a frame), its last
+    JSON reply and the home it was started from."""
+    rate_hz = _c172_rate_hz(rate_hz)
     sim = _scenario(folder)
     loop = L.Loop(sim, lockstep=True)
-    set_physics_step(sim, loop, 1.0 / AP.DEFAULT_RATE_HZ)
+    set_physics_step(sim, loop, 1.0 / rate_hz)
     bridge = AP.ArduPilotBridge(sim, loop, instance=INSTANCE, log=lambda text: None)
     bridge.open()
     home = AP.home_text(AP.home_of(sim))
-    params = vehicle_file.load("c172").autopilot_params("arduplane")
-    ap, stop = _arduplane(binary, folder, "sitl", home, params, seconds)
+    ap, stop = _arduplane(binary, folder, f"sitl-{rate_hz}", home, seconds, rate_hz)
     counter = _Counter(seconds)
     try:
         while not counter.done(bridge.counters["frames"], time.monotonic()):
@@ -184,16 +196,17 @@ def arduplane_on_sitl(binary, seconds, folder):
         bridge.close()
 
 
-def arduplane_ceiling(binary, seconds, folder, reply, home):
-    """Frames per second of the same ArduPlane (from ``home``) against a constant-state
-    responder: each servo packet answered at once with ``reply`` (a JSON reply of
-    sitl's), only its timestamp advanced by one frame."""
+def arduplane_ceiling(binary, seconds, folder, reply, home, rate_hz=None):
+    """Frames per second of the same ArduPlane (from ``home``, SIM_RATE_HZ ``rate_hz``,
+    default the C172 file's) against a constant-state responder: each servo packet
+    answered at once with ``reply`` (a JSON reply of sitl's), only its timestamp
+    advanced by one frame."""
+    rate_hz = _c172_rate_hz(rate_hz)
     rest = reply[reply.index(b',"imu"') :]
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", AP.DEFAULT_PORT + AP.PORT_STRIDE * INSTANCE))
     sock.settimeout(0.05)
-    params = vehicle_file.load("c172").autopilot_params("arduplane")
-    ap, stop = _arduplane(binary, folder, "ceiling", home, params, seconds)
+    ap, stop = _arduplane(binary, folder, f"ceiling-{rate_hz}", home, seconds, rate_hz)
     counter = _Counter(seconds)
     frames, last, t_s = 0, None, 0.0
     try:

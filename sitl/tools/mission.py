@@ -176,7 +176,8 @@ def mission_items(runway, circuit, autopilot="arduplane"):
 
 # ------------------------------------------------------------------ the record
 FAR_M = 100e3
-"""Samples farther than this from the threshold (m) are dropped (see :func:`_fly_mission`)."""
+"""Samples farther than this from the threshold (m) are ArduPlane's boot placeholders
+(see :func:`_fly_mission`)."""
 
 
 @dataclass
@@ -466,6 +467,9 @@ class Options:
     vehicle: str = "c172"
     builtin_model: str | None = None  # e.g. "plane": ArduPilot's own physics
     params: list = field(default_factory=list)  # parameter files, loaded in order
+    sim_rate_hz: int | None = None
+    """ArduPlane's SIM_RATE_HZ (physics frames per simulated second; sitl's
+    --ardupilot-rate with it, one physics step a frame); None: ArduPilot's 1200."""
     wind_mps: float = 2.5
     wind_from_deg: float = 240.0
     turbulence_w20_mps: float = 0.0
@@ -508,7 +512,8 @@ def fly_all(opt, runway=None, circuit=None, log=print):
     inject = None
     try:
         if opt.builtin_model is None:
-            argv, zenoh_at = _sitl_argv(opt, work, ["--ardupilot"])
+            rate = [] if opt.sim_rate_hz is None else ["--ardupilot-rate", str(opt.sim_rate_hz)]
+            argv, zenoh_at = _sitl_argv(opt, work, ["--ardupilot", *rate])
             sim = procs.start(argv, work / "sitl.log")
             lines = _wait_for_lines(
                 work / "sitl.log", "arduplane --model JSON", sim, opt.vehicles, 180.0
@@ -527,6 +532,10 @@ def fly_all(opt, runway=None, circuit=None, log=print):
         lat, lon, alt, hdg = (float(v) for v in homes[0].split(","))
         runway = runway or Runway(lat, lon, alt, hdg)
         params = [str(Path(p).resolve()) for p in opt.params] or [str(param_file(opt.vehicle))]
+        if opt.sim_rate_hz is not None:
+            rate_file = work / "sim_rate.parm"
+            rate_file.write_text(f"SIM_RATE_HZ {opt.sim_rate_hz:d}\n")
+            params.append(str(rate_file))
         items = mission_items(runway, circuit)
 
         def start_arduplane(k, suffix=""):
@@ -1101,9 +1110,12 @@ def _fly_mission(
         raise RuntimeError(f"no position received from the autopilot ({autopilot})")
     a = np.array(rows, dtype=float)
     x, y = runway.to_runway(a[:, 1], a[:, 2])
-    # While ArduPlane boots, before its home is set, its SIM_STATE places the airplane
-    # about (0, 0) deg; those samples are not this flight's.
+    # While ArduPlane boots its SIM_STATE holds placeholders: about (0, 0) deg before
+    # its home is set, then a sample or two at the home at 0 m MSL. Neither is this
+    # flight's (a runway more than 10 m above the sea cannot be flown 0 m MSL at).
     here = np.hypot(x, y) < FAR_M
+    if abs(runway.alt_m) > 10.0:
+        here &= np.abs(a[:, 3]) > 1.0
     a, x, y = a[here], x[here], y[here]
     if not len(a):
         raise RuntimeError(f"no position within {FAR_M:g} m of the runway from {autopilot}")
@@ -1156,6 +1168,12 @@ def add_command(sub):
         default=[],
         metavar="FILE",
         help="ArduPlane parameter file(s) in order (default: the vehicle's own)",
+    )
+    p.add_argument(
+        "--sim-rate",
+        type=int,
+        metavar="HZ",
+        help="ArduPlane's SIM_RATE_HZ, physics frames per simulated second (default 1200)",
     )
     p.add_argument("--wind", type=float, default=2.5, metavar="MPS", help="wind speed")
     p.add_argument("--wind-from", type=float, default=240.0, metavar="DEG", help="true")
@@ -1277,9 +1295,10 @@ def main(args):
                 file=sys.stderr,
             )
             return 2
-        if args.builtin or args.anchor or args.restart_sim_after is not None:
+        if args.builtin or args.anchor or args.restart_sim_after is not None or args.sim_rate:
             print(
-                "sitl: error: --builtin, --anchor and --restart-sim-after are ArduPlane's",
+                "sitl: error: --builtin, --anchor, --restart-sim-after and --sim-rate are "
+                "ArduPlane's",
                 file=sys.stderr,
             )
             return 2
@@ -1290,12 +1309,21 @@ def main(args):
             file=sys.stderr,
         )
         return 2
+    from bridge.ardupilot import RATE_VALID
+
+    if args.sim_rate is not None and not RATE_VALID[0] <= args.sim_rate <= RATE_VALID[1]:
+        print(
+            f"sitl: error: --sim-rate {args.sim_rate}: must be {RATE_VALID[0]}..{RATE_VALID[1]} Hz",
+            file=sys.stderr,
+        )
+        return 2
     opt = Options(
         arduplane=None if args.px4 is not None else args.arduplane,
         px4_build=args.px4,
         vehicle=args.vehicle,
         builtin_model=args.builtin,
         params=args.params,
+        sim_rate_hz=args.sim_rate,
         wind_mps=args.wind,
         wind_from_deg=args.wind_from,
         turbulence_w20_mps=LIGHT_TURBULENCE_W20_MPS if args.turbulence == "light" else 0.0,
