@@ -469,7 +469,8 @@ class Options:
     params: list = field(default_factory=list)  # parameter files, loaded in order
     sim_rate_hz: int | None = None
     """ArduPlane's SIM_RATE_HZ (physics frames per simulated second; sitl's
-    --ardupilot-rate with it, one physics step a frame); None: ArduPilot's 1200."""
+    --ardupilot-rate with it, one physics step a frame); None: the parameter files'
+    own (ArduPilot's 1200 when they set none), which sitl follows too."""
     wind_mps: float = 2.5
     wind_from_deg: float = 240.0
     turbulence_w20_mps: float = 0.0
@@ -1173,7 +1174,8 @@ def add_command(sub):
         "--sim-rate",
         type=int,
         metavar="HZ",
-        help="ArduPlane's SIM_RATE_HZ, physics frames per simulated second (default 1200)",
+        help="ArduPlane's SIM_RATE_HZ, physics frames per simulated second (default: the "
+        "parameter file's, else 1200)",
     )
     p.add_argument("--wind", type=float, default=2.5, metavar="MPS", help="wind speed")
     p.add_argument("--wind-from", type=float, default=240.0, metavar="DEG", help="true")
