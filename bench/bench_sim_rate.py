@@ -43,12 +43,11 @@ NAN = float("nan")
 def cost(binary, rate_hz, seconds, folder):
     """{frames_per_s, ceiling_frames_per_s, vs_ceiling, real_time_factor} at rate_hz."""
     folder.mkdir(parents=True)
-    on_sitl, reply, home = BA.arduplane_on_sitl(binary, seconds, folder, rate_hz)
-    ceiling = BA.arduplane_ceiling(binary, seconds, folder, reply, home, rate_hz)
+    on_sitl, ceiling = BA.arduplane_frames(binary, seconds, folder, rate_hz)
     return {
         "frames_per_s": on_sitl,
         "ceiling_frames_per_s": ceiling,
-        "vs_ceiling": on_sitl / ceiling,
+        "vs_ceiling": on_sitl / ceiling if ceiling > 0 else NAN,
         "real_time_factor": on_sitl / rate_hz,
     }
 

@@ -229,6 +229,14 @@ def arduplane_ceiling(binary, seconds, folder, reply, home, rate_hz=None):
         sock.close()
 
 
+def arduplane_frames(binary, seconds, folder, rate_hz=None):
+    """(frames per second against sitl, against the constant-state responder) of the
+    real ArduPlane at SIM_RATE_HZ ``rate_hz`` (default the C172 file's), measured one
+    after the other (:func:`arduplane_on_sitl`, :func:`arduplane_ceiling`)."""
+    on_sitl, reply, home = arduplane_on_sitl(binary, seconds, folder, rate_hz)
+    return on_sitl, arduplane_ceiling(binary, seconds, folder, reply, home, rate_hz)
+
+
 # ----------------------------------------------------------------------------- PX4
 def _px4(build, folder, tag, seconds):
     cwd = Path(folder) / f"px4-{tag}"
@@ -413,8 +421,7 @@ def measure(seconds, arduplane=None, px4_build=None):
     out = {}
     with tempfile.TemporaryDirectory(prefix="sitl-bench-") as folder:
         if arduplane:
-            on_sitl, reply, home = arduplane_on_sitl(arduplane, seconds, folder)
-            ceiling = arduplane_ceiling(arduplane, seconds, folder, reply, home)
+            on_sitl, ceiling = arduplane_frames(arduplane, seconds, folder)
             out["arduplane_json_frames_per_s"] = on_sitl
             out["arduplane_ceiling_frames_per_s"] = ceiling
             out["arduplane_vs_ceiling"] = on_sitl / ceiling if ceiling > 0 else math.nan
