@@ -278,6 +278,14 @@ def sim_rate_hz(vehicle):
     return int(value)
 
 
+def write_sim_rate(folder, rate_hz):
+    """An ArduPlane parameter file ``folder``/sim_rate.parm setting SIM_RATE_HZ =
+    rate_hz (Hz), to load after a vehicle's own; returns its path."""
+    path = Path(folder) / "sim_rate.parm"
+    path.write_text(f"SIM_RATE_HZ {rate_hz:d}\n")
+    return path
+
+
 def scenario_rate_hz(sim):
     """The frame rate sitl's physics step follows when ``--ardupilot-rate`` is not given:
     the SIM_RATE_HZ the vehicles' parameter files agree on (:func:`sim_rate_hz`), so that

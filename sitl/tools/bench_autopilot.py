@@ -158,10 +158,9 @@ def _arduplane(binary, folder, tag, home, seconds, rate_hz):
     """ArduPlane with the C172's parameter file, then SIM_RATE_HZ = rate_hz."""
     cwd = Path(folder) / f"arduplane-{tag}"
     cwd.mkdir()
-    (cwd / "sim_rate.parm").write_text(f"SIM_RATE_HZ {rate_hz:d}\n")
     params = [
         str(vehicle_file.load("c172").autopilot_params("arduplane")),
-        str(cwd / "sim_rate.parm"),
+        str(AP.write_sim_rate(cwd, rate_hz)),
     ]
     argv = [binary, "--model", "JSON:127.0.0.1", f"-I{INSTANCE}", "--home", home]
     argv += ["--defaults", ",".join(params), "--speedup", "100", "-w"]

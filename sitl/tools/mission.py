@@ -534,9 +534,9 @@ def fly_all(opt, runway=None, circuit=None, log=print):
         runway = runway or Runway(lat, lon, alt, hdg)
         params = [str(Path(p).resolve()) for p in opt.params] or [str(param_file(opt.vehicle))]
         if opt.sim_rate_hz is not None:
-            rate_file = work / "sim_rate.parm"
-            rate_file.write_text(f"SIM_RATE_HZ {opt.sim_rate_hz:d}\n")
-            params.append(str(rate_file))
+            from bridge.ardupilot import write_sim_rate
+
+            params.append(str(write_sim_rate(work, opt.sim_rate_hz)))
         items = mission_items(runway, circuit)
 
         def start_arduplane(k, suffix=""):
