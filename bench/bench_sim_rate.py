@@ -43,7 +43,7 @@ NAN = float("nan")
 def cost(binary, rate_hz, seconds, folder):
     """{frames_per_s, ceiling_frames_per_s, vs_ceiling, real_time_factor} at rate_hz."""
     folder.mkdir(parents=True)
-    on_sitl, ceiling = BA.arduplane_frames(binary, seconds, folder, rate_hz)
+    on_sitl, ceiling = (c.rate for c in BA.arduplane_frames(binary, seconds, folder, rate_hz))
     return {
         "frames_per_s": on_sitl,
         "ceiling_frames_per_s": ceiling,

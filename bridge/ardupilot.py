@@ -88,17 +88,19 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge import ardupilot_reply as AR
 from bridge.ardupilot_reply import REPLY_BYTES, write_reply
 from bridge.autopilot import (
+    FrameWait,
     add_instance_argument,
     home_text,
     quiet_mavlink_for_autopilot,
     reset_vehicle,
     set_physics_step,
 )
+from sitl.physics import controls, frames, jit
 from sitl.physics import dynamics as D
 from sitl.physics import environment as E
-from sitl.physics import frames, jit
 from sitl.physics import sensors as SN
 from sitl.physics import state as S
 from sitl.runtime.loop import SEV_INFO, SEV_NOTICE, SEV_WARNING, SOURCE_AUTOPILOT, LockstepWait
@@ -112,7 +114,7 @@ SIZE_32 = 8 + 2 * 32
 HEADER = struct.Struct("<HHI")
 PWM_16 = struct.Struct("<16H")
 PWM_32 = struct.Struct("<32H")
-PWM_VALID = (800, 2200)
+PWM_VALID = (AR.PWM_MIN_US, AR.PWM_MAX_US)
 RATE_VALID = (10, 20000)
 DEFAULT_RATE_HZ = 1200
 """ArduPilot SITL's default SIM_RATE_HZ: the frame rate the physics step is set to."""
@@ -135,8 +137,7 @@ RESUBMIT_S = 0.2
 """Unchanged servo outputs are submitted again this often (wall time), to keep the
 autopilot source live in the arbiter; changed ones at once."""
 
-BRAKE_RELEASE_THROTTLE = 0.05
-"""Throttle (0..1) beyond which the autopilot's first take-off releases the parking brake."""
+BRAKE_RELEASE_THROTTLE = AR.BRAKE_RELEASE_THROTTLE
 
 REASONS = ("bad_size", "bad_magic", "bad_rate", "other_sender", "pwm_out_of_range")
 
@@ -334,6 +335,7 @@ class _Instance:
     def __init__(self, k, name, fleet, row, port):
         self.k, self.name, self.fleet, self.row, self.port = k, name, fleet, row, port
         self.sock = None
+        self.wait = None  # its FrameWait (one instance)
         self.peer = None
         self.last_rx = -math.inf
         self.last_count = None  # frame_count of the last frame stepped
@@ -351,6 +353,21 @@ class _Instance:
         self.submitted_pwm = None
         self.submitted_at = -math.inf
         self.submitted_bad = 0
+        self.n_channels = 0  # PWM words in the last packet
+
+
+def output_table(outputs):
+    """``outputs`` ((servo channel, control name, kind), ...) as the (M, 4) int64 rows of
+    :func:`bridge.ardupilot_reply.frame`: channel, kind, control index, second control
+    index or -1 (``brakes`` drives both wheel brakes)."""
+    rows = []
+    for ch, control, kind in outputs:
+        if control == "brakes":
+            j = (controls.U_BRAKE_LEFT, controls.U_BRAKE_RIGHT)
+        else:
+            j = (controls.NAMES[control], -1)
+        rows.append((ch, AR.KIND_RANGE if kind == RANGE else AR.KIND_CENTRED, *j))
+    return np.array(rows, dtype=np.int64).reshape(-1, 4)
 
 
 class ArduPilotBridge:
@@ -389,6 +406,7 @@ class ArduPilotBridge:
                 "received",
                 "frames",
                 "steps",
+                "compiled_frames",
                 "replies",
                 "repeats",
                 "repeats_pending",
@@ -418,11 +436,52 @@ class ArduPilotBridge:
             np.zeros(3),
         )
         self._view = memoryview(self._buf)
+        self._pkt = np.frombuffer(self._buf, dtype=np.uint8)
+        self._out_view = memoryview(self._out)
+        self._frame = None  # one vehicle: its ordinary frame compiled (_bind_frame)
+        self._row = None
+        self._reply_n = 0
+        if len(self.instances) == 1:
+            self._bind_frame()
         self._socks = []
         self.steps_per_frame = 1
         self._rate_warned = False
         self.opened = False
         self.print_stats = False
+
+    def _bind_frame(self):
+        """Compile (or load) :func:`bridge.ardupilot_reply.frame` for the one vehicle."""
+        inst = self.instances[0]
+        self._frame_args = (output_table(inst.outputs), inst.fleet, self.sensors)
+        self._frame = jit.bind(AR.frame, *self._frame_arguments(np.zeros(controls.NU), 1))
+
+    def _frame_arguments(self, row, n_steps):
+        table, f, sn = self._frame_args
+        sim = self.sim
+        return (
+            self._pkt,
+            self.instances[0].n_channels,
+            table,
+            self.instances[0].brake_released,
+            row,
+            f.x,
+            f.u,
+            f.dx_prev,
+            f.model,
+            sim.env,
+            float(sim.dt_s),
+            int(n_steps),
+            int(sim.method),
+            int(sim.normalize_every),
+            sn.outs[0],
+            sn.mag_ned[0],
+            sn.params[0],
+            sn.states[0],
+            sn.ys[0],
+            (sim.steps + n_steps) * sim.dt_s,
+            self._home,
+            self._out,
+        )
 
     def port_of(self, k):
         return self.base_port + PORT_STRIDE * (self.instance + k)
@@ -444,7 +503,7 @@ class ArduPilotBridge:
                     f"{e.strerror or e}",
                 ) from None
             if len(self.instances) == 1:
-                s.settimeout(RECV_TIMEOUT_S)  # one instance: blocking receive, timed out
+                inst.wait = FrameWait(s, RECV_TIMEOUT_S)  # one instance: receive, timed out
             else:
                 s.setblocking(False)  # several: select, then drain each
             inst.sock = s
@@ -489,16 +548,16 @@ class ArduPilotBridge:
         buf = self._buf
         if len(self.instances) == 1:
             inst = self.instances[0]
-            sock = inst.sock
+            wait = inst.wait
             while self.clock() < end:
                 try:
-                    n, addr = sock.recvfrom_into(buf)
-                except TimeoutError:
-                    continue
+                    got = wait.recv_into(buf)
                 except OSError:  # ICMP port unreachable from a vanished peer, and the like
                     self.counters["send_errors"] += 1
                     continue
-                self._packet(inst, n, addr)
+                if got is None:  # no frame for RECV_TIMEOUT_S
+                    continue
+                self._packet(inst, *got)
                 if inst.pending:
                     self._step_and_reply()
                     advances += 1
@@ -582,6 +641,7 @@ class ArduPilotBridge:
         inst.pending_count = count
         inst.rate = rate
         inst.pwm = pwm_struct.unpack_from(self._buf, 8)
+        inst.n_channels = (n - 8) // 2
         self.counters["frames"] += 1
 
     def _restart(self, inst, count):
@@ -635,6 +695,8 @@ class ArduPilotBridge:
             self.loop.arbiter.submit(SOURCE_AUTOPILOT, inst.k, values)
 
     def _step_and_reply(self):
+        if self._frame is not None and self._compiled_frame():
+            return
         rate = self.instances[0].rate
         now = self.clock()
         for inst in self.instances:
@@ -659,6 +721,49 @@ class ArduPilotBridge:
             reply = self._format(t, inst.fleet.x[i], outs[fi][i], y)
             inst.reply = reply
             self._send(inst, reply)
+
+    def _compiled_frame(self):
+        """One vehicle's ordinary frame in one compiled call
+        (:func:`bridge.ardupilot_reply.frame` through
+        :meth:`sitl.runtime.loop.Loop.advance_compiled`): the same controls, state,
+        readings and reply as the ordinary path. Returns False, with nothing done, when
+        the frame needs the ordinary path: the take-off power that releases the
+        parking brake, a failure injected, another source's controls, the sensors'
+        field due, a PWM value out of range or clamped, the loop paused or recording."""
+        inst = self.instances[0]
+        sim, loop = self.sim, self.loop
+        if (
+            inst.frozen
+            or inst.own_failed
+            or sim.failures[inst.k]
+            or loop.arbiter.active[inst.k] != SOURCE_AUTOPILOT
+        ):
+            return False
+        n = self._steps_for(inst.rate)
+        if self.sensors.field_due((sim.steps + n) * sim.dt_s):
+            return False
+        self._row = loop.arbiter.renew(SOURCE_AUTOPILOT, inst.k)
+        if self._row is None or loop.advance_compiled(n, self._run_frame, self._send_reply) is None:
+            return False
+        inst.submitted_pwm = None  # the row now holds this packet's controls
+        self.counters["steps"] += n
+        self.counters["compiled_frames"] += 1
+        inst.last_count = inst.pending_count
+        inst.pending = False
+        inst.reply = self._out[: self._reply_n].tobytes()
+        return True
+
+    def _run_frame(self, n_steps):
+        """The compiled frame of n_steps (under the loop's lock): its status bits, or None
+        when it declined."""
+        status, self._reply_n = self._frame(*self._frame_arguments(self._row, n_steps))
+        return None if status == AR.DECLINED else status
+
+    def _send_reply(self):
+        """The compiled frame's reply, sent at once (the bookkeeping follows while
+        ArduPilot computes)."""
+        self.wait.stepped(self.clock())
+        self._send(self.instances[0], self._out_view[: self._reply_n])
 
     def _failed_readings(self, inst, y, failed):
         """The readings ArduPilot gets with sensor failures (``sim.failures``): a dead

@@ -1,7 +1,8 @@
 """The JSON reply ArduPilot's SITL reads every frame (:mod:`bridge.ardupilot` states its
 keys, frames and units), written by a compiled kernel (:func:`write_reply`) into a
 preallocated buffer: fixed decimals per number (``REPLY_KEYS``), no formatting or
-allocation per number.
+allocation per number; and the whole ordinary lockstep frame in one compiled call
+(:func:`frame`: the servo packet's controls, the physics steps, the sensors, the reply).
 
 A module of its own so that the fuzzer can instrument :mod:`bridge.ardupilot` (numba
 compiles a kernel from its plain bytecode).
@@ -11,9 +12,13 @@ import math
 
 import numpy as np
 
+from sitl.physics import controls as C
 from sitl.physics import dynamics as D
+from sitl.physics import environment as E
+from sitl.physics import frames
 from sitl.physics import sensors as SN
-from sitl.physics.jit import kernel
+from sitl.physics import state as S
+from sitl.physics.jit import entry_kernel, kernel
 
 REPLY_KEYS = (
     ('\n{"timestamp":', 9),
@@ -147,3 +152,123 @@ def write_reply(buf, t_s, y, o, q, home):
         buf[pos] = _TEXT[j]
         pos += 1
     return pos
+
+
+PWM_MIN_US, PWM_MAX_US = 800, 2200
+"""Driven PWM outside this range is ignored and counted (:mod:`bridge.ardupilot`)."""
+KIND_CENTRED, KIND_RANGE = 0, 1
+"""Output kinds: ``(pwm - 1500) / 500`` and ``(pwm - 1000) / 1000``."""
+BRAKE_RELEASE_THROTTLE = 0.05
+"""Throttle (0..1) beyond which the autopilot's first take-off releases the parking brake."""
+DECLINED = -1
+""":func:`frame`'s status when the packet's controls need the ordinary path."""
+_RANGES = C.RANGES.copy()
+
+
+@kernel
+def _servo_controls(pkt, n_channels, outputs, brake_released, values):
+    """The controls of servo packet ``pkt`` (uint8 bytes; ``n_channels`` PWM words from
+    byte 8, little-endian) into ``values`` (len(outputs),): ``outputs`` (M, 4) int64 rows
+    (servo channel from 1, kind, control index, second control index or -1). A channel
+    not driven (0 or beyond the packet) gives NaN. Returns False if a driven channel is
+    outside PWM_MIN_US..PWM_MAX_US or its control would be clamped (the ordinary path
+    counts those), or, before ``brake_released``, the throttle passes
+    BRAKE_RELEASE_THROTTLE (the ordinary path releases the brake)."""
+    for m in range(outputs.shape[0]):
+        ch = outputs[m, 0]
+        pwm = 0
+        if ch <= n_channels:
+            pwm = int(pkt[6 + 2 * ch]) | (int(pkt[7 + 2 * ch]) << 8)
+        if pwm == 0:
+            values[m] = math.nan
+            continue
+        if pwm < PWM_MIN_US or pwm > PWM_MAX_US:
+            return False
+        if outputs[m, 1] == KIND_RANGE:
+            v = (pwm - 1000.0) / 1000.0
+        else:
+            v = (pwm - 1500.0) / 500.0
+        for j in (outputs[m, 2], outputs[m, 3]):
+            if j >= 0 and (v < _RANGES[j, 0] or v > _RANGES[j, 1]):
+                return False
+            if j == C.U_THROTTLE and not brake_released and v > BRAKE_RELEASE_THROTTLE:
+                return False
+        values[m] = v
+    return True
+
+
+@entry_kernel
+def frame(
+    pkt,
+    n_channels,
+    outputs,
+    brake_released,
+    row,
+    xs,
+    us,
+    dx_prev,
+    model,
+    env,
+    dt,
+    n_steps,
+    method,
+    normalize,
+    outs,
+    mag_ned,
+    params,
+    states,
+    ys,
+    t_s,
+    home,
+    reply,
+):
+    """One ordinary lockstep frame of a fleet of one vehicle, in one compiled call.
+
+    The servo packet's controls (:func:`_servo_controls`; ``brake_released``: the
+    parking brake has been released) are written into the autopilot's controls row
+    ``row`` (NU,); the fleet (``xs``, ``us``, ``dx_prev``, ``model``, ``env``) flies
+    them for ``n_steps`` of ``dt`` s and the sensors read the new state
+    (:func:`sitl.physics.sensors.advance_and_measure`: ``outs``, ``ys``, ``states``
+    updated); the
+    JSON reply for simulated time ``t_s`` (s, after the steps) is written into
+    ``reply`` (its attitude from the state on a flat Earth with quaternion attitude, else
+    from the outputs' Euler angles, as :mod:`bridge.ardupilot` does). Returns (status bits, reply
+    length), or (DECLINED, 0) with nothing changed when the packet needs the ordinary
+    path.
+    """
+    values = np.empty(outputs.shape[0])
+    if not _servo_controls(pkt, n_channels, outputs, brake_released, values):
+        return DECLINED, 0
+    for m in range(outputs.shape[0]):
+        if not math.isnan(values[m]):
+            for j in (outputs[m, 2], outputs[m, 3]):
+                if j >= 0:
+                    row[j] = values[m]
+    status = SN.advance_and_measure(
+        row,
+        xs,
+        us,
+        dx_prev,
+        model,
+        env,
+        dt,
+        n_steps,
+        method,
+        normalize,
+        outs,
+        mag_ned,
+        params,
+        states,
+        ys,
+    )
+    o = outs[0]
+    q = np.empty(4)
+    if env.params[E.E_EARTH] == E.EARTH_FLAT and env.params[E.E_ATTITUDE] == E.ATTITUDE_QUATERNION:
+        for j in range(4):
+            q[j] = xs[0, S.ATT + j]
+    else:
+        d2r = math.pi / 180.0
+        q[0], q[1], q[2], q[3] = frames.euler_to_quat(
+            o[D.O_ROLL_DEG] * d2r, o[D.O_PITCH_DEG] * d2r, o[D.O_YAW_DEG] * d2r
+        )
+    return status, write_reply(reply, t_s, ys[0], o, q, home)

@@ -1,10 +1,14 @@
 """What both autopilot bridges (``bridge.ardupilot``, ``bridge.px4``) share: the physics
-step fitted to the autopilot's frame, a vehicle put back under a restarted autopilot,
-the home as the autopilots write it, sitl's own MAVLink endpoint quieted while an
-autopilot talks to the ground station, and the ``--instance`` option."""
+step fitted to the autopilot's frame, the wait for its next frame, a vehicle put back
+under a restarted autopilot, the home as the autopilots write it, sitl's own MAVLink
+endpoint quieted while an autopilot talks to the ground station, and the
+``--instance`` option."""
 
 import argparse
 import math
+import socket
+import struct
+import time
 
 from sitl.physics import state as S
 from sitl.runtime.loop import SOURCE_AUTOPILOT
@@ -28,6 +32,64 @@ def set_physics_step(sim, loop, frame_s):
             if every:
                 h.every_steps = max(1, round(every * dt0 / dt))
     return k
+
+
+SPIN_S = 0.0004
+"""Longest busy wait (wall s) for an autopilot's next frame, when its last one came
+sooner than this after the reply."""
+
+
+def set_receive_timeout(sock, timeout_s):
+    """Make ``sock`` blocking, with a receive the kernel times out after ``timeout_s``
+    (SO_RCVTIMEO: it raises BlockingIOError). A Python timeout would poll before every
+    receive and every send: two more system calls a frame."""
+    sock.settimeout(None)
+    timeval = struct.pack("@ll", int(timeout_s), round((timeout_s % 1.0) * 1e6))
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, timeval)
+
+
+class FrameWait:
+    """Waits for an autopilot's next frame on ``sock`` (made blocking with a receive
+    timeout, :func:`set_receive_timeout`), busy-polling for up to SPIN_S first while
+    the frames come sooner than that (an autopilot faster than real time, in lockstep).
+
+    A process that sleeps until the frame arrives wakes on a cold core: measured with the
+    real ArduPlane at ``--speedup 100``, sitl's part of a frame (from the servo packet
+    to the reply) took 30 us when it slept and 13.5 us when it polled. Frames that come
+    further apart than SPIN_S (an autopilot in real time) are waited for asleep, at no
+    CPU cost. ``spins`` and ``sleeps`` count the two kinds of wait."""
+
+    def __init__(self, sock, timeout_s, clock=time.perf_counter):
+        set_receive_timeout(sock, timeout_s)
+        self.sock = sock
+        self.clock = clock
+        self.spin = False
+        self.spins = self.sleeps = 0
+
+    def recv_into(self, buf):
+        """(nbytes, address) of the next datagram into ``buf``, or None when the timeout
+        passed. Other OSErrors pass on."""
+        sock, clock = self.sock, self.clock
+        if self.spin:
+            end = clock() + SPIN_S
+            while True:
+                try:
+                    got = sock.recvfrom_into(buf, 0, socket.MSG_DONTWAIT)
+                except BlockingIOError:
+                    if clock() < end:
+                        continue
+                    break
+                self.spins += 1
+                return got
+        t0 = clock()
+        try:
+            got = sock.recvfrom_into(buf)
+        except BlockingIOError:
+            self.spin = False
+            return None
+        self.sleeps += 1
+        self.spin = clock() - t0 < SPIN_S
+        return got
 
 
 def reset_vehicle(sim, loop, sensors, k, fleet_index, row):

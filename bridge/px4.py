@@ -259,6 +259,7 @@ class PX4Bridge:
                 "disconnects",
                 "send_errors",
                 "no_lockstep_flag",
+                "compiled_steps",
             ),
             0,
         )
@@ -292,6 +293,13 @@ class PX4Bridge:
             0,
             np.zeros(2, dtype=np.int64),
         )
+        self._slow = False
+        self._row = None
+        self._step_frame = None  # one vehicle: its ordinary step compiled
+        if len(self.instances) == 1:
+            self._step_frame = jit.bind(
+                SN.advance_and_measure, *self._step_arguments(np.zeros(C.NU), 1)
+            )
 
     # ----------------------------------------------------------------- sockets
     def open(self):
@@ -556,18 +564,71 @@ class PX4Bridge:
 
     # ----------------------------------------------------------------- stepping
     def _step(self, free):
-        self.loop.advance(1)
         self.counters["free_steps" if free else "steps"] += 1
-        self.sensors.sample()
         self._steps_since_slow += 1
-        slow = self._steps_since_slow >= self.slow_every
-        if slow:
+        self._slow = self._steps_since_slow >= self.slow_every
+        if self._slow:
             self._steps_since_slow = 0
+        if not self._compiled_step():
+            self.loop.advance(1)
+            self.sensors.sample()
+            self._send_all()
+
+    def _compiled_step(self):
+        """One vehicle's ordinary step in one compiled call
+        (:func:`sitl.physics.sensors.advance_and_measure` through
+        :meth:`sitl.runtime.loop.Loop.advance_compiled`): the same state and readings
+        as :meth:`sitl.runtime.loop.Loop.advance` and :meth:`Sensors.sample`. Returns
+        False, with nothing done, when the step needs the ordinary path: several
+        vehicles, another source's controls (or none yet), a failure injected, the
+        sensors' field due, the loop paused or recording."""
+        if self._step_frame is None:
+            return False
+        inst = self.instances[0]
+        sim, loop = self.sim, self.loop
+        if sim.failures[inst.k] or loop.arbiter.active[inst.k] != SOURCE_AUTOPILOT:
+            return False
+        if self.sensors.field_due((sim.steps + 1) * sim.dt_s):
+            return False
+        self._row = loop.arbiter.renew(SOURCE_AUTOPILOT, inst.k)
+        if self._row is None:
+            return False
+        if loop.advance_compiled(1, self._run_step, self._send_all) is None:
+            return False
+        self.counters["compiled_steps"] += 1
+        return True
+
+    def _step_arguments(self, row, n_steps):
+        f, sn, sim = self.instances[0].fleet, self.sensors, self.sim
+        return (
+            row,
+            f.x,
+            f.u,
+            f.dx_prev,
+            f.model,
+            sim.env,
+            float(sim.dt_s),
+            int(n_steps),
+            int(sim.method),
+            int(sim.normalize_every),
+            sn.outs[0],
+            sn.mag_ned[0],
+            sn.params[0],
+            sn.states[0],
+            sn.ys[0],
+        )
+
+    def _run_step(self, n_steps):
+        """The compiled step (under the loop's lock): its status bits."""
+        return self._step_frame(*self._step_arguments(self._row, n_steps))
+
+    def _send_all(self):
+        """Every instance's sensor frames for the step just made."""
         self.wait.stepped(self.clock())
         for inst in self.instances:
             inst.pending = False
             if inst.conn is not None:
-                self._send_sensors(inst, slow)
+                self._send_sensors(inst, self._slow)
 
     def _time_us(self, inst):
         t_us = T0_US + round(self.sim.t_s * 1e6) + inst.time_offset_us

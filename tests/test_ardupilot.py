@@ -22,7 +22,7 @@ import pytest
 
 from bridge import ardupilot as AP
 from bridge import ardupilot_reply as AR
-from bridge.autopilot import set_physics_step
+from bridge.autopilot import SPIN_S, FrameWait, set_physics_step
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
 from sitl.physics import sensors as SN
@@ -407,6 +407,98 @@ def test_a_frame_rate_going_down_to_sim_rate_hz_warns_once_and_steps_whole_steps
     assert sim_json_parse(reply)[0]["timestamp"] == pytest.approx((100 + 10) / 1200, abs=1e-9)
     warned = [e for e in r.events if "not a multiple" in e]
     assert len(warned) == 1 and "1199 Hz" in warned[0] and "--ardupilot-rate" in warned[0]
+
+
+class StepProbe:
+    """A sampled output (as the CSV log is): the step count and state at every call."""
+
+    def __init__(self, every_steps):
+        self.every_steps = every_steps
+        self.seen = []
+
+    def on_frame(self, sim, t_s):
+        self.seen.append((sim.steps, sim.fleets[0].x.copy()))
+
+
+def test_the_compiled_frame_is_bit_for_bit_the_ordinary_path(rig):
+    """One vehicle's ordinary frames run as one compiled call (controls, steps, sensors,
+    reply); the frames it declines take the ordinary path. Against a bridge that takes
+    the ordinary path always: the same replies byte for byte, the same states at every
+    sampled output, the same counts of dropped and clamped values, through the parking
+    brake's release, clamped and out-of-range PWM, a channel not driven, 32-channel
+    packets and a frame rate that makes two steps a frame."""
+    rigs = [rig(start="runway", rate=1200) for _ in range(2)]
+    rigs[1].bridge._frame = None  # the ordinary path only
+    probes = [StepProbe(7) for _ in rigs]
+    for r, probe in zip(rigs, probes, strict=True):
+        r.loop.outputs.append(probe)
+    clients = [r.client() for r in rigs]
+    pwm0 = trim_pwm(rigs[0].sim)
+    noise = np.random.default_rng(3)
+    for count in range(2400):
+        pwm = [v + int(noise.integers(-40, 41)) for v in pwm0]
+        pwm[2] = 1000 + count % 30 if count < 600 else 1900  # take-off power at 600
+        if count % 97 == 5:
+            pwm[1] = 2150  # pitch clamped to 1
+        if count % 89 == 7:
+            pwm[0] = 0  # roll not driven
+        if count % 83 == 3:
+            pwm[3] = 2500  # out of range: ignored
+        rate = 600 if 1500 <= count < 1800 else 1200
+        channels = 32 if count % 5 == 0 else 16
+        data = packet(count, pwm, rate=rate, channels=channels)
+        replies = [r.exchange(c, data) for r, c in zip(rigs, clients, strict=True)]
+        assert replies[0] == replies[1], count
+    for r in rigs:
+        r.close()  # the serving threads end: their counts are final
+    a, b = (r.bridge for r in rigs)
+    assert np.array_equal(rigs[0].sim.fleets[0].x, rigs[1].sim.fleets[0].x)
+    assert [s for s, _ in probes[0].seen] == [s for s, _ in probes[1].seen]
+    seen_a, seen_b = (p.seen for p in probes)
+    assert all(np.array_equal(x, y) for (_, x), (_, y) in zip(seen_a, seen_b, strict=True))
+    assert a.dropped == b.dropped and a.dropped["pwm_out_of_range"] > 0
+    stats = [r.loop.arbiter.stats() for r in rigs]
+    assert stats[0] == stats[1] and stats[0]["sanitize"]["autopilot"]["clamped"]["pitch"] > 0
+    assert b.counters["compiled_frames"] == 0
+    assert 0.8 * 2400 < a.counters["compiled_frames"] < 2400
+    assert rigs[0].sim.fleets[0].u[0, C.U_PARKING_BRAKE] == 0.0  # released at take-off power
+    assert {k: v for k, v in a.counters.items() if k != "compiled_frames"} == {
+        k: v for k, v in b.counters.items() if k != "compiled_frames"
+    }
+
+
+def test_the_frame_wait_polls_for_fast_frames_and_sleeps_through_slow_ones():
+    """Frames that come sooner than SPIN_S after the last are polled for; frames further
+    apart, and the first, are slept for; no frame in the timeout gives None."""
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        rx.bind(("127.0.0.1", 0))
+        tx.connect(rx.getsockname())
+        wait = FrameWait(rx, 0.05)
+        buf = bytearray(64)
+        assert rx.gettimeout() is None  # blocking: the kernel times the receive out
+        t0 = time.perf_counter()
+        assert wait.recv_into(buf) is None
+        assert time.perf_counter() - t0 >= 0.04 and not wait.spin
+        tx.send(b"first")
+        n, addr = wait.recv_into(buf)
+        assert bytes(buf[:n]) == b"first" and addr == tx.getsockname()
+        assert (wait.sleeps, wait.spins) == (1, 0)
+        for k in range(20):  # in lockstep: each frame comes back at once
+            tx.send(b"%d" % k)
+            n, _ = wait.recv_into(buf)
+            assert bytes(buf[:n]) == b"%d" % k
+        # polled for (a wait that a busy machine stretches beyond SPIN_S sleeps once)
+        assert wait.spins + wait.sleeps == 21 and wait.spins >= 15
+        sleeps = wait.sleeps
+        threading.Timer(10 * SPIN_S, tx.send, (b"late",)).start()  # later than the spin
+        n, _ = wait.recv_into(buf)
+        assert bytes(buf[:n]) == b"late" and wait.sleeps == sleeps + 1
+        assert not wait.spin  # it came late: the next wait sleeps at once
+    finally:
+        rx.close()
+        tx.close()
 
 
 def test_frame_count_going_back_is_a_restart_that_resets_the_vehicle(rig):

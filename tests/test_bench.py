@@ -43,7 +43,7 @@ def test_bench_json_prints_every_figure(sitl):
         on_sitl, ceiling, ratio = (r[k] for k in keys[:3])
         assert on_sitl > 0 and ceiling > 0, (on_sitl, ceiling)
         assert math.isclose(ratio, on_sitl / ceiling)
-        if autopilot == "px4":  # both sides of a frame cost CPU time
-            cpu = r["px4_cpu_us_per_frame"]
-            assert set(cpu) == {"sitl", "px4_on_sitl", "responder", "px4_on_responder"}
-            assert all(0 < v < 1e6 for v in cpu.values()), cpu
+        cpu = r[f"{autopilot}_cpu_us_per_frame"]  # both sides of a frame cost CPU time
+        mine = {"sitl", f"{autopilot}_on_sitl", "responder", f"{autopilot}_on_responder"}
+        assert set(cpu) == mine
+        assert all(0 < v < 1e6 for v in cpu.values()), cpu

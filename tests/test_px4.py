@@ -19,6 +19,7 @@ from sitl.physics import controls as C
 from sitl.physics import dynamics as D
 from sitl.physics import frames
 from sitl.physics import sensors as SN
+from sitl.physics import state as S
 from sitl.runtime import loop as L
 from sitl.runtime import scenario
 from sitl.runtime.sim import Simulation
@@ -101,6 +102,46 @@ def controls_1030(roll=0.0, pitch=0.0, yaw=0.0, throttle=0.0):
     c[C1030["ail_l"]], c[C1030["ail_r"]] = -roll, roll
     c[C1030["elev"]], c[C1030["rudder"]], c[C1030["throttle"]] = pitch, yaw, throttle
     return c
+
+
+def test_the_compiled_step_is_bit_for_bit_the_ordinary_path(rig):
+    """One vehicle's ordinary lockstep step runs as one compiled call (the autopilot's
+    controls, the step, the sensors); against a bridge that takes the ordinary path
+    always, PX4 gets the same bytes in every message, through arming (the parking
+    brake), take-off power, NaN and clamped actuator values."""
+    rigs = [rig(start="runway") for _ in range(2)]
+    rigs[1].bridge._step_frame = None  # the ordinary path only
+    for r in rigs:
+        r.bridge._free_due = lambda now: math.inf  # no free-running steps: lockstep only
+    peers = [Px4Peer(r.port) for r in rigs]
+    noise = np.random.default_rng(5)
+    got = [[], []]
+    t_us = 0
+    for k in range(1500):
+        roll, pitch, yaw = noise.uniform(-0.3, 0.3, 3)
+        c = controls_1030(roll, pitch, yaw, throttle=0.9 if k >= 300 else 0.0)
+        if k % 61 == 7:
+            c[C1030["elev"]] = float("nan")
+        if k % 53 == 3:
+            c[C1030["throttle"]] = 1.7  # clamped to 1
+        for p, messages in zip(peers, got, strict=True):
+            p.actuators(c, t_us, armed=k >= 100)
+            while True:
+                m = p.recv()
+                messages.append(bytes(m.get_msgbuf()))
+                if m.get_type() == "HIL_SENSOR":
+                    break
+        t_us = m.time_usec
+    assert got[0] == got[1]
+    a, b = (r.bridge for r in rigs)
+    assert np.array_equal(rigs[0].sim.fleets[0].x, rigs[1].sim.fleets[0].x)
+    assert rigs[0].sim.fleets[0].x[0, S.VEL] > 1.0  # it rolled
+    assert b.counters["compiled_steps"] == 0 and a.counters["compiled_steps"] > 1200
+    assert a.dropped == b.dropped and a.dropped["nan_controls"] > 0
+    stats = [r.loop.arbiter.stats() for r in rigs]
+    assert stats[0] == stats[1] and stats[0]["sanitize"]["autopilot"]["clamped"]["throttle"] > 0
+    for p in peers:
+        p.close()
 
 
 def test_connect_heartbeat_then_hil_sensor_units_and_bits(rig):

@@ -560,6 +560,36 @@ def measure(xs, us, model, env, outs, mag_ned, params, states, ys):
         _sample_one(xs[i], outs[i], mag_ned[i], params, states[i], env, ys[i])
 
 
+@entry_kernel
+def advance_and_measure(
+    row,
+    xs,
+    us,
+    dx_prev,
+    model,
+    env,
+    dt,
+    n_steps,
+    method,
+    normalize,
+    outs,
+    mag_ned,
+    params,
+    states,
+    ys,
+):
+    """An autopilot's lockstep frame for a fleet of one vehicle, in one call: its
+    controls ``us[0]`` set to ``row`` (NU,; the autopilot's controls, as the control
+    arbiter applies the winning source's), n_steps of dt s
+    (:func:`sitl.physics.integrators.advance`), then :func:`measure`. Returns the
+    status bits."""
+    for j in range(row.shape[0]):
+        us[0, j] = row[j]
+    status = integrators.advance(xs, us, dx_prev, model, env, dt, n_steps, method, normalize)
+    measure(xs, us, model, env, outs, mag_ned, params, states, ys)
+    return status
+
+
 # ------------------------------------------------------------ the field model
 def earth_field_ned(lat_deg, lon_deg, h_m, date_year):
     """The World Magnetic Model's field (north, east, down) in gauss at a position
@@ -650,7 +680,7 @@ class Sensors:
         sim = self.sim
         env = sim.env
         t = sim.t_s
-        if t - self._field_t >= 1.0 or t < self._field_t:
+        if self.field_due(t):
             self._field_t = t
             self.truth()
             self.update_field()
@@ -670,6 +700,11 @@ class Sensors:
                 self._measure[k] = jit.bind(measure, *args)
             self._measure[k](*args)
         return self.ys
+
+    def field_due(self, t_s):
+        """True when :meth:`sample` at simulated time ``t_s`` (s) refreshes the Earth's
+        field (once a simulated second)."""
+        return t_s - self._field_t >= 1.0 or t_s < self._field_t
 
     @property
     def field_updates(self):

@@ -194,6 +194,16 @@ class ControlArbiter:
             self._rows.pop((source, k), None)
             self._seen.pop((source, k), None)
 
+    def renew(self, source, k):
+        """The controls row (NU,) ``source`` submitted for vehicle k, to be written in
+        place by a compiled frame (:meth:`Loop.advance_compiled`), its submission renewed
+        now; None when it has none live."""
+        with self._lock:
+            row = self._rows.get((source, k))
+            if row is not None:
+                self._seen[(source, k)] = self.clock()
+            return row
+
     def live(self, source, k):
         """A copy of the controls (NU) ``source`` last submitted for vehicle k, or None
         when it has submitted none since it last timed out (or the last reset)."""
@@ -613,6 +623,9 @@ class Loop:
             for h in sampled:
                 if self.sim.steps % h.every_steps == 0:
                     self._hook(h, "on_frame", self.sim, self.sim.t_s)
+        self._report_status()
+
+    def _report_status(self):
         new = self.status & ~self._reported_status
         if new:
             self._reported_status |= new
@@ -633,6 +646,38 @@ class Loop:
             self.counters["lockstep_advances"] += 1
             self._call_outputs()
             return int(n_steps)
+
+    def advance_compiled(self, n_steps, frame, then):
+        """Lockstep: advance n_steps through ``frame(n_steps)``, a bridge's compiled
+        frame that steps the physics with its autopilot's controls (the active source,
+        its row renewed by :meth:`ControlArbiter.renew`) and reads the sensors in one
+        call, and returns the status bits, or None when it declines; then, with the
+        steps counted, ``then()`` (the bridge sends its reply: the autopilot computes
+        while the loop does its own bookkeeping). Only an ordinary frame goes this way:
+        returns None, with nothing done, when the loop is paused or recording, or a
+        sampled output falls inside the steps; the caller then takes :meth:`advance`.
+        Otherwise returns the status bits."""
+        with self.lock:
+            self.process_commands()
+            sim = self.sim
+            if self.paused or sim.recorder is not None:
+                return None
+            for h in self._sampled():
+                if h.every_steps - sim.steps % h.every_steps < n_steps:
+                    return None
+            status = frame(n_steps)
+            if status is None:
+                return None
+            sim.stepped(n_steps)
+            then()
+            self.status |= status
+            self._report_status()
+            for h in self._sampled():
+                if sim.steps % h.every_steps == 0:
+                    self._hook(h, "on_frame", sim, sim.t_s)
+            self.counters["lockstep_advances"] += 1
+            self._call_outputs()
+            return status
 
     # ------------------------------------------------------------------------- run
     def run(self, duration_s=None):

@@ -342,6 +342,11 @@ class Simulation:
             self.recorder.after_step(self)
         return status
 
+    def stepped(self, n_steps):
+        """Count n_steps that a compiled frame took for every vehicle itself (a bridge's
+        :meth:`sitl.runtime.loop.Loop.advance_compiled`; never while a recorder listens)."""
+        self.steps += n_steps
+
     def reset(self):
         for fleet in self.fleets:
             fleet.reset()

@@ -24,9 +24,10 @@ Prints, or with ``--json`` one JSON object with:
   environment, the real autopilots' lockstep frame rates against sitl and against a
   constant-state responder, and their ratio (:mod:`sitl.tools.bench_autopilot`):
   ``arduplane_json_frames_per_s``, ``arduplane_ceiling_frames_per_s``,
-  ``arduplane_vs_ceiling``, ``px4_frames_per_s``, ``px4_ceiling_frames_per_s``,
-  ``px4_vs_ceiling``, and ``px4_cpu_us_per_frame``: the CPU time of a frame (us) in
-  sitl, in PX4 against sitl, in the responder and in PX4 against the responder.
+  ``arduplane_vs_ceiling``, ``arduplane_cpu_us_per_frame``, ``px4_frames_per_s``,
+  ``px4_ceiling_frames_per_s``, ``px4_vs_ceiling`` and ``px4_cpu_us_per_frame``; the
+  CPU figures are a frame's CPU time (us) in sitl, in the autopilot against sitl, in the
+  responder and in the autopilot against the responder.
 The figures depend on the machine and its load; they are measurements, not test results.
 """
 
@@ -60,6 +61,7 @@ AUTOPILOT_KEYS = (
     "arduplane_json_frames_per_s",
     "arduplane_ceiling_frames_per_s",
     "arduplane_vs_ceiling",
+    "arduplane_cpu_us_per_frame",
     "px4_frames_per_s",
     "px4_ceiling_frames_per_s",
     "px4_vs_ceiling",

@@ -37,7 +37,7 @@ from bridge import ardupilot as AP
 from bridge import mavlink_wire as wire
 from bridge import px4 as PX
 from bridge import px4_frames as PF
-from bridge.autopilot import set_physics_step
+from bridge.autopilot import FrameWait, set_physics_step
 from sitl.physics import sensors as SN
 from sitl.runtime import loop as L
 from sitl.runtime import scenario, vehicle_file
@@ -172,9 +172,10 @@ def _arduplane(binary, folder, tag, home, seconds, rate_hz):
 
 
 def arduplane_on_sitl(binary, seconds, folder, rate_hz=None):
-    """Frames per second of the real ArduPlane at SIM_RATE_HZ ``rate_hz`` (default the
-    C172 file's) against sitl (one C172, in flight, one physics step a frame), its last
-    JSON reply and the home it was started from."""
+    """The real ArduPlane at SIM_RATE_HZ ``rate_hz`` (default the C172 file's) against
+    sitl (one C172, in flight, one physics step a frame): its :class:`_Counter` (frames
+    per second ``rate``, CPU time per frame of sitl and of ArduPlane), the last JSON
+    reply and the home it was started from."""
     rate_hz = _c172_rate_hz(rate_hz)
     sim = _scenario(folder)
     loop = L.Loop(sim, lockstep=True)
@@ -183,12 +184,12 @@ def arduplane_on_sitl(binary, seconds, folder, rate_hz=None):
     bridge.open()
     home = AP.home_text(AP.home_of(sim))
     ap, stop = _arduplane(binary, folder, f"sitl-{rate_hz}", home, seconds, rate_hz)
-    counter = _Counter(seconds)
+    counter = _Counter(seconds, ap.proc.pid)
     try:
         while not counter.done(bridge.counters["frames"], time.monotonic()):
             ap.check("ArduPlane sent no frames")
             bridge.serve(0.05)
-        return counter.rate, bridge.instances[0].reply, home
+        return counter, bridge.instances[0].reply, home
     finally:
         stop.set()
         ap.close()
@@ -196,32 +197,34 @@ def arduplane_on_sitl(binary, seconds, folder, rate_hz=None):
 
 
 def arduplane_ceiling(binary, seconds, folder, reply, home, rate_hz=None):
-    """Frames per second of the same ArduPlane (from ``home``, SIM_RATE_HZ ``rate_hz``,
-    default the C172 file's) against a constant-state responder: each servo packet
-    answered at once with ``reply`` (a JSON reply of sitl's), only its timestamp
-    advanced by one frame."""
+    """The :class:`_Counter` of the same ArduPlane (from ``home``, SIM_RATE_HZ
+    ``rate_hz``, default the C172 file's) against a constant-state responder: each servo
+    packet answered at once with ``reply`` (a JSON reply of sitl's), only its timestamp
+    advanced by one frame; it waits for the packets as the bridge does
+    (:class:`bridge.autopilot.FrameWait`)."""
     rate_hz = _c172_rate_hz(rate_hz)
     rest = reply[reply.index(b',"imu"') :]
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", AP.DEFAULT_PORT + AP.PORT_STRIDE * INSTANCE))
-    sock.settimeout(0.05)
+    wait = FrameWait(sock, 0.05)  # waits as the bridge does
+    buf = bytearray(2048)
     ap, stop = _arduplane(binary, folder, f"ceiling-{rate_hz}", home, seconds, rate_hz)
-    counter = _Counter(seconds)
+    counter = _Counter(seconds, ap.proc.pid)
     frames, last, t_s = 0, None, 0.0
     try:
         while not counter.done(frames, time.monotonic()):
             ap.check("ArduPlane sent no frames")
-            try:
-                data, addr = sock.recvfrom(2048)
-            except TimeoutError:
+            got = wait.recv_into(buf)
+            if got is None:
                 continue
-            _magic, rate, count = AP.HEADER.unpack_from(data, 0)
+            addr = got[1]
+            _magic, rate, count = AP.HEADER.unpack_from(buf, 0)
             if count != last:
                 last = count
                 frames += 1
                 t_s += 1.0 / rate
             sock.sendto(b'\n{"timestamp":%.6f' % t_s + rest, addr)
-        return counter.rate
+        return counter
     finally:
         stop.set()
         ap.close()
@@ -229,7 +232,7 @@ def arduplane_ceiling(binary, seconds, folder, reply, home, rate_hz=None):
 
 
 def arduplane_frames(binary, seconds, folder, rate_hz=None):
-    """(frames per second against sitl, against the constant-state responder) of the
+    """(:class:`_Counter` against sitl, against the constant-state responder) of the
     real ArduPlane at SIM_RATE_HZ ``rate_hz`` (default the C172 file's), measured one
     after the other (:func:`arduplane_on_sitl`, :func:`arduplane_ceiling`)."""
     on_sitl, reply, home = arduplane_on_sitl(binary, seconds, folder, rate_hz)
@@ -415,25 +418,34 @@ def measure(seconds, arduplane=None, px4_build=None):
     """The real autopilots' figures (see the module docstring) as a dict: for each of
     ``arduplane`` (a binary) and ``px4_build`` (a px4_sitl_default folder) that is
     given, frames per second against sitl, against the constant-state responder, and
-    their ratio; for PX4 also the CPU time per frame (us, user + system, every thread)
-    of sitl and of PX4 against sitl, and of the responder and of PX4 against it."""
+    their ratio, and the CPU time per frame (us, user + system, every thread) of sitl
+    and of the autopilot against sitl, and of the responder and of the autopilot
+    against it."""
     out = {}
     with tempfile.TemporaryDirectory(prefix="sitl-bench-") as folder:
         if arduplane:
             on_sitl, ceiling = arduplane_frames(arduplane, seconds, folder)
-            out["arduplane_json_frames_per_s"] = on_sitl
-            out["arduplane_ceiling_frames_per_s"] = ceiling
-            out["arduplane_vs_ceiling"] = on_sitl / ceiling if ceiling > 0 else math.nan
+            out["arduplane_json_frames_per_s"] = on_sitl.rate
+            out["arduplane_ceiling_frames_per_s"] = ceiling.rate
+            ratio = on_sitl.rate / ceiling.rate if ceiling.rate > 0 else math.nan
+            out["arduplane_vs_ceiling"] = ratio
+            out["arduplane_cpu_us_per_frame"] = _cpu_figures(on_sitl, ceiling, "arduplane")
         if px4_build:
             on_sitl, y = px4_on_sitl(px4_build, seconds, folder)
             ceiling = px4_ceiling(px4_build, seconds, folder, y)
             out["px4_frames_per_s"] = on_sitl.rate
             out["px4_ceiling_frames_per_s"] = ceiling.rate
             out["px4_vs_ceiling"] = on_sitl.rate / ceiling.rate if ceiling.rate > 0 else math.nan
-            out["px4_cpu_us_per_frame"] = {
-                "sitl": on_sitl.cpu_us,
-                "px4_on_sitl": on_sitl.autopilot_cpu_us,
-                "responder": ceiling.cpu_us,
-                "px4_on_responder": ceiling.autopilot_cpu_us,
-            }
+            out["px4_cpu_us_per_frame"] = _cpu_figures(on_sitl, ceiling, "px4")
     return out
+
+
+def _cpu_figures(on_sitl, ceiling, name):
+    """CPU time per frame (us) of sitl and the autopilot against it, and of the
+    responder and the autopilot against it."""
+    return {
+        "sitl": on_sitl.cpu_us,
+        f"{name}_on_sitl": on_sitl.autopilot_cpu_us,
+        "responder": ceiling.cpu_us,
+        f"{name}_on_responder": ceiling.autopilot_cpu_us,
+    }

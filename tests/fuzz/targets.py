@@ -250,7 +250,7 @@ def ardupilot_json():
     bridge = AP.ArduPilotBridge(sim, loop, base_port=0, log=lambda text: None)
     inst = bridge.instances[0]
     sent = []
-    bridge._send = lambda inst, reply: sent.append(reply)
+    bridge._send = lambda inst, reply: sent.append(bytes(reply))
     count = [0]
 
     def one(data):
