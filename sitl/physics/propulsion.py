@@ -338,53 +338,68 @@ RPM_PER_RADPS = 60.0 / _TWO_PI
 # ---------------------------------------------------------------- throttle (eq. 66/67)
 
 
+_FLOW_EXPONENT = (GAMMA_AIR - 1.0) / GAMMA_AIR
+"""(g - 1) / g, the exponent of eq. 66's inner power."""
+
+
+@kernel
+def flow_and_slope(x):
+    """(psi(x), d psi / dx) of the dimensionless throttle flow, x = p_down / p_up in
+    (0, 1]: eq. 66's x^(1/g) sqrt(2g/(g-1) (1 - x^((g-1)/g))) above the critical ratio
+    (its slope large but finite just below x = 1), eq. 67's corrected constant below it
+    (equal at the ratio; slope 0). One power: x^(1/g) = x / x^((g-1)/g)."""
+    if x <= CRITICAL_PRESSURE_RATIO:
+        return CHOKED_FLOW_FACTOR, 0.0
+    if x >= 1.0:
+        a = 1.0
+        psi = 0.0
+    else:
+        a = x**_FLOW_EXPONENT
+        psi = x / a * math.sqrt(_UNCHOKED_K * (1.0 - a))
+    s = math.sqrt(max(_UNCHOKED_K * (1.0 - a), 1e-24))
+    return psi, s / (a * GAMMA_AIR) - 1.0 / s
+
+
 @kernel
 def flow_function(x):
-    """Dimensionless throttle flow psi(x), x = p_down / p_up in (0, 1]: eq. 66's
-    x^(1/g) sqrt(2g/(g-1) (1 - x^((g-1)/g))) above the critical ratio, eq. 67's
-    corrected constant below it (equal at the ratio)."""
-    if x <= CRITICAL_PRESSURE_RATIO:
-        return CHOKED_FLOW_FACTOR
-    if x >= 1.0:
-        return 0.0
-    return x ** (1.0 / GAMMA_AIR) * math.sqrt(
-        _UNCHOKED_K * (1.0 - x ** ((GAMMA_AIR - 1.0) / GAMMA_AIR))
-    )
+    """Dimensionless throttle flow psi(x) (:func:`flow_and_slope`)."""
+    return flow_and_slope(x)[0]
 
 
 @kernel
 def _flow_function_slope(x):
-    """d psi / dx (0 when choked; large but finite just below x = 1)."""
-    if x <= CRITICAL_PRESSURE_RATIO:
-        return 0.0
-    if x >= 1.0:
-        x = 1.0
-    s = math.sqrt(max(_UNCHOKED_K * (1.0 - x ** ((GAMMA_AIR - 1.0) / GAMMA_AIR)), 1e-24))
-    return x ** (1.0 / GAMMA_AIR - 1.0) * s / GAMMA_AIR - 1.0 / s
+    """d psi / dx (:func:`flow_and_slope`)."""
+    return flow_and_slope(x)[1]
+
+
+@kernel
+def throttle_mass_flow(cd_area_m2, p_amb_pa, p_m_pa, t_k):
+    """(air mass flow past the throttle into the manifold, kg/s; its derivative by
+    p_m, kg/(s Pa), <= 0), eq. 66/67 corrected.
+
+    ``cd_area_m2`` = C_D A_th; upstream static pressure ``p_amb_pa``, manifold
+    ``p_m_pa``, upstream temperature ``t_k``. The flow is negative (out of the
+    manifold, same law with the roles swapped) when p_m > p_amb.
+    """
+    c = cd_area_m2 / math.sqrt(R_AIR_JPKGK * t_k)
+    if p_m_pa <= p_amb_pa:
+        psi, slope = flow_and_slope(p_m_pa / p_amb_pa)
+        return c * p_amb_pa * psi, c * slope
+    y = p_amb_pa / p_m_pa
+    psi, slope = flow_and_slope(y)
+    return -c * p_m_pa * psi, -c * (psi - y * slope)
 
 
 @kernel
 def throttle_mass_flow_kgps(cd_area_m2, p_amb_pa, p_m_pa, t_k):
-    """Air mass flow past the throttle into the manifold, kg/s (eq. 66/67 corrected).
-
-    ``cd_area_m2`` = C_D A_th; upstream static pressure ``p_amb_pa``, manifold
-    ``p_m_pa``, upstream temperature ``t_k``. Negative (out of the manifold, same law
-    with the roles swapped) when p_m > p_amb.
-    """
-    c = cd_area_m2 / math.sqrt(R_AIR_JPKGK * t_k)
-    if p_m_pa <= p_amb_pa:
-        return c * p_amb_pa * flow_function(p_m_pa / p_amb_pa)
-    return -c * p_m_pa * flow_function(p_amb_pa / p_m_pa)
+    """Air mass flow past the throttle into the manifold, kg/s (:func:`throttle_mass_flow`)."""
+    return throttle_mass_flow(cd_area_m2, p_amb_pa, p_m_pa, t_k)[0]
 
 
 @kernel
 def throttle_mass_flow_slope(cd_area_m2, p_amb_pa, p_m_pa, t_k):
-    """d(throttle mass flow)/d p_m, kg/(s Pa); <= 0."""
-    c = cd_area_m2 / math.sqrt(R_AIR_JPKGK * t_k)
-    if p_m_pa <= p_amb_pa:
-        return c * _flow_function_slope(p_m_pa / p_amb_pa)
-    y = p_amb_pa / p_m_pa
-    return -c * (flow_function(y) - y * _flow_function_slope(y))
+    """d(throttle mass flow)/d p_m, kg/(s Pa); <= 0 (:func:`throttle_mass_flow`)."""
+    return throttle_mass_flow(cd_area_m2, p_amb_pa, p_m_pa, t_k)[1]
 
 
 @kernel
@@ -473,8 +488,9 @@ def manifold_pressure_quasi_static_pa(p_amb_pa, t_k, omega_radps, throttle, para
         x = 0.5 * (lo + hi)
     for _ in range(200):
         pe, slope_pe = _effective_pressure(x, p_amb_pa, params)
-        f = throttle_mass_flow_kgps(cda, p_amb_pa, x, t_k) - k_e * pe
-        df = throttle_mass_flow_slope(cda, p_amb_pa, x, t_k) - k_e * slope_pe
+        m_th, slope_th = throttle_mass_flow(cda, p_amb_pa, x, t_k)
+        f = m_th - k_e * pe
+        df = slope_th - k_e * slope_pe
         if f > 0.0:
             lo = x
         else:
