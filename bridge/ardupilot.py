@@ -72,7 +72,7 @@ adds its own sensor noise), ``velocity_wind`` (m/s NED, the wind at the airplane
 ``rng_1`` (m, the rangefinder along body z; -1 for no return, ArduPilot's "no data").
 ArduPilot computes the magnetometer and the GPS itself from position and attitude. The
 home to give ArduPilot is printed by :func:`attach` (:func:`home_argument`). The reply is
-written by a compiled kernel (:func:`bridge.ardupilot_reply.write_reply`, fixed decimals
+written by a compiled kernel (:func:`bridge.ardupilot_reply.write_vehicle_reply`, fixed decimals
 per number) into a preallocated buffer: no formatting or allocation per number.
 """
 
@@ -89,7 +89,7 @@ from pathlib import Path
 import numpy as np
 
 from bridge import ardupilot_reply as AR
-from bridge.ardupilot_reply import REPLY_BYTES, write_reply
+from bridge.ardupilot_reply import REPLY_BYTES, write_vehicle_reply
 from bridge.autopilot import (
     FrameWait,
     add_instance_argument,
@@ -98,7 +98,7 @@ from bridge.autopilot import (
     reset_vehicle,
     set_physics_step,
 )
-from sitl.physics import controls, frames, jit
+from sitl.physics import controls, jit
 from sitl.physics import dynamics as D
 from sitl.physics import environment as E
 from sitl.physics import sensors as SN
@@ -427,13 +427,14 @@ class ArduPilotBridge:
         )
         # compiled (or loaded) now, not while the first autopilot frame waits
         self._write_reply = jit.bind(
-            write_reply,
+            write_vehicle_reply,
             self._out,
             0.0,
+            np.zeros(S.NX),
             np.zeros(SN.N_Y),
             np.zeros(D.N_OUT),
-            np.zeros(4),
-            np.zeros(3),
+            sim.env,
+            self._home,
         )
         self._view = memoryview(self._buf)
         self._pkt = np.frombuffer(self._buf, dtype=np.uint8)
@@ -821,18 +822,7 @@ class ArduPilotBridge:
 
     def _format(self, t, x, o, y):
         """The reply (bytes) for a vehicle of state x, outputs o and readings y."""
-        env = self.sim.env.params
-        if env[E.E_EARTH] == E.EARTH_FLAT and env[E.E_ATTITUDE] == E.ATTITUDE_QUATERNION:
-            q = x[S.ATT : S.ATT + 4]
-        else:
-            q = np.array(
-                frames.euler_to_quat(
-                    math.radians(o[D.O_ROLL_DEG]),
-                    math.radians(o[D.O_PITCH_DEG]),
-                    math.radians(o[D.O_YAW_DEG]),
-                )
-            )
-        n = self._write_reply(self._out, float(t), y, o, q, self._home)
+        n = self._write_reply(self._out, float(t), x, y, o, self.sim.env, self._home)
         return self._out[:n].tobytes()
 
     def _send(self, inst, data):

@@ -154,6 +154,23 @@ def write_reply(buf, t_s, y, o, q, home):
     return pos
 
 
+@kernel
+def write_vehicle_reply(buf, t_s, x, y, o, env, home):
+    """:func:`write_reply` for a vehicle of state x (NX,): its attitude the state's
+    quaternion on a flat Earth with quaternion attitude, else the quaternion of the
+    outputs' Euler angles (the attitude relative to the local level on a round Earth)."""
+    ep = env.params
+    if ep[E.E_EARTH] == E.EARTH_FLAT and ep[E.E_ATTITUDE] == E.ATTITUDE_QUATERNION:
+        q = (x[S.ATT], x[S.ATT + 1], x[S.ATT + 2], x[S.ATT + 3])
+    else:
+        q = frames.euler_to_quat(
+            math.radians(o[D.O_ROLL_DEG]),
+            math.radians(o[D.O_PITCH_DEG]),
+            math.radians(o[D.O_YAW_DEG]),
+        )
+    return write_reply(buf, t_s, y, o, q, home)
+
+
 PWM_MIN_US, PWM_MAX_US = 800, 2200
 """Driven PWM outside this range is ignored and counted (:mod:`bridge.ardupilot`)."""
 KIND_CENTRED, KIND_RANGE = 0, 1
@@ -229,12 +246,9 @@ def frame(
     ``row`` (NU,); the fleet (``xs``, ``us``, ``dx_prev``, ``model``, ``env``) flies
     them for ``n_steps`` of ``dt`` s and the sensors read the new state
     (:func:`sitl.physics.sensors.advance_and_measure`: ``outs``, ``ys``, ``states``
-    updated); the
-    JSON reply for simulated time ``t_s`` (s, after the steps) is written into
-    ``reply`` (its attitude from the state on a flat Earth with quaternion attitude, else
-    from the outputs' Euler angles, as :mod:`bridge.ardupilot` does). Returns (status bits, reply
-    length), or (DECLINED, 0) with nothing changed when the packet needs the ordinary
-    path.
+    updated); the JSON reply for simulated time ``t_s`` (s, after the steps) is written
+    into ``reply`` (:func:`write_vehicle_reply`). Returns (status bits, reply length), or
+    (DECLINED, 0) with nothing changed when the packet needs the ordinary path.
     """
     values = np.empty(outputs.shape[0])
     if not _servo_controls(pkt, n_channels, outputs, brake_released, values):
@@ -261,14 +275,4 @@ def frame(
         states,
         ys,
     )
-    o = outs[0]
-    q = np.empty(4)
-    if env.params[E.E_EARTH] == E.EARTH_FLAT and env.params[E.E_ATTITUDE] == E.ATTITUDE_QUATERNION:
-        for j in range(4):
-            q[j] = xs[0, S.ATT + j]
-    else:
-        d2r = math.pi / 180.0
-        q[0], q[1], q[2], q[3] = frames.euler_to_quat(
-            o[D.O_ROLL_DEG] * d2r, o[D.O_PITCH_DEG] * d2r, o[D.O_YAW_DEG] * d2r
-        )
-    return status, write_reply(reply, t_s, ys[0], o, q, home)
+    return status, write_vehicle_reply(reply, t_s, xs[0], ys[0], outs[0], env, home)
