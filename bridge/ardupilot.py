@@ -446,6 +446,7 @@ class ArduPilotBridge:
             self._bind_frame()
         self._socks = []
         self.steps_per_frame = 1
+        self._steps_rate = None  # the frame rate steps_per_frame is for
         self._rate_warned = False
         self.opened = False
         self.print_stats = False
@@ -804,6 +805,9 @@ class ArduPilotBridge:
         return y
 
     def _steps_for(self, rate):
+        if rate == self._steps_rate:
+            return self.steps_per_frame
+        self._steps_rate = rate
         frame_s = 1.0 / rate
         n = max(1, round(frame_s / self.sim.dt_s))
         if abs(n * self.sim.dt_s - frame_s) > 1e-9 * frame_s and not self._rate_warned:

@@ -662,7 +662,8 @@ class Loop:
             sim = self.sim
             if self.paused or sim.recorder is not None:
                 return None
-            for h in self._sampled():
+            sampled = self._sampled()
+            for h in sampled:
                 if h.every_steps - sim.steps % h.every_steps < n_steps:
                     return None
             status = frame(n_steps)
@@ -672,7 +673,7 @@ class Loop:
             then()
             self.status |= status
             self._report_status()
-            for h in self._sampled():
+            for h in sampled:
                 if sim.steps % h.every_steps == 0:
                     self._hook(h, "on_frame", sim, sim.t_s)
             self.counters["lockstep_advances"] += 1
