@@ -99,10 +99,14 @@ from bridge.autopilot import (
     set_physics_step,
 )
 from bridge.px4_frames import (
+    ACT_DECLINED,
+    ACT_MAX_T_US,
     COMPONENT_ID,
     EPOCH_UNIX_S,
     FRAMES_BYTES,
+    HIL_ACTUATOR_CONTROLS,
     SYSTEM_ID,
+    actuator_controls,
     write_step_frames,
 )
 from sitl.physics import controls as C
@@ -260,6 +264,7 @@ class PX4Bridge:
                 "send_errors",
                 "no_lockstep_flag",
                 "compiled_steps",
+                "compiled_actuators",
             ),
             0,
         )
@@ -296,9 +301,23 @@ class PX4Bridge:
         self._slow = False
         self._row = None
         self._step_frame = None  # one vehicle: its ordinary step compiled
+        self._act_mix = None  # one vehicle: its mix for the compiled actuator read
         if len(self.instances) == 1:
             self._step_frame = jit.bind(
                 SN.advance_and_measure, *self._step_arguments(np.zeros(C.NU), 1)
+            )
+            self._act_mix = mix_table(self.instances[0].mix)
+            self._act_in = np.zeros(12 + HIL_ACTUATOR_CONTROLS.size, dtype=np.uint8)
+            self._act_view = memoryview(self._act_in)
+            self._read_actuators = jit.bind(
+                actuator_controls,
+                self._act_in,
+                0,
+                *self._act_mix,
+                C.RANGES,
+                0,
+                False,
+                np.zeros(C.NU),
             )
 
     # ----------------------------------------------------------------- sockets
@@ -479,6 +498,8 @@ class PX4Bridge:
             return
         inst.last_rx = self.clock()
         inst.silent = False
+        if self._actuators_compiled(inst, data):
+            return
         inst.rx += data
         for frame in wire.split_frames(inst.rx, self._drop_bytes, stream=True):
             head = wire.Header(frame)
@@ -491,6 +512,36 @@ class PX4Bridge:
                 self._actuators(inst, wire.padded(head.payload(frame), head.msgid))
             elif head.msgid == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
                 self._command(inst, wire.padded(head.payload(frame), head.msgid))
+
+    def _actuators_compiled(self, inst, data):
+        """PX4's ordinary HIL_ACTUATOR_CONTROLS (``data``: exactly its one frame, nothing
+        left over before it) read and mixed into the autopilot's controls row by one
+        compiled call (:func:`bridge.px4_frames.actuator_controls`): the same row,
+        counts and state as the ordinary path. False, with nothing done, when the bytes
+        need the ordinary path (anything else, a bad CRC, NaN or clamped values, time
+        going back, arming or disarming, no autopilot controls yet)."""
+        n = len(data)
+        if self._act_mix is None or inst.rx or inst.state != LOCKSTEP or n > len(self._act_in):
+            return False
+        if inst.last_act_us >= ACT_MAX_T_US:  # a time the compiled read cannot compare
+            return False
+        row = self.loop.arbiter.renew(SOURCE_AUTOPILOT, inst.k)
+        if row is None:
+            return False
+        self._act_view[:n] = data
+        status, t_us, flags = self._read_actuators(
+            self._act_in, n, *self._act_mix, C.RANGES, inst.last_act_us, inst.armed, row
+        )
+        if status == ACT_DECLINED:
+            return False
+        self.counters["received"] += 1
+        self.counters["actuator_messages"] += 1
+        self.counters["compiled_actuators"] += 1
+        if not flags & 1:
+            self.counters["no_lockstep_flag"] += 1
+        inst.pending = True
+        inst.last_act_us = t_us
+        return True
 
     def _drop_bytes(self, reason, n_bytes):
         self.dropped[reason] += 1
@@ -818,6 +869,25 @@ class PX4Bridge:
                 for i in self.instances
             ],
         }
+
+
+def mix_table(mix):
+    """``mix`` ({control: ((PX4 control index, weight), ...)}) as the arrays of
+    :func:`bridge.px4_frames.actuator_controls`: per control (M, 3) int64 (its index, a
+    second index or -1 (``brakes`` drives both wheel brakes), its number of terms), and
+    the terms (T, 2) float64 (PX4 control index, weight), in order."""
+    controls, terms = [], []
+    for control, pairs in mix.items():
+        if control == "brakes":
+            j = (C.U_BRAKE_LEFT, C.U_BRAKE_RIGHT)
+        else:
+            j = (C.NAMES[control], -1)
+        controls.append((*j, len(pairs)))
+        terms.extend((float(idx), float(w)) for idx, w in pairs)
+    return (
+        np.array(controls, dtype=np.int64).reshape(-1, 3),
+        np.array(terms, dtype=np.float64).reshape(-1, 2),
+    )
 
 
 def _pwm(v):

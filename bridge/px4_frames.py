@@ -2,7 +2,9 @@
 (:func:`write_step_frames`): HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION and
 DISTANCE_SENSOR, the messages of every 4 ms frame (:mod:`bridge.px4` states their fields
 and units). The rarer messages (HEARTBEAT, SYSTEM_TIME, RC_CHANNELS, COMMAND_ACK) are
-framed in Python by :class:`bridge.mavlink_wire.Framer`; both number one sequence.
+framed in Python by :class:`bridge.mavlink_wire.Framer`; both number one sequence. And
+the other way, PX4's ordinary HIL_ACTUATOR_CONTROLS read and mixed into controls by a
+compiled kernel (:func:`actuator_controls`).
 
 A module of its own so that the fuzzer can instrument :mod:`bridge.px4` (numba compiles
 a kernel from its plain bytecode).
@@ -18,7 +20,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl.physics import dynamics as D
 from sitl.physics import frames
 from sitl.physics import sensors as SN
-from sitl.physics.jit import inline_kernel, kernel
+from sitl.physics.jit import entry_kernel, inline_kernel, kernel
 from sitl.physics.units import G0_MPS2
 
 EPOCH_UNIX_S = 1751328000  # 2025-07-01 00:00:00 UTC, the sensors' default date
@@ -94,14 +96,21 @@ def _frame(buf, pos, seq, msgid, crc_extra, p, n):
     _int(buf, pos + 7, msgid, 3)
     for j in range(n):
         buf[pos + 10 + j] = p[j]
+    _int(buf, pos + 10 + n, _x25(buf, pos + 1, pos + 10 + n, crc_extra), 2)
+    return pos + 12 + n
+
+
+@kernel
+def _x25(buf, start, end, crc_extra):
+    """CRC-16/MCRF4XX of buf[start:end] and ``crc_extra`` (a MAVLink frame's CRC, as
+    :func:`bridge.mavlink_wire.x25crc`)."""
     crc = 0xFFFF
-    for j in range(pos + 1, pos + 11 + n):
-        b = buf[j] if j < pos + 10 + n else crc_extra
+    for j in range(start, end + 1):
+        b = buf[j] if j < end else crc_extra
         t = (b ^ crc) & 0xFF
         t = (t ^ (t << 4)) & 0xFF
         crc = ((crc >> 8) ^ (t << 8) ^ (t << 3) ^ (t >> 4)) & 0xFFFF
-    _int(buf, pos + 10 + n, crc, 2)
-    return pos + 12 + n
+    return crc
 
 
 @kernel
@@ -188,3 +197,74 @@ def write_step_frames(buf, p, seq, t_us, y, o, fields, gps, hsq, distance, t_ms,
         p[_AT_DISTANCE[7]] = 255  # covariance unknown
         pos = _frame(buf, pos, seq, 132, _CRC_DISTANCE, p, _N_DISTANCE)
     return pos
+
+
+HIL_ACTUATOR_CONTROLS = struct.Struct(mavlink.MAVLink_hil_actuator_controls_message.unpacker.format)
+_ID_ACT = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+_CRC_ACT = mavlink.MAVLink_hil_actuator_controls_message.crc_extra
+_N_ACT = HIL_ACTUATOR_CONTROLS.size
+ACT_DECLINED = -1
+""":func:`actuator_controls`' status when the bytes need the ordinary path."""
+ACT_MAX_T_US = 2**62
+"""time_usec beyond which the ordinary path reads the message."""
+
+
+@entry_kernel
+def actuator_controls(data, n, mix, terms, ranges, last_t_us, armed, row):
+    """PX4's HIL_ACTUATOR_CONTROLS mixed into the controls row ``row`` (NU,), when
+    ``data[:n]`` (uint8) is exactly one unsigned MAVLink 2 frame of it, whole, with its
+    CRC, time_usec not before ``last_t_us`` (and below ACT_MAX_T_US), the armed bit
+    (mode & 128) equal to ``armed``, every mixed value finite and inside ``ranges``
+    (NU, 2). ``mix`` (M, 3) int64: per control, its index, a second index or -1, and its
+    number of ``terms`` ((T, 2) float64 rows: PX4 control index, weight), in order; each
+    control is sum(w c) / sum(|w|), as :mod:`bridge.px4` mixes. Returns (status,
+    time_usec, flags): status 0 with the row written, or ACT_DECLINED with nothing
+    written; flags only its low byte."""
+    if n < 12 or data[0] != 0xFD or data[2] != 0:
+        return ACT_DECLINED, 0, 0
+    length = int(data[1])
+    if n != 12 + length or length > _N_ACT:
+        return ACT_DECLINED, 0, 0
+    if (int(data[7]) | (int(data[8]) << 8) | (int(data[9]) << 16)) != _ID_ACT:
+        return ACT_DECLINED, 0, 0
+    crc = int(data[10 + length]) | (int(data[11 + length]) << 8)
+    if _x25(data, 1, 10 + length, _CRC_ACT) != crc:
+        return ACT_DECLINED, 0, 0
+    p = np.zeros(_N_ACT, dtype=np.uint8)  # the payload, its trailing zeros put back
+    for j in range(length):
+        p[j] = data[10 + j]
+    t_raw = p[0:8].view(np.uint64)[0]
+    if t_raw >= ACT_MAX_T_US:
+        return ACT_DECLINED, 0, 0
+    t_us = np.int64(t_raw)
+    flags = np.int64(p[8:16].view(np.uint64)[0] & 0xFF)  # the lockstep bit is bit 0
+    mode = int(p[80])
+    if t_us < last_t_us:
+        return ACT_DECLINED, 0, 0
+    if ((mode & 128) != 0) != armed:
+        return ACT_DECLINED, 0, 0
+    c = p[16:80].view(np.float32)
+    values = np.empty(mix.shape[0])
+    t = 0
+    for m in range(mix.shape[0]):
+        num = den = 0.0
+        for _ in range(mix[m, 2]):
+            v = float(c[int(terms[t, 0])])
+            if not math.isfinite(v):
+                return ACT_DECLINED, 0, 0
+            w = terms[t, 1]
+            num += w * v
+            den += abs(w)
+            t += 1
+        if den <= 0.0:
+            return ACT_DECLINED, 0, 0
+        value = num / den
+        for j in (mix[m, 0], mix[m, 1]):
+            if j >= 0 and (value < ranges[j, 0] or value > ranges[j, 1]):
+                return ACT_DECLINED, 0, 0
+        values[m] = value
+    for m in range(mix.shape[0]):
+        for j in (mix[m, 0], mix[m, 1]):
+            if j >= 0:
+                row[j] = values[m]
+    return 0, t_us, flags

@@ -106,11 +106,12 @@ def controls_1030(roll=0.0, pitch=0.0, yaw=0.0, throttle=0.0):
 
 def test_the_compiled_step_is_bit_for_bit_the_ordinary_path(rig):
     """One vehicle's ordinary lockstep step runs as one compiled call (the autopilot's
-    controls, the step, the sensors); against a bridge that takes the ordinary path
-    always, PX4 gets the same bytes in every message, through arming (the parking
-    brake), take-off power, NaN and clamped actuator values."""
+    controls, the step, the sensors), and PX4's ordinary actuator message is read and
+    mixed by another; against a bridge that takes the ordinary paths always, PX4 gets
+    the same bytes in every message, through arming (the parking brake), take-off
+    power, NaN and clamped actuator values."""
     rigs = [rig(start="runway") for _ in range(2)]
-    rigs[1].bridge._step_frame = None  # the ordinary path only
+    rigs[1].bridge._step_frame = rigs[1].bridge._act_mix = None  # the ordinary path only
     for r in rigs:
         r.bridge._free_due = lambda now: math.inf  # no free-running steps: lockstep only
     peers = [Px4Peer(r.port) for r in rigs]
@@ -137,6 +138,7 @@ def test_the_compiled_step_is_bit_for_bit_the_ordinary_path(rig):
     assert np.array_equal(rigs[0].sim.fleets[0].x, rigs[1].sim.fleets[0].x)
     assert rigs[0].sim.fleets[0].x[0, S.VEL] > 1.0  # it rolled
     assert b.counters["compiled_steps"] == 0 and a.counters["compiled_steps"] > 1200
+    assert b.counters["compiled_actuators"] == 0 and a.counters["compiled_actuators"] > 1200
     assert a.dropped == b.dropped and a.dropped["nan_controls"] > 0
     stats = [r.loop.arbiter.stats() for r in rigs]
     assert stats[0] == stats[1] and stats[0]["sanitize"]["autopilot"]["clamped"]["throttle"] > 0
