@@ -744,9 +744,10 @@ class ArduPilotBridge:
         n = self._steps_for(inst.rate)
         if self.sensors.field_due((sim.steps + n) * sim.dt_s):
             return False
-        self._row = loop.arbiter.renew(SOURCE_AUTOPILOT, inst.k)
+        self._row = loop.arbiter.row(SOURCE_AUTOPILOT, inst.k)
         if self._row is None or loop.advance_compiled(n, self._run_frame, self._send_reply) is None:
             return False
+        loop.arbiter.renew(SOURCE_AUTOPILOT, inst.k)  # a submission, as the ordinary one
         inst.submitted_pwm = None  # the row now holds this packet's controls
         self.counters["steps"] += n
         self.counters["compiled_frames"] += 1

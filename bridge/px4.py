@@ -525,7 +525,7 @@ class PX4Bridge:
             return False
         if inst.last_act_us >= ACT_MAX_T_US:  # a time the compiled read cannot compare
             return False
-        row = self.loop.arbiter.renew(SOURCE_AUTOPILOT, inst.k)
+        row = self.loop.arbiter.row(SOURCE_AUTOPILOT, inst.k)
         if row is None:
             return False
         self._act_view[:n] = data
@@ -534,6 +534,7 @@ class PX4Bridge:
         )
         if status == ACT_DECLINED:
             return False
+        self.loop.arbiter.renew(SOURCE_AUTOPILOT, inst.k)  # a submission, as the ordinary one
         self.counters["received"] += 1
         self.counters["actuator_messages"] += 1
         self.counters["compiled_actuators"] += 1
@@ -641,7 +642,7 @@ class PX4Bridge:
             return False
         if self.sensors.field_due((sim.steps + 1) * sim.dt_s):
             return False
-        self._row = loop.arbiter.renew(SOURCE_AUTOPILOT, inst.k)
+        self._row = loop.arbiter.row(SOURCE_AUTOPILOT, inst.k)
         if self._row is None:
             return False
         if loop.advance_compiled(1, self._run_step, self._send_all) is None:

@@ -194,10 +194,15 @@ class ControlArbiter:
             self._rows.pop((source, k), None)
             self._seen.pop((source, k), None)
 
-    def renew(self, source, k):
+    def row(self, source, k):
         """The controls row (NU,) ``source`` submitted for vehicle k, to be written in
-        place by a compiled frame (:meth:`Loop.advance_compiled`), its submission renewed
-        now; None when it has none live."""
+        place by a compiled frame before :meth:`renew`; None when it has none."""
+        with self._lock:
+            return self._rows.get((source, k))
+
+    def renew(self, source, k):
+        """Renew ``source``'s submission for vehicle k now (a compiled frame wrote its
+        row, :meth:`row`, in place); returns the row, or None when it has none."""
         with self._lock:
             row = self._rows.get((source, k))
             if row is not None:
@@ -649,8 +654,8 @@ class Loop:
 
     def advance_compiled(self, n_steps, frame, then):
         """Lockstep: advance n_steps through ``frame(n_steps)``, a bridge's compiled
-        frame that steps the physics with its autopilot's controls (the active source,
-        its row renewed by :meth:`ControlArbiter.renew`) and reads the sensors in one
+        frame that steps the physics with its autopilot's controls (the active source's
+        row, :meth:`ControlArbiter.row`) and reads the sensors in one
         call, and returns the status bits, or None when it declines; then, with the
         steps counted, ``then()`` (the bridge sends its reply: the autopilot computes
         while the loop does its own bookkeeping). Only an ordinary frame goes this way:
