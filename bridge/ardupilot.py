@@ -94,6 +94,7 @@ from bridge.autopilot import (
     FrameWait,
     add_instance_argument,
     home_text,
+    lockstep_physics,
     quiet_mavlink_for_autopilot,
     reset_vehicle,
     set_physics_step,
@@ -453,33 +454,17 @@ class ArduPilotBridge:
 
     def _bind_frame(self):
         """Compile (or load) :func:`bridge.ardupilot_reply.frame` for the one vehicle."""
-        inst = self.instances[0]
-        self._frame_args = (output_table(inst.outputs), inst.fleet, self.sensors)
+        self._table = output_table(self.instances[0].outputs)
         self._frame = jit.bind(AR.frame, *self._frame_arguments(np.zeros(controls.NU), 1))
 
     def _frame_arguments(self, row, n_steps):
-        table, f, sn = self._frame_args
         sim = self.sim
         return (
             self._pkt,
             self.instances[0].n_channels,
-            table,
+            self._table,
             self.instances[0].brake_released,
-            row,
-            f.x,
-            f.u,
-            f.dx_prev,
-            f.model,
-            sim.env,
-            float(sim.dt_s),
-            int(n_steps),
-            int(sim.method),
-            int(sim.normalize_every),
-            sn.outs[0],
-            sn.mag_ned[0],
-            sn.params[0],
-            sn.states[0],
-            sn.ys[0],
+            lockstep_physics(sim, self.sensors, row, n_steps),
             (sim.steps + n_steps) * sim.dt_s,
             self._home,
             self._out,

@@ -215,41 +215,19 @@ def _servo_controls(pkt, n_channels, outputs, brake_released, values):
 
 
 @entry_kernel
-def frame(
-    pkt,
-    n_channels,
-    outputs,
-    brake_released,
-    row,
-    xs,
-    us,
-    dx_prev,
-    model,
-    env,
-    dt,
-    n_steps,
-    method,
-    normalize,
-    outs,
-    mag_ned,
-    params,
-    states,
-    ys,
-    t_s,
-    home,
-    reply,
-):
+def frame(pkt, n_channels, outputs, brake_released, physics, t_s, home, reply):
     """One ordinary lockstep frame of a fleet of one vehicle, in one compiled call.
 
     The servo packet's controls (:func:`_servo_controls`; ``brake_released``: the
-    parking brake has been released) are written into the autopilot's controls row
-    ``row`` (NU,); the fleet (``xs``, ``us``, ``dx_prev``, ``model``, ``env``) flies
-    them for ``n_steps`` of ``dt`` s and the sensors read the new state
-    (:func:`sitl.physics.sensors.advance_and_measure`: ``outs``, ``ys``, ``states``
-    updated); the JSON reply for simulated time ``t_s`` (s, after the steps) is written
-    into ``reply`` (:func:`write_vehicle_reply`). Returns (status bits, reply length), or
-    (DECLINED, 0) with nothing changed when the packet needs the ordinary path.
+    parking brake has been released) are written into the autopilot's controls row;
+    ``physics``, the arguments of :func:`sitl.physics.sensors.advance_and_measure`
+    (:func:`bridge.autopilot.lockstep_physics`: that row first), flies them and reads
+    the sensors; the JSON reply for simulated time ``t_s`` (s, after the steps) is
+    written into ``reply`` (:func:`write_vehicle_reply`). Returns (status bits, reply
+    length), or (DECLINED, 0) with nothing changed when the packet needs the ordinary
+    path.
     """
+    row, xs, _us, _dx, _model, env, _dt, _n, _m, _norm, outs, _mag, _p, _st, ys = physics
     values = np.empty(outputs.shape[0])
     if not _servo_controls(pkt, n_channels, outputs, brake_released, values):
         return DECLINED, 0
@@ -258,21 +236,5 @@ def frame(
             for j in (outputs[m, 2], outputs[m, 3]):
                 if j >= 0:
                     row[j] = values[m]
-    status = SN.advance_and_measure(
-        row,
-        xs,
-        us,
-        dx_prev,
-        model,
-        env,
-        dt,
-        n_steps,
-        method,
-        normalize,
-        outs,
-        mag_ned,
-        params,
-        states,
-        ys,
-    )
+    status = SN.advance_and_measure(*physics)
     return status, write_vehicle_reply(reply, t_s, xs[0], ys[0], outs[0], env, home)

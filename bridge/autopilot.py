@@ -34,6 +34,31 @@ def set_physics_step(sim, loop, frame_s):
     return k
 
 
+def lockstep_physics(sim, sensors, row, n_steps):
+    """The arguments of :func:`sitl.physics.sensors.advance_and_measure` for a
+    simulation of one vehicle (``sim.fleets[0]``, row 0) read by ``sensors`` (a
+    :class:`sitl.physics.sensors.Sensors`): its controls ``row`` (NU,), n_steps of the
+    physics step, the readings into ``sensors``' arrays."""
+    f = sim.fleets[0]
+    return (
+        row,
+        f.x,
+        f.u,
+        f.dx_prev,
+        f.model,
+        sim.env,
+        float(sim.dt_s),
+        int(n_steps),
+        int(sim.method),
+        int(sim.normalize_every),
+        sensors.outs[0],
+        sensors.mag_ned[0],
+        sensors.params[0],
+        sensors.states[0],
+        sensors.ys[0],
+    )
+
+
 SPIN_S = 0.0004
 """Longest busy wait (wall s) for an autopilot's next frame, when its last one came
 sooner than this after the reply."""

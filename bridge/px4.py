@@ -94,6 +94,7 @@ from bridge import mavlink_wire as wire
 from bridge.autopilot import (
     add_instance_argument,
     home_text,
+    lockstep_physics,
     quiet_mavlink_for_autopilot,
     reset_vehicle,
     set_physics_step,
@@ -304,7 +305,7 @@ class PX4Bridge:
         self._act_mix = None  # one vehicle: its mix for the compiled actuator read
         if len(self.instances) == 1:
             self._step_frame = jit.bind(
-                SN.advance_and_measure, *self._step_arguments(np.zeros(C.NU), 1)
+                SN.advance_and_measure, *lockstep_physics(sim, self.sensors, np.zeros(C.NU), 1)
             )
             self._act_mix = mix_table(self.instances[0].mix)
             self._act_in = np.zeros(12 + HIL_ACTUATOR_CONTROLS.size, dtype=np.uint8)
@@ -650,29 +651,9 @@ class PX4Bridge:
         self.counters["compiled_steps"] += 1
         return True
 
-    def _step_arguments(self, row, n_steps):
-        f, sn, sim = self.instances[0].fleet, self.sensors, self.sim
-        return (
-            row,
-            f.x,
-            f.u,
-            f.dx_prev,
-            f.model,
-            sim.env,
-            float(sim.dt_s),
-            int(n_steps),
-            int(sim.method),
-            int(sim.normalize_every),
-            sn.outs[0],
-            sn.mag_ned[0],
-            sn.params[0],
-            sn.states[0],
-            sn.ys[0],
-        )
-
     def _run_step(self, n_steps):
         """The compiled step (under the loop's lock): its status bits."""
-        return self._step_frame(*self._step_arguments(self._row, n_steps))
+        return self._step_frame(*lockstep_physics(self.sim, self.sensors, self._row, n_steps))
 
     def _send_all(self):
         """Every instance's sensor frames for the step just made."""

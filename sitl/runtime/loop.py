@@ -202,12 +202,10 @@ class ControlArbiter:
 
     def renew(self, source, k):
         """Renew ``source``'s submission for vehicle k now (a compiled frame wrote its
-        row, :meth:`row`, in place); returns the row, or None when it has none."""
+        row, :meth:`row`, in place); nothing when it has none."""
         with self._lock:
-            row = self._rows.get((source, k))
-            if row is not None:
+            if (source, k) in self._rows:
                 self._seen[(source, k)] = self.clock()
-            return row
 
     def live(self, source, k):
         """A copy of the controls (NU) ``source`` last submitted for vehicle k, or None
