@@ -538,6 +538,31 @@ def test_compiled_equals_interpreted():
         assert boc == bop and abs(bc - bpy) <= 1e-14 * max(1.0, abs(bpy))
 
 
+@pytest.mark.parametrize("ndim", [1, 2])
+@pytest.mark.parametrize("extrapolation", ["clamp", "linear"])
+def test_linear_fast_path_gives_the_general_sums_bits(ndim, extrapolation):
+    """The written-out LINEAR 1-D/2-D lookup gives lookup_general's value bit for bit
+    (and its range flag): inside, on every breakpoint, outside and for NaN."""
+    rng = np.random.default_rng(ndim * 3 + len(extrapolation))
+    ts = TableSet()
+    axes, values = random_table(rng, ndim, var_ids=[2, 0][:ndim])
+    i = ts.add(axes, values, method="linear", extrapolation=extrapolation)
+    meta, bp, val = ts.arrays()
+    grids = [
+        np.concatenate([b, rng.uniform(b[0] - 2.0, b[-1] + 2.0, 40), [np.nan]]) for _, b in axes
+    ]
+    x = np.zeros(ts.n_vars)
+    n_checked = 0
+    for coords in itertools.product(*grids):
+        x[[v for v, _ in axes]] = coords
+        got, got_out = lookup(meta, bp, val, i, x)
+        ref, ref_out = T.lookup_general(meta, bp, val, i, x)
+        assert got_out == ref_out, coords
+        assert (np.isnan(got) and np.isnan(ref)) or got == ref, (coords, got, ref)
+        n_checked += 1
+    assert n_checked == np.prod([len(g) for g in grids])
+
+
 def test_interpreted_without_jit_matches(tmp_path):
     """The whole module run with NUMBA_DISABLE_JIT=1 (helpers interpreted too) agrees."""
     script = """

@@ -242,6 +242,27 @@ def test_dryden_exact_discretisation_at_large_step():
     assert r1 == pytest.approx(expected, abs=0.01)
 
 
+def test_gamma_tail_stopping_early_gives_the_full_series_bits():
+    """The small-x tail series stops at the first term that no longer changes its sum;
+    that gives the bits of all 24 terms (summed here in Python in the same order)."""
+
+    def full(n, x):
+        term = 1.0
+        for j in range(1, n + 2):
+            term *= x / j
+        acc, j = 0.0, n + 1
+        for _ in range(24):
+            acc += term
+            j += 1
+            term *= x / j
+        return math.exp(-x) * acc
+
+    xs = np.concatenate([[0.0, 1e-300, 5e-324], np.geomspace(1e-12, 0.999, 400)])
+    for n in (1, 2):
+        for x in xs:
+            assert W._gamma_tail(n, x) == full(n, x), (n, x)
+
+
 def test_dryden_deterministic():
     a = _run(5000, 40.0, 200.0, 0.01, 8.0, 1.0, 3, 2, True)
     b = _run(5000, 40.0, 200.0, 0.01, 8.0, 1.0, 3, 2, True)

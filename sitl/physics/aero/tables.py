@@ -169,14 +169,61 @@ def _pick(c, m, a0, a1, b0, b1):
     return b0 if c == 0 else b1
 
 
-@inline_kernel
+@kernel
 def lookup(tab_meta, tab_bp, tab_val, i_table, x):
     """Value of table ``i_table`` at the point ``x`` (float64 array indexed by variable id).
 
     Returns ``(value, out_of_range)``; ``out_of_range`` is True when an input lies outside
     its axis's breakpoint range (or is NaN), whatever the extrapolation policy.
-    No allocation: binary search per axis, then a sum over the cell's corners.
+    No allocation: binary search per axis, then a sum over the cell's corners. LINEAR
+    tables of 1 and 2 dimensions (every JSBSim table) take :func:`_linear_low`, the
+    same sum written out (a tenth of the time); the others :func:`lookup_general`.
     """
+    if tab_meta[i_table, META_METHOD] == LINEAR and tab_meta[i_table, META_NDIM] <= 2:
+        return _linear_low(tab_meta, tab_bp, tab_val, i_table, x)
+    return lookup_general(tab_meta, tab_bp, tab_val, i_table, x)
+
+
+@inline_kernel
+def _linear_axis(tab_meta, tab_bp, i_table, axis, x, clamp):
+    """(k, t, out_of_range) of one axis of a LINEAR table, as :func:`lookup_general`."""
+    col = META_AXIS0 + AXIS_WIDTH * axis
+    xv = x[tab_meta[i_table, col + AXIS_VAR]]
+    off = tab_meta[i_table, col + AXIS_BP_OFF]
+    n = tab_meta[i_table, col + AXIS_BP_LEN]
+    out = not (xv >= tab_bp[off] and xv <= tab_bp[off + n - 1])
+    k, t, _h = _segment(tab_bp, off, n, xv, clamp)
+    return k, t, out
+
+
+@inline_kernel
+def _linear_low(tab_meta, tab_bp, tab_val, i_table, x):
+    """:func:`lookup_general` of a LINEAR table of 1 or 2 dimensions: the same weights
+    summed over the same corners in the same order, so the same bits."""
+    clamp = tab_meta[i_table, META_EXTRAP] == CLAMP
+    voff = tab_meta[i_table, META_VAL_OFF]
+    k0, t0, out = _linear_axis(tab_meta, tab_bp, i_table, 0, x, clamp)
+    s0 = tab_meta[i_table, META_AXIS0 + AXIS_STRIDE]
+    j = voff + k0 * s0
+    total = 0.0
+    if tab_meta[i_table, META_NDIM] == 1:
+        total += (1.0 - t0) * tab_val[j]
+        total += t0 * tab_val[j + s0]
+        return total, out
+    k1, t1, out1 = _linear_axis(tab_meta, tab_bp, i_table, 1, x, clamp)
+    s1 = tab_meta[i_table, META_AXIS0 + AXIS_WIDTH + AXIS_STRIDE]
+    j += k1 * s1
+    p0, p1 = 1.0 - t0, 1.0 - t1
+    total += p0 * p1 * tab_val[j]
+    total += t0 * p1 * tab_val[j + s0]
+    total += p0 * t1 * tab_val[j + s1]
+    total += t0 * t1 * tab_val[j + s0 + s1]
+    return total, out or out1
+
+
+@inline_kernel
+def lookup_general(tab_meta, tab_bp, tab_val, i_table, x):
+    """:func:`lookup` for any table: every method, 1 to MAX_DIM dimensions."""
     ndim = tab_meta[i_table, META_NDIM]
     smooth = tab_meta[i_table, META_METHOD] == SMOOTH
     clamp = tab_meta[i_table, META_EXTRAP] == CLAMP

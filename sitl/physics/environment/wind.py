@@ -243,7 +243,11 @@ def dryden_params(h_m, w20_mps, sigma_high_mps):
 
 @kernel
 def _gamma_tail(n, x):
-    """1 - exp(-x) * sum_{j=0..n} x**j / j!  (x >= 0), accurate for small x too."""
+    """1 - exp(-x) * sum_{j=0..n} x**j / j!  (x >= 0), accurate for small x too.
+
+    For x < 1 the tail series, at most 24 terms, stops at the first term that no longer
+    changes the sum: the terms fall, so none after it would (the same bits as all 24;
+    at a step's x ~ 1e-3 that is after three)."""
     if x < 1.0:
         term = 1.0
         for j in range(1, n + 2):
@@ -251,6 +255,8 @@ def _gamma_tail(n, x):
         acc = 0.0
         j = n + 1
         for _ in range(24):
+            if acc + term == acc:
+                break
             acc += term
             j += 1
             term *= x / j
