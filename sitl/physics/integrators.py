@@ -178,12 +178,21 @@ def advance(xs, us, dx_prev, model, env, dt, n_steps, method, normalize):
     gives bit for bit what it gives alone. Returns the OR of all status bits.
     """
     work = np.empty((WORK_ROWS, S.NX))
+    return _advance_vehicles(
+        xs, us, dx_prev, model, env, dt, n_steps, method, normalize, work, 0, xs.shape[0]
+    )
+
+
+@kernel
+def _advance_vehicles(xs, us, dx_prev, model, env, dt, n_steps, method, normalize, work, lo, hi):
+    """Vehicles lo..hi-1 of :func:`advance`; the OR of their status bits. A kernel, so
+    that its rows are taken without the reference counting of the entry kernels
+    (4 % of a fleet's time)."""
     status = 0
-    for i in range(xs.shape[0]):
+    for i in range(lo, hi):
+        x, u, d = xs[i], us[i], dx_prev[i]
         for _ in range(n_steps):
-            status |= step_vehicle(
-                xs[i], us[i], dx_prev[i], model, env, dt, method, normalize, work, work[0, :0]
-            )
+            status |= step_vehicle(x, u, d, model, env, dt, method, normalize, work, work[0, :0])
     return status
 
 
@@ -198,12 +207,9 @@ def advance_parallel(xs, us, dx_prev, model, env, dt, n_steps, method, normalize
     statuses = np.zeros(n, dtype=np.int64)
     for i in numba.prange(n):
         work = np.empty((WORK_ROWS, S.NX))
-        st = 0
-        for _ in range(n_steps):
-            st |= step_vehicle(
-                xs[i], us[i], dx_prev[i], model, env, dt, method, normalize, work, work[0, :0]
-            )
-        statuses[i] = st
+        statuses[i] = _advance_vehicles(
+            xs, us, dx_prev, model, env, dt, n_steps, method, normalize, work, i, i + 1
+        )
     status = 0
     for i in range(n):
         status |= statuses[i]
@@ -253,7 +259,7 @@ def lane_env(env, lane_params, lane_wind, lane_ground, i):
     return environment.Env(lane_params[i], lane_wind[i], env.thermals, lane_ground[i])
 
 
-@inline_kernel
+@kernel
 def _advance_lane(xs, us, dx_prev, model, lanes, env, i, dt, n_steps, method, normalize, out, work):
     """Lane i of :func:`advance_lanes` by n_steps steps; its status bits."""
     lane_vp, lane_params, lane_wind, lane_ground = lanes
