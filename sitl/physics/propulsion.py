@@ -445,8 +445,14 @@ def manifold_pressure_dot_paps(p_m_pa, p_amb_pa, t_k, omega_radps, throttle, par
     pm = max(p_m_pa, 1.0)
     cda = throttle_cd_area_m2(throttle, params, tables)
     m_th = throttle_mass_flow_kgps(cda, p_amb_pa, pm, t_k)
-    m_e = engine_air_mass_flow_kgps(pm, p_amb_pa, t_k, omega_radps, params)
-    return R_AIR_JPKGK * t_k / params[EP_MANIFOLD_VOLUME_M3] * (m_th - m_e)
+    return _manifold_rate_paps(m_th, pm, p_amb_pa, t_k, omega_radps, params)
+
+
+@kernel
+def _manifold_rate_paps(m_th_kgps, p_m_pa, p_amb_pa, t_k, omega_radps, params):
+    """Eq. 65 from the throttle's flow (kg/s) at the manifold pressure p_m_pa (>= 1 Pa)."""
+    m_e = engine_air_mass_flow_kgps(p_m_pa, p_amb_pa, t_k, omega_radps, params)
+    return R_AIR_JPKGK * t_k / params[EP_MANIFOLD_VOLUME_M3] * (m_th_kgps - m_e)
 
 
 @kernel
@@ -676,17 +682,20 @@ def propulsion_evaluate(
     omega = max(eng_cont[EC_OMEGA_RADPS], 0.0)
     blade = min(max(eng_cont[EC_BLADE_RAD], params[EP_BLADE_MIN_RAD]), params[EP_BLADE_MAX_RAD])
 
-    # Manifold: eq. 65 or its quasi-static solution.
+    # Manifold: eq. 65 or its quasi-static solution. The throttle's flow is found once,
+    # for eq. 65 and the fuel flow.
+    cda = throttle_cd_area_m2(ctrl_throttle, params, tables)
     if eng_disc[ED_MANIFOLD_QS] > 0.5:
         p_m = manifold_pressure_quasi_static_pa(
             p_amb_pa, t_amb_k, omega, ctrl_throttle, params, tables
         )
+        m_th = throttle_mass_flow_kgps(cda, p_amb_pa, max(p_m, 1.0), t_amb_k)
         dpm = 0.0
     else:
         p_m = eng_cont[EC_P_M_PA]
-        dpm = manifold_pressure_dot_paps(
-            p_m, p_amb_pa, t_amb_k, omega, ctrl_throttle, params, tables
-        )
+        pm = max(p_m, 1.0)
+        m_th = throttle_mass_flow_kgps(cda, p_amb_pa, pm, t_amb_k)
+        dpm = _manifold_rate_paps(m_th, pm, p_amb_pa, t_amb_k, omega, params)
 
     # Engine.
     q_shaft, q_ind, _q_fric, _q_pump, _q_start = engine_shaft_torque_nm(
@@ -704,9 +713,7 @@ def propulsion_evaluate(
     )
     fuel = 0.0
     if q_ind > 0.0:
-        cda = throttle_cd_area_m2(ctrl_throttle, params, tables)
-        m_th = max(throttle_mass_flow_kgps(cda, p_amb_pa, max(p_m, 1.0), t_amb_k), 0.0)
-        fuel = fuel_air_ratio(ctrl_mixture, p_amb_pa, params) * m_th
+        fuel = fuel_air_ratio(ctrl_mixture, p_amb_pa, params) * max(m_th, 0.0)
 
     # Propeller hub velocity relative to the air, in the propeller's axes.
     hx = params[EP_THRUST_POINT_B_M] - ref_x_m
