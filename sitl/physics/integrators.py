@@ -80,7 +80,7 @@ def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work, out):
     no_out = work[0, :0]
     dynamics.gear_update(x, u, model, env)
     status, v_air_mps, h_m, ua, wa = evaluate_work(x, u, model, env, k1, out, scratch)
-    _copy(new, x)
+    # ``new`` holds the continuous block [0, N_CONT) of the state the step ends at.
     if method == EULER:
         for j in range(S.N_CONT):
             new[j] = x[j] + dt * k1[j]
@@ -97,6 +97,8 @@ def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work, out):
         for j in range(S.N_CONT):
             new[j] = x[j] + 0.5 * dt * (3.0 * k1[j] - dx_prev[j])
         if method == PC2:
+            for j in range(S.N_CONT, S.NX):  # the corrector evaluates the whole state
+                new[j] = x[j]
             new[S.TIME] = x[S.TIME] + dt  # the corrector's derivative is at t + dt
             status |= evaluate_work(new, u, model, env, k2, no_out, scratch)[0]
             new[S.TIME] = x[S.TIME]
@@ -123,7 +125,7 @@ def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work, out):
             new[S.ATT], new[S.ATT + 1], new[S.ATT + 2], new[S.ATT + 3] = q0, q1, q2, q3
     for j in range(S.N_CONT):
         dx_prev[j] = k1[j]
-    _copy(x, new)
+        x[j] = new[j]
     x[S.HAS_PREV] = 1.0
     x[S.TIME] += dt
     x[S.STEP] = step + 1.0
