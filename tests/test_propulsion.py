@@ -583,6 +583,19 @@ def _cruise(params, tables):
     return air, cont, disc
 
 
+def test_fuel_air_ratio_follows_the_altitude_exponent(c172):
+    """(F/A) = mixture (F/A)_sl (p0 / p)^n: for n = 1 without a power, the same bits as
+    the power; any other n through the power."""
+    params, _tables = c172
+    p = params.copy()
+    for n in (1.0, 0.6, 0.0):
+        p[P.EP_MIXTURE_ALT_EXPONENT] = n
+        for p_amb in (101325.0, 79495.2, 54019.9, 26436.3, 1.0e5 + 1.0 / 3.0):
+            got = P.fuel_air_ratio(0.8, p_amb, p)
+            want = 0.8 * p[P.EP_FA_FULL_RICH_SL] * (P.P0_PA / p_amb) ** n
+            assert got == want, (n, p_amb, got, want)
+
+
 def test_mixture_cutoff_stops_the_engine(c172):
     params, tables = c172
     air, cont, disc = _cruise(params, tables)

@@ -517,9 +517,13 @@ def manifold_pressure_quasi_static_pa(p_amb_pa, t_k, omega_radps, throttle, para
 
 @kernel
 def fuel_air_ratio(mixture, p_amb_pa, params):
-    """F/A mass ratio the mixture lever sets: mixture (F/A)_sl (101325 / p_amb)^n."""
+    """F/A mass ratio the mixture lever sets: mixture (F/A)_sl (101325 / p_amb)^n.
+
+    n = 1 (the usual value) skips the power: x^1 is x, exactly."""
     m = min(max(mixture, 0.0), 1.0)
-    return m * params[EP_FA_FULL_RICH_SL] * (P0_PA / p_amb_pa) ** params[EP_MIXTURE_ALT_EXPONENT]
+    ratio = P0_PA / p_amb_pa
+    n = params[EP_MIXTURE_ALT_EXPONENT]
+    return m * params[EP_FA_FULL_RICH_SL] * (ratio if n == 1.0 else ratio**n)
 
 
 @kernel
