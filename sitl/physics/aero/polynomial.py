@@ -123,21 +123,26 @@ def _uses_coefficients(factors, i):
 
 
 @inline_kernel
-def _accumulate(factors, coef, out, var, rate_len, half_rho, v_mps, acc, start, second_pass):
-    """Add terms i >= start to acc; the first pass stops at the first term with a C_L or
-    C_Z factor. Returns the index it stopped at. The loader orders the terms: those with
-    a C_L or C_Z factor last, and within each pass by output (each output's terms in
-    file order), so a run of terms sums in a register and acc[o] sees the same
-    additions in the same order as term by term."""
+def _coefficient_terms_start(factors):
+    """Index of the first term with a C_L or C_Z factor (the number of terms if none).
+    The loader puts those terms last, so this looks at them and one more only."""
+    i = factors.shape[0]
+    while i > 0 and _uses_coefficients(factors, i - 1):
+        i -= 1
+    return i
+
+
+@inline_kernel
+def _accumulate(factors, coef, out, var, rate_len, half_rho, v_mps, acc, start, stop):
+    """Add terms start..stop-1 to acc. The loader orders the terms: those with a C_L or
+    C_Z factor last, and within each pass by output (each output's terms in file
+    order), so a run of terms sums in a register and acc[o] sees the same additions in
+    the same order as term by term."""
     qbar = half_rho * v_mps * v_mps
     qbar_v = half_rho * v_mps
     o = -1
     total = 0.0
-    stop = coef.shape[0]
-    for i in range(start, coef.shape[0]):
-        if not second_pass and _uses_coefficients(factors, i):
-            stop = i
-            break
+    for i in range(start, stop):
         value = coef[i]
         n_rate = 0
         for k in range(MAX_FACTORS):
@@ -167,7 +172,6 @@ def _accumulate(factors, coef, out, var, rate_len, half_rho, v_mps, acc, start, 
         total += value
     if o >= 0:
         acc[o] = total
-    return stop
 
 
 @inline_kernel
@@ -186,7 +190,8 @@ def coefficients(model, var, rate_len, rho_kgpm3, v_mps, acc, xt):
     qbar = half_rho * v_mps * v_mps
     acc[:] = 0.0
     f, c, o = model.aero_factors, model.aero_coef, model.aero_out
-    split = _accumulate(f, c, o, var, rate_len, half_rho, v_mps, acc, 0, False)
+    split = _coefficient_terms_start(f)
+    _accumulate(f, c, o, var, rate_len, half_rho, v_mps, acc, 0, split)
     for j in range(N_VARS):
         xt[j] = var[j]
     v_nd = max(v_mps, V_MIN_TABLE_MPS)
@@ -212,7 +217,7 @@ def coefficients(model, var, rate_len, rho_kgpm3, v_mps, acc, xt):
     else:
         var[VAR_CL] = 0.0
         var[VAR_CZ] = 0.0
-    _accumulate(f, c, o, var, rate_len, half_rho, v_mps, acc, split, True)
+    _accumulate(f, c, o, var, rate_len, half_rho, v_mps, acc, split, c.shape[0])
     return tab_out
 
 
