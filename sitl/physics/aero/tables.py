@@ -177,7 +177,8 @@ def lookup(tab_meta, tab_bp, tab_val, i_table, x):
     its axis's breakpoint range (or is NaN), whatever the extrapolation policy.
     No allocation: binary search per axis, then a sum over the cell's corners. LINEAR
     tables of 1 and 2 dimensions (every JSBSim table) take :func:`_linear_low`, the
-    same sum written out (a tenth of the time); the others :func:`lookup_general`.
+    same sum written out (a few times faster alone, a few per cent of a C172 step); the
+    others :func:`lookup_general`.
     """
     if tab_meta[i_table, META_METHOD] == LINEAR and tab_meta[i_table, META_NDIM] <= 2:
         return _linear_low(tab_meta, tab_bp, tab_val, i_table, x)
