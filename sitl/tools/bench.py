@@ -2,7 +2,9 @@
 
 Prints, or with ``--json`` one JSON object with:
 - ``single_steps_per_s``: one C172, full model (aerodynamics, engine, propeller, gear,
-  atmosphere, wind), trimmed at 100 KCAS / 4000 ft, dt = 1/120 s, default integrator;
+  atmosphere, wind), trimmed at 100 KCAS / 4000 ft, dt = 1/120 s, default integrator
+  (the fleet of 1; this and the fleets' and JSBSim's rates are medians over ``ROUNDS``
+  rounds that measure each in turn);
 - ``jsbsim_steps_per_s``: JSBSim's c172p stepping the same simulated time at the same dt,
   trimmed, output off; ``single_vs_jsbsim`` their ratio;
 - ``fleet_vehicle_steps_per_s``: vehicle-steps per second for N = 1 .. 10000 C172s in one
@@ -56,6 +58,8 @@ SCENARIOS = scenario.SCENARIO_DIR
 
 DT_S = 1.0 / 120.0
 FLEET_SIZES = (1, 10, 100, 1000, 10000)
+ROUNDS = 5
+"""Rounds of the speed figures compared with JSBSim (:func:`_compared_rates`)."""
 BRIDGES = ("ardupilot", "px4")
 AUTOPILOT_KEYS = (
     "arduplane_json_frames_per_s",
@@ -76,25 +80,32 @@ def _trimmed_c172():
     return vehicle.model, env, t
 
 
-def _fleet_rate(model, env, t, n, budget_s):
+def _fleet_stepper(model, env, t, n, budget_s):
+    """(run, xs): ``run()`` steps a trimmed fleet of n for about ``budget_s`` of wall time
+    (the step count found once, growing by 4) and returns its vehicle-steps per second;
+    xs (n, NX) the fleet's states."""
     xs = np.tile(t.x, (n, 1))
     us = np.tile(t.u, (n, 1))
     dx_prev = np.zeros_like(xs)
     method = integrators.METHODS["ab2"]
     big = n >= integrators.PARALLEL_MIN_VEHICLES
     advance = integrators.advance_parallel if big else integrators.advance
-    advance(xs, us, dx_prev, model, env, DT_S, 1, method, 1)  # compile, warm
-    steps = 1
-    while True:
+
+    def timed(steps):
         t0 = time.perf_counter()
         advance(xs, us, dx_prev, model, env, DT_S, steps, method, 1)
-        elapsed = time.perf_counter() - t0
-        if elapsed > budget_s or steps > 10**7:
-            return n * steps / elapsed, xs
+        return time.perf_counter() - t0
+
+    timed(1)  # compile, warm
+    steps = 1
+    while timed(steps) <= budget_s and steps <= 10**7:
         steps *= 4
+    return (lambda: n * steps / timed(steps)), xs
 
 
-def _jsbsim_rate(seconds_sim):
+def _jsbsim_stepper(seconds_sim):
+    """``run()``: JSBSim's c172p, trimmed as ours, stepping ``seconds_sim`` of flight at
+    DT_S; returns its steps per second."""
     import jsbsim
 
     # JSBSim prints a banner on stdout; keep the figures (and --json) clean.
@@ -116,10 +127,32 @@ def _jsbsim_rate(seconds_sim):
     fdm["propulsion/set-running"] = -1
     fdm["simulation/do_simple_trim"] = 1
     n = round(seconds_sim / DT_S)
-    t0 = time.perf_counter()
-    for _ in range(n):
-        fdm.run()
-    return n / (time.perf_counter() - t0)
+
+    def run():
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fdm.run()
+        return n / (time.perf_counter() - t0)
+
+    return run
+
+
+def _compared_rates(model, env, t, budget_s):
+    """(fleet rates by N as strings, JSBSim's rate, the fleet of the largest N's states):
+    medians over ROUNDS rounds, each measuring every fleet size and then JSBSim, so
+    that the ratios compare figures taken seconds apart on this shared machine, whose
+    speed moves by half within a minute. Each measurement lasts about budget_s / ROUNDS."""
+    runs = {}
+    for n in FLEET_SIZES:
+        runs[str(n)], xs = _fleet_stepper(model, env, t, n, budget_s / ROUNDS)
+    runs["jsbsim"] = _jsbsim_stepper(max(2.0, budget_s * 40.0))
+    rates = {key: [] for key in runs}
+    for _ in range(ROUNDS):
+        for key, run in runs.items():
+            rates[key].append(run())
+    medians = {key: float(np.median(v)) for key, v in rates.items()}
+    jsb = medians.pop("jsbsim")
+    return medians, jsb, xs
 
 
 JSON_PEER = textwrap.dedent(
@@ -271,11 +304,8 @@ def measure(budget_s=1.0, cold=True):
     from sitl.tools import bench_autopilot
 
     model, env, t = _trimmed_c172()
-    single, _ = _fleet_rate(model, env, t, 1, budget_s)
-    fleet = {}
-    for n in FLEET_SIZES:
-        fleet[str(n)], xs = _fleet_rate(model, env, t, n, budget_s)
-    jsb = _jsbsim_rate(max(10.0, budget_s * 200.0))
+    fleet, jsb, xs = _compared_rates(model, env, t, budget_s)
+    single = fleet["1"]
     with tempfile.TemporaryDirectory() as folder:
         lockstep = {k: lockstep_rate(k, 1, max(1.0, 2.0 * budget_s), folder)[0] for k in BRIDGES}
     n = FLEET_SIZES[-1]
