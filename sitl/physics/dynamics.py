@@ -957,10 +957,7 @@ def gear_update(x, ctrl, model, env):
     n_contacts = active_contacts(x, p)
     if n_contacts == 0:
         return
-    if env.params[E_EARTH] == EARTH_ROUND:
-        n_loc, e_loc, d_loc = kinematics(x, env)[2:5]
-    else:  # the flat Earth's local NED position is the state's
-        n_loc, e_loc, d_loc = x[S.POS], x[S.POS + 1], x[S.POS + 2]
+    c_b2p, c_b2n, n_loc, e_loc, d_loc, _h, _la, _lo, _x, _y, _z, _gx, _gy, _gz = kinematics(x, env)
     _m, cgx, cgy, cgz, _a, _b, _c, _d, _e, _f = mass_mod.mass_properties(
         p[VP_MASS_KG : VP_MASS_KG + 10],
         model.tanks,
@@ -977,7 +974,6 @@ def gear_update(x, ctrl, model, env):
         for j in range(S.GEAR, S.GEAR + n_contacts * S.N_GEAR_STATE_PER_CONTACT):
             x[j] = 0.0
         return
-    c_b2p, c_b2n = kinematics(x, env)[:2]
     gear.gear_state_step(
         x[S.GEAR : S.GEAR + n_contacts * S.N_GEAR_STATE_PER_CONTACT],
         (n_loc, e_loc, d_loc),
