@@ -186,15 +186,17 @@ def lookup(tab_meta, tab_bp, tab_val, i_table, x):
 
 
 @inline_kernel
-def _linear_axis(tab_meta, tab_bp, i_table, axis, x, clamp):
-    """(k, t, out_of_range) of one axis of a LINEAR table, as :func:`lookup_general`."""
+def _axis(tab_meta, tab_bp, i_table, axis, x, clamp):
+    """(k, t, h, out_of_range) of one axis of table ``i_table`` at the point x: its
+    segment, the fraction along it and its width (:func:`_segment`), and whether the
+    input lies outside the breakpoints (or is NaN)."""
     col = META_AXIS0 + AXIS_WIDTH * axis
     xv = x[tab_meta[i_table, col + AXIS_VAR]]
     off = tab_meta[i_table, col + AXIS_BP_OFF]
     n = tab_meta[i_table, col + AXIS_BP_LEN]
     out = not (xv >= tab_bp[off] and xv <= tab_bp[off + n - 1])
-    k, t, _h = _segment(tab_bp, off, n, xv, clamp)
-    return k, t, out
+    k, t, h = _segment(tab_bp, off, n, xv, clamp)
+    return k, t, h, out
 
 
 @inline_kernel
@@ -203,7 +205,7 @@ def _linear_low(tab_meta, tab_bp, tab_val, i_table, x):
     summed over the same corners in the same order, so the same bits."""
     clamp = tab_meta[i_table, META_EXTRAP] == CLAMP
     voff = tab_meta[i_table, META_VAL_OFF]
-    k0, t0, out = _linear_axis(tab_meta, tab_bp, i_table, 0, x, clamp)
+    k0, t0, _h0, out = _axis(tab_meta, tab_bp, i_table, 0, x, clamp)
     s0 = tab_meta[i_table, META_AXIS0 + AXIS_STRIDE]
     j = voff + k0 * s0
     total = 0.0
@@ -211,7 +213,7 @@ def _linear_low(tab_meta, tab_bp, tab_val, i_table, x):
         total += (1.0 - t0) * tab_val[j]
         total += t0 * tab_val[j + s0]
         return total, out
-    k1, t1, out1 = _linear_axis(tab_meta, tab_bp, i_table, 1, x, clamp)
+    k1, t1, _h1, out1 = _axis(tab_meta, tab_bp, i_table, 1, x, clamp)
     s1 = tab_meta[i_table, META_AXIS0 + AXIS_WIDTH + AXIS_STRIDE]
     j += k1 * s1
     p0, p1 = 1.0 - t0, 1.0 - t1
@@ -242,15 +244,8 @@ def lookup_general(tab_meta, tab_bp, tab_val, i_table, x):
     u0 = u1 = u2 = u3 = 0.0
     out = False
     for a in range(ndim):
-        col = META_AXIS0 + AXIS_WIDTH * a
-        xv = x[tab_meta[i_table, col + AXIS_VAR]]
-        off = tab_meta[i_table, col + AXIS_BP_OFF]
-        n = tab_meta[i_table, col + AXIS_BP_LEN]
-        lo = tab_bp[off]
-        hi = tab_bp[off + n - 1]
-        if not (xv >= lo and xv <= hi):
-            out = True
-        k, t, h = _segment(tab_bp, off, n, xv, clamp)
+        k, t, h, out_a = _axis(tab_meta, tab_bp, i_table, a, x, clamp)
+        out = out or out_a
         if not smooth:
             wp, wq, wr, wu = 1.0 - t, t, 0.0, 0.0
         elif t < 0.0:  # tangent line at the left end (only when extrapolating)
@@ -264,7 +259,7 @@ def lookup_general(tab_meta, tab_bp, tab_val, i_table, x):
             wq = 3.0 * t2 - 2.0 * t3
             wr = h * (t3 - 2.0 * t2 + t)
             wu = h * (t3 - t2)
-        stride = tab_meta[i_table, col + AXIS_STRIDE]
+        stride = tab_meta[i_table, META_AXIS0 + AXIS_WIDTH * a + AXIS_STRIDE]
         if a == 0:
             k0, s0, p0, q0, r0, u0 = k, stride, wp, wq, wr, wu
         elif a == 1:
