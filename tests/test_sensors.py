@@ -263,3 +263,54 @@ def test_bad_config_is_refused():
     for bad in (dict(acc_noise=-1.0), dict(gps_rate_hz=0.0), dict(imu_pos_m=(0.0, 1.0))):
         with pytest.raises(ValueError, match="sensors:"):
             SN.Sensors(sim, SN.SensorConfig(**bad))
+
+
+def test_the_kept_draws_give_the_bits_of_fresh_draws():
+    """The constants and drift knots the sensor state keeps (ST_CACHE) read as drawing
+    them again every sample: across drift knots, a reset and a new seed."""
+    cfg = dict(acc_drift_tau_s=0.05, gyro_drift_tau_s=0.07, baro_drift_tau_s=0.03, vib_acc=0.1)
+    sim, sn = make("air", **cfg)
+    f, out = sim.fleets[0], sn.outs[0].copy()
+    kept, fresh = sn.states[0].copy(), sn.states[0].copy()
+    y_kept, y_fresh = np.zeros_like(sn.ys[0]), np.zeros_like(sn.ys[0])
+    for k in range(120):  # tens of drift knots of each time constant
+        if k == 60:
+            sim.env.params[E_SEED] += 1.0
+        sim.step(1)
+        out[:] = sim.outputs()[0][1]
+        SN.sample(f.x, out, sn.mag_ned[0], sn.params[0], kept, sim.env, y_kept)
+        fresh[0, SN.ST_CACHE] = 0.0  # nothing kept: every draw made again
+        SN.sample(f.x, out, sn.mag_ned[0], sn.params[0], fresh, sim.env, y_fresh)
+        assert np.array_equal(y_kept, y_fresh), k
+        assert np.array_equal(kept[0, SN.ST_CACHE + 1 :], fresh[0, SN.ST_CACHE + 1 :]), k
+    seed, vid = sim.env.params[E_SEED], f.x[0, S.VEHICLE_ID]
+    constants = kept[0, SN.ST_CONST : SN.ST_DRIFT]
+    assert constants.tolist() == [SN.constant(seed, vid, c) for c in SN.CONST_CHANNELS]
+    t = f.x[0, S.TIME]
+    for d, channel in enumerate(SN.DRIFT_CHANNELS):
+        tau = kept[0, SN.ST_DRIFT + SN.N_DRIFT_SLOT * d + 1]
+        assert SN._cached_drift(kept[0], d, seed, vid, t, tau) == SN.drift(
+            seed, vid, t, tau, channel
+        )
+
+
+def test_each_kept_constant_is_its_channels_draw():
+    """With only the biases on, the accelerometer, gyro and magnetometer read the truth
+    plus bias times the channel's own constant, exactly."""
+    cfg = dict(acc_noise=0.0, acc_drift=0.0, acc_scale=0.0, acc_bias=0.5)
+    cfg.update(gyro_noise=0.0, gyro_drift=0.0, gyro_scale=0.0, gyro_bias=0.1)
+    cfg.update(mag_noise_g=0.0, mag_bias_g=0.02, vib_acc=0.0, vib_gyro=0.0)
+    sim, sn = make("air", **cfg)
+    sn.sample()
+    sim.step(1)
+    y = sn.sample()[0][0].copy()
+    bare = dict(cfg, acc_bias=0.0, gyro_bias=0.0, mag_bias_g=0.0)
+    sim2, sn2 = make("air", **bare)
+    sn2.sample()
+    sim2.step(1)
+    y0 = sn2.sample()[0][0]
+    seed, vid = sim.env.params[E_SEED], sim.fleets[0].x[0, S.VEHICLE_ID]
+    for i in range(3):
+        assert y[SN.Y_ACC + i] == y0[SN.Y_ACC + i] + 0.5 * SN.constant(seed, vid, SN.CH_ACC + i)
+        assert y[SN.Y_GYRO + i] == y0[SN.Y_GYRO + i] + 0.1 * SN.constant(seed, vid, SN.CH_GYRO + i)
+        assert y[SN.Y_MAG + i] == y0[SN.Y_MAG + i] + 0.02 * SN.constant(seed, vid, SN.CH_MAG + i)

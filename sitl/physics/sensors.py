@@ -153,7 +153,30 @@ ST_BARO_P = 5  # lagged static pressure
 ST_GPS_FIX_INDEX = 6  # index of the last fix taken
 ST_GPS_COUNT = 7  # fixes waiting in the queue
 ST_GPS_QUEUE = 8  # GPS_QUEUE x N_GQ, oldest first
-N_ST = ST_GPS_QUEUE + GPS_QUEUE * N_GQ
+ST_CACHE = ST_GPS_QUEUE + GPS_QUEUE * N_GQ
+"""The vehicle's noise draws that do not change every sample, kept so that they are not
+drawn again (each is a pure function of its coordinates, so the readings are the same
+bits either way): 1 when filled, the (seed, vehicle id) they are for, then the
+per-vehicle constants (``CONST_*``), then per drift channel (``DRIFT_CHANNELS``) its
+knot index, time constant and the two knots' values."""
+CONST_CHANNELS = (
+    (100 + CH_ACC, 100 + CH_ACC + 1, 100 + CH_ACC + 2)  # accelerometer scale factors
+    + (CH_ACC, CH_ACC + 1, CH_ACC + 2)  # accelerometer biases
+    + (100 + CH_GYRO, 100 + CH_GYRO + 1, 100 + CH_GYRO + 2)  # gyro scale factors
+    + (CH_GYRO, CH_GYRO + 1, CH_GYRO + 2)  # gyro biases
+    + (CH_MAG, CH_MAG + 1, CH_MAG + 2)  # magnetometer biases
+    + tuple(range(CH_VIB, CH_VIB + 6))  # vibration phases (accelerometer, gyro)
+)
+CONST_ACC_SCALE, CONST_ACC_BIAS, CONST_GYRO_SCALE, CONST_GYRO_BIAS = 0, 3, 6, 9
+CONST_MAG_BIAS, CONST_VIB = 12, 15
+DRIFT_CHANNELS = (CH_ACC, CH_ACC + 1, CH_ACC + 2, CH_GYRO, CH_GYRO + 1, CH_GYRO + 2, CH_BARO)
+"""The drifts drawn every sample; slot d of the cache is channel DRIFT_CHANNELS[d]."""
+DRIFT_ACC, DRIFT_GYRO, DRIFT_BARO = 0, 3, 6
+N_DRIFT_SLOT = 4
+ST_CONST = ST_CACHE + 3
+ST_DRIFT = ST_CONST + len(CONST_CHANNELS)
+N_ST = ST_DRIFT + N_DRIFT_SLOT * len(DRIFT_CHANNELS)
+_CONST_CHANNELS = np.array(CONST_CHANNELS, dtype=np.int64)
 
 # --------------------------------------------------------------------- readings
 Y_T_S = 0
@@ -321,6 +344,37 @@ def white(seed, vehicle_id, step, channel):
 
 
 @kernel
+def _fill_cache(st, seed, vehicle_id):
+    """Draw the vehicle's constants into the cache block of ``st`` (ST_CACHE) for
+    (seed, vehicle_id), and empty its drift slots."""
+    st[ST_CACHE] = 1.0
+    st[ST_CACHE + 1] = seed
+    st[ST_CACHE + 2] = vehicle_id
+    for m in range(_CONST_CHANNELS.shape[0]):
+        st[ST_CONST + m] = constant(seed, vehicle_id, _CONST_CHANNELS[m])
+    for d in range(len(DRIFT_CHANNELS)):
+        st[ST_DRIFT + N_DRIFT_SLOT * d] = -1.0  # no knot index is negative
+
+
+@kernel
+def _cached_drift(st, d, seed, vehicle_id, t_s, tau_s):
+    """:func:`drift` of channel DRIFT_CHANNELS[d], its knots kept in cache slot d while
+    they stay the same (the same arithmetic, so the same bits)."""
+    u = max(t_s, 0.0) / tau_s
+    j = float(math.floor(u))
+    frac = u - j
+    slot = ST_DRIFT + N_DRIFT_SLOT * d
+    if st[slot] != j or st[slot + 1] != tau_s:
+        channel = DRIFT_CHANNELS[d]
+        st[slot] = j
+        st[slot + 1] = tau_s
+        st[slot + 2] = rng.normal(seed, vehicle_id, j, K_DRIFT + channel)
+        st[slot + 3] = rng.normal(seed, vehicle_id, j + 1.0, K_DRIFT + channel)
+    a, b = st[slot + 2], st[slot + 3]
+    return a + (b - a) * frac
+
+
+@kernel
 def impact_pressure(u_mps, p_pa, a_mps):
     """Pitot impact pressure (subsonic, isentropic) of the air speed ``u`` along it."""
     if u_mps <= 0.0 or a_mps <= 0.0:
@@ -340,6 +394,8 @@ def _sample_one(x, out, mag_ned, p, st, env, y):
         st[ST_GPS_COUNT] = 0.0
     first = st[ST_INIT] == 0.0
     dt = 0.0 if first else t - st[ST_T_S]
+    if st[ST_CACHE] == 0.0 or st[ST_CACHE + 1] != seed or st[ST_CACHE + 2] != vid:
+        _fill_cache(st, seed, vid)
     kin = dynamics.kinematics(x, env)
     c_b2n = kin[1]
     n_loc, e_loc, d_loc, h = kin[2], kin[3], kin[4], kin[5]
@@ -374,22 +430,22 @@ def _sample_one(x, out, mag_ned, p, st, env, y):
         ca = CH_ACC + i
         cw = CH_GYRO + i
         acc = (
-            (1.0 + p[SP_ACC_SCALE] * constant(seed, vid, 100 + ca)) * f[i]
-            + p[SP_ACC_BIAS] * constant(seed, vid, ca)
-            + p[SP_ACC_DRIFT] * drift(seed, vid, t, p[SP_ACC_DRIFT_TAU_S], ca)
+            (1.0 + p[SP_ACC_SCALE] * st[ST_CONST + CONST_ACC_SCALE + i]) * f[i]
+            + p[SP_ACC_BIAS] * st[ST_CONST + CONST_ACC_BIAS + i]
+            + p[SP_ACC_DRIFT]
+            * _cached_drift(st, DRIFT_ACC + i, seed, vid, t, p[SP_ACC_DRIFT_TAU_S])
             + p[SP_ACC_NOISE] * white(seed, vid, step, ca)
         )
         gyr = (
-            (1.0 + p[SP_GYRO_SCALE] * constant(seed, vid, 100 + cw)) * w[i]
-            + p[SP_GYRO_BIAS] * constant(seed, vid, cw)
-            + p[SP_GYRO_DRIFT] * drift(seed, vid, t, p[SP_GYRO_DRIFT_TAU_S], cw)
+            (1.0 + p[SP_GYRO_SCALE] * st[ST_CONST + CONST_GYRO_SCALE + i]) * w[i]
+            + p[SP_GYRO_BIAS] * st[ST_CONST + CONST_GYRO_BIAS + i]
+            + p[SP_GYRO_DRIFT]
+            * _cached_drift(st, DRIFT_GYRO + i, seed, vid, t, p[SP_GYRO_DRIFT_TAU_S])
             + p[SP_GYRO_NOISE] * white(seed, vid, step, cw)
         )
         if p[SP_VIB_ACC] > 0.0 or p[SP_VIB_GYRO] > 0.0:
-            acc += p[SP_VIB_ACC] * vib * math.sin(phase + 3.0 * constant(seed, vid, CH_VIB + i))
-            gyr += (
-                p[SP_VIB_GYRO] * vib * math.sin(phase + 3.0 * constant(seed, vid, CH_VIB + 3 + i))
-            )
+            acc += p[SP_VIB_ACC] * vib * math.sin(phase + 3.0 * st[ST_CONST + CONST_VIB + i])
+            gyr += p[SP_VIB_GYRO] * vib * math.sin(phase + 3.0 * st[ST_CONST + CONST_VIB + 3 + i])
         y[Y_ACC + i] = acc
         y[Y_GYRO + i] = gyr
     st[ST_OMEGA] = wx
@@ -402,7 +458,7 @@ def _sample_one(x, out, mag_ned, p, st, env, y):
         c = CH_MAG + i
         y[Y_MAG + i] = (
             mb[i]
-            + p[SP_MAG_BIAS_G] * constant(seed, vid, c)
+            + p[SP_MAG_BIAS_G] * st[ST_CONST + CONST_MAG_BIAS + i]
             + p[SP_MAG_NOISE_G] * white(seed, vid, step, c)
         )
 
@@ -414,7 +470,7 @@ def _sample_one(x, out, mag_ned, p, st, env, y):
         st[ST_BARO_P] += (p_true - st[ST_BARO_P]) * (1.0 - math.exp(-dt / p[SP_BARO_LAG_S]))
     p_meas = (
         st[ST_BARO_P]
-        + p[SP_BARO_DRIFT_PA] * drift(seed, vid, t, p[SP_BARO_DRIFT_TAU_S], CH_BARO)
+        + p[SP_BARO_DRIFT_PA] * _cached_drift(st, DRIFT_BARO, seed, vid, t, p[SP_BARO_DRIFT_TAU_S])
         + p[SP_BARO_NOISE_PA] * white(seed, vid, step, CH_BARO)
     )
     y[Y_BARO_PA] = p_meas
