@@ -112,6 +112,9 @@ MAGIC_16 = 18458
 MAGIC_32 = 29569
 SIZE_16 = 8 + 2 * 16
 SIZE_32 = 8 + 2 * 32
+RX_BYTES = 2048
+"""Room for a received datagram (a servo packet is SIZE_16 or SIZE_32 bytes; longer
+ones are dropped as bad_size)."""
 HEADER = struct.Struct("<HHI")
 PWM_16 = struct.Struct("<16H")
 PWM_32 = struct.Struct("<32H")
@@ -355,6 +358,7 @@ class _Instance:
         self.submitted_at = -math.inf
         self.submitted_bad = 0
         self.n_channels = 0  # PWM words in the last packet
+        self.pkt = None  # memoryview of its row of the bridge's packets: its new frame
 
 
 def output_table(outputs):
@@ -420,7 +424,17 @@ class ArduPilotBridge:
         )
         self.dropped = dict.fromkeys(REASONS, 0)
         self.wait = LockstepWait(self._report, clock, WAIT_REPORT_S)
-        self._buf = bytearray(2048)
+        n_inst = len(self.instances)
+        self._buf = bytearray(RX_BYTES)  # every datagram is received here
+        self._view = memoryview(self._buf)
+        self._pkts = np.zeros((n_inst, SIZE_32), dtype=np.uint8)  # instance k's new frame
+        for inst in self.instances:
+            inst.pkt = memoryview(self._pkts[inst.k])
+        self._n_channels = np.zeros(n_inst, dtype=np.int64)
+        self._brakes = np.zeros(n_inst, dtype=np.bool_)
+        self._replies = np.zeros((n_inst, REPLY_BYTES), dtype=np.uint8)
+        self._reply_views = [memoryview(r) for r in self._replies]
+        self._reply_n = np.zeros(n_inst, dtype=np.int64)
         self._out = np.zeros(REPLY_BYTES, dtype=np.uint8)
         ep = sim.env.params
         self._home = np.array(
@@ -437,13 +451,9 @@ class ArduPilotBridge:
             sim.env,
             self._home,
         )
-        self._view = memoryview(self._buf)
-        self._pkt = np.frombuffer(self._buf, dtype=np.uint8)
-        self._out_view = memoryview(self._out)
-        self._frame = None  # one vehicle: its ordinary frame compiled (_bind_frame)
-        self._row = None
-        self._reply_n = 0
-        if len(self.instances) == 1:
+        self._frame = None  # the ordinary frame of every instance compiled (_bind_frame)
+        self._rows = None
+        if self._one_fleet():
             self._bind_frame()
         self._socks = []
         self.steps_per_frame = 1
@@ -452,22 +462,35 @@ class ArduPilotBridge:
         self.opened = False
         self.print_stats = False
 
-    def _bind_frame(self):
-        """Compile (or load) :func:`bridge.ardupilot_reply.frame` for the one vehicle."""
-        self._table = output_table(self.instances[0].outputs)
-        self._frame = jit.bind(AR.frame, *self._frame_arguments(np.zeros(controls.NU), 1))
+    def _one_fleet(self):
+        """True when the instances fly vehicles 0..K-1 of one fleet with one servo
+        table: what the compiled frame (:func:`bridge.ardupilot_reply.frame`) serves."""
+        sim = self.sim
+        return len(sim.fleets) == 1 and all(
+            inst.fleet_index == 0
+            and inst.row == inst.k
+            and inst.outputs == self.instances[0].outputs
+            for inst in self.instances
+        )
 
-    def _frame_arguments(self, row, n_steps):
+    def _bind_frame(self):
+        """Compile (or load) :func:`bridge.ardupilot_reply.frame` for the instances."""
+        self._table = output_table(self.instances[0].outputs)
+        rows = tuple(np.zeros(controls.NU) for _ in self.instances)
+        self._frame = jit.bind(AR.frame, *self._frame_arguments(rows, 1))
+
+    def _frame_arguments(self, rows, n_steps):
         sim = self.sim
         return (
-            self._pkt,
-            self.instances[0].n_channels,
+            self._pkts,
+            self._n_channels,
             self._table,
-            self.instances[0].brake_released,
-            lockstep_physics(sim, self.sensors, row, n_steps),
+            self._brakes,
+            lockstep_physics(sim, self.sensors, rows, n_steps),
             (sim.steps + n_steps) * sim.dt_s,
             self._home,
-            self._out,
+            self._replies,
+            self._reply_n,
         )
 
     def port_of(self, k):
@@ -532,10 +555,9 @@ class ArduPilotBridge:
         advances = 0
         if not self.opened:
             return 0
-        buf = self._buf
         if len(self.instances) == 1:
             inst = self.instances[0]
-            wait = inst.wait
+            wait, buf = inst.wait, self._buf
             while self.clock() < end:
                 try:
                     got = wait.recv_into(buf)
@@ -629,6 +651,8 @@ class ArduPilotBridge:
         inst.rate = rate
         inst.pwm = pwm_struct.unpack_from(self._buf, 8)
         inst.n_channels = (n - 8) // 2
+        inst.pkt[:n] = self._view[:n]  # kept for the compiled frame (the buffer is reused)
+        self._n_channels[inst.k] = inst.n_channels
         self.counters["frames"] += 1
 
     def _restart(self, inst, count):
@@ -710,48 +734,59 @@ class ArduPilotBridge:
             self._send(inst, reply)
 
     def _compiled_frame(self):
-        """One vehicle's ordinary frame in one compiled call
+        """Every instance's ordinary frame in one compiled call
         (:func:`bridge.ardupilot_reply.frame` through
         :meth:`sitl.runtime.loop.Loop.advance_compiled`): the same controls, state,
-        readings and reply as the ordinary path. Returns False, with nothing done, when
-        the frame needs the ordinary path: the take-off power that releases the
-        parking brake, a failure injected, another source's controls, the sensors'
-        field due, a PWM value out of range or clamped, the loop paused or recording."""
-        inst = self.instances[0]
+        readings and replies as the ordinary path. Returns False, with nothing done,
+        when the frame needs the ordinary path: for any instance, the take-off power
+        that releases the parking brake, a failure injected, another source's controls,
+        a PWM value out of range or clamped, a frame rate not the others'; the sensors'
+        field due, the loop paused or recording."""
         sim, loop = self.sim, self.loop
-        if (
-            inst.frozen
-            or inst.own_failed
-            or sim.failures[inst.k]
-            or loop.arbiter.active[inst.k] != SOURCE_AUTOPILOT
-        ):
-            return False
-        n = self._steps_for(inst.rate)
+        rate = self.instances[0].rate
+        rows = []
+        for inst in self.instances:
+            if (
+                inst.frozen
+                or inst.own_failed
+                or sim.failures[inst.k]
+                or loop.arbiter.active[inst.k] != SOURCE_AUTOPILOT
+                or inst.rate != rate
+            ):
+                return False
+            row = loop.arbiter.row(SOURCE_AUTOPILOT, inst.k)
+            if row is None:
+                return False
+            rows.append(row)
+            self._brakes[inst.k] = inst.brake_released
+        n = self._steps_for(rate)
         if self.sensors.field_due((sim.steps + n) * sim.dt_s):
             return False
-        self._row = loop.arbiter.row(SOURCE_AUTOPILOT, inst.k)
-        if self._row is None or loop.advance_compiled(n, self._run_frame, self._send_reply) is None:
+        self._rows = tuple(rows)
+        if loop.advance_compiled(n, self._run_frame, self._send_replies) is None:
             return False
-        loop.arbiter.renew(SOURCE_AUTOPILOT, inst.k)  # a submission, as the ordinary one
-        inst.submitted_pwm = None  # the row now holds this packet's controls
         self.counters["steps"] += n
         self.counters["compiled_frames"] += 1
-        inst.last_count = inst.pending_count
-        inst.pending = False
-        inst.reply = self._out[: self._reply_n].tobytes()
+        for inst in self.instances:
+            loop.arbiter.renew(SOURCE_AUTOPILOT, inst.k)  # a submission, as the ordinary one
+            inst.submitted_pwm = None  # the row now holds this packet's controls
+            inst.last_count = inst.pending_count
+            inst.pending = False
+            inst.reply = self._replies[inst.k, : self._reply_n[inst.k]].tobytes()
         return True
 
     def _run_frame(self, n_steps):
         """The compiled frame of n_steps (under the loop's lock): its status bits, or None
         when it declined."""
-        status, self._reply_n = self._frame(*self._frame_arguments(self._row, n_steps))
+        status = self._frame(*self._frame_arguments(self._rows, n_steps))
         return None if status == AR.DECLINED else status
 
-    def _send_reply(self):
-        """The compiled frame's reply, sent at once (the bookkeeping follows while
+    def _send_replies(self):
+        """The compiled frame's replies, sent at once (the bookkeeping follows while
         ArduPilot computes)."""
         self.wait.stepped(self.clock())
-        self._send(self.instances[0], self._out_view[: self._reply_n])
+        for inst in self.instances:
+            self._send(inst, self._reply_views[inst.k][: self._reply_n[inst.k]])
 
     def _failed_readings(self, inst, y, failed):
         """The readings ArduPilot gets with sensor failures (``sim.failures``): a dead

@@ -1,8 +1,9 @@
 """The JSON reply ArduPilot's SITL reads every frame (:mod:`bridge.ardupilot` states its
 keys, frames and units), written by a compiled kernel (:func:`write_reply`) into a
 preallocated buffer: fixed decimals per number (``REPLY_KEYS``), no formatting or
-allocation per number; and the whole ordinary lockstep frame in one compiled call
-(:func:`frame`: the servo packet's controls, the physics steps, the sensors, the reply).
+allocation per number; and the whole ordinary lockstep frame of every instance in one
+compiled call (:func:`frame`: the servo packets' controls, the physics steps, the
+sensors, the replies).
 
 A module of its own so that the fuzzer can instrument :mod:`bridge.ardupilot` (numba
 compiles a kernel from its plain bytecode).
@@ -215,26 +216,34 @@ def _servo_controls(pkt, n_channels, outputs, brake_released, values):
 
 
 @entry_kernel
-def frame(pkt, n_channels, outputs, brake_released, physics, t_s, home, reply):
-    """One ordinary lockstep frame of a fleet of one vehicle, in one compiled call.
+def frame(pkts, n_channels, outputs, brake_released, physics, t_s, home, replies, reply_n):
+    """One ordinary lockstep frame of every ArduPilot instance, in one compiled call.
 
-    The servo packet's controls (:func:`_servo_controls`; ``brake_released``: the
-    parking brake has been released) are written into the autopilot's controls row;
-    ``physics``, the arguments of :func:`sitl.physics.sensors.advance_and_measure`
-    (:func:`bridge.autopilot.lockstep_physics`: that row first), flies them and reads
-    the sensors; the JSON reply for simulated time ``t_s`` (s, after the steps) is
-    written into ``reply`` (:func:`write_vehicle_reply`). Returns (status bits, reply
-    length), or (DECLINED, 0) with nothing changed when the packet needs the ordinary
-    path.
+    Instance k flies vehicle k of a one-fleet simulation. Its servo packet ``pkts[k]``
+    (uint8 bytes; ``n_channels[k]`` PWM words; ``brake_released[k]``: its parking brake
+    has been released) gives its controls (:func:`_servo_controls`, the same ``outputs``
+    table for all), written into its controls row; ``physics``, the arguments of
+    :func:`sitl.physics.sensors.advance_and_measure`
+    (:func:`bridge.autopilot.lockstep_physics`: the rows first), flies them and reads
+    the sensors; its JSON reply for simulated time ``t_s`` (s, after the steps) is
+    written into ``replies[k]`` (:func:`write_vehicle_reply`) and its length into
+    ``reply_n[k]``. Returns the status bits, or DECLINED with nothing changed when a
+    packet needs the ordinary path.
     """
-    row, xs, _us, _dx, _model, env, _dt, _n, _m, _norm, outs, _mag, _p, _st, ys = physics
-    values = np.empty(outputs.shape[0])
-    if not _servo_controls(pkt, n_channels, outputs, brake_released, values):
-        return DECLINED, 0
-    for m in range(outputs.shape[0]):
-        if not math.isnan(values[m]):
-            for j in (outputs[m, 2], outputs[m, 3]):
-                if j >= 0:
-                    row[j] = values[m]
+    rows, xs, _us, _dx, _model, env, _dt, _n, _m, _norm, outs, _mag, _p, _st, ys = physics
+    n_inst = pkts.shape[0]
+    values = np.empty((n_inst, outputs.shape[0]))
+    for k in range(n_inst):
+        if not _servo_controls(pkts[k], n_channels[k], outputs, brake_released[k], values[k]):
+            return DECLINED
+    for k in range(n_inst):
+        row = rows[k]
+        for m in range(outputs.shape[0]):
+            if not math.isnan(values[k, m]):
+                for j in (outputs[m, 2], outputs[m, 3]):
+                    if j >= 0:
+                        row[j] = values[k, m]
     status = SN.advance_and_measure(*physics)
-    return status, write_vehicle_reply(reply, t_s, xs[0], ys[0], outs[0], env, home)
+    for k in range(n_inst):
+        reply_n[k] = write_vehicle_reply(replies[k], t_s, xs[k], ys[k], outs[k], env, home)
+    return status

@@ -34,14 +34,15 @@ def set_physics_step(sim, loop, frame_s):
     return k
 
 
-def lockstep_physics(sim, sensors, row, n_steps):
+def lockstep_physics(sim, sensors, rows, n_steps):
     """The arguments of :func:`sitl.physics.sensors.advance_and_measure` for a
-    simulation of one vehicle (``sim.fleets[0]``, row 0) read by ``sensors`` (a
-    :class:`sitl.physics.sensors.Sensors`): its controls ``row`` (NU,), n_steps of the
-    physics step, the readings into ``sensors``' arrays."""
+    simulation of one fleet (``sim.fleets[0]``) read by ``sensors`` (a
+    :class:`sitl.physics.sensors.Sensors`): the controls ``rows`` (a tuple of (NU,)
+    arrays, one per vehicle from row 0), n_steps of the physics step, the readings into
+    ``sensors``' arrays."""
     f = sim.fleets[0]
     return (
-        row,
+        rows,
         f.x,
         f.u,
         f.dx_prev,

@@ -305,7 +305,7 @@ class PX4Bridge:
         self._act_mix = None  # one vehicle: its mix for the compiled actuator read
         if len(self.instances) == 1:
             self._step_frame = jit.bind(
-                SN.advance_and_measure, *lockstep_physics(sim, self.sensors, np.zeros(C.NU), 1)
+                SN.advance_and_measure, *lockstep_physics(sim, self.sensors, (np.zeros(C.NU),), 1)
             )
             self._act_mix = mix_table(self.instances[0].mix)
             self._act_in = np.zeros(12 + HIL_ACTUATOR_CONTROLS.size, dtype=np.uint8)
@@ -653,7 +653,7 @@ class PX4Bridge:
 
     def _run_step(self, n_steps):
         """The compiled step (under the loop's lock): its status bits."""
-        return self._step_frame(*lockstep_physics(self.sim, self.sensors, self._row, n_steps))
+        return self._step_frame(*lockstep_physics(self.sim, self.sensors, (self._row,), n_steps))
 
     def _send_all(self):
         """Every instance's sensor frames for the step just made."""

@@ -10,6 +10,7 @@ vectors with sscanf("[%f, %f, %f]"), floats for Vector3f, doubles for position.
 
 import json
 import math
+import random
 import re
 import socket
 import struct
@@ -161,7 +162,8 @@ class Rig:
         self.sim = Simulation(scenario.load(path, start=start))
         self.loop = L.Loop(self.sim, lockstep=True)
         set_physics_step(self.sim, self.loop, 1.0 / rate)
-        self.bridge = AP.ArduPilotBridge(self.sim, self.loop, base_port=0, **kw)
+        kw.setdefault("base_port", 0)
+        self.bridge = AP.ArduPilotBridge(self.sim, self.loop, **kw)
         self.bridge.open()
         self.events = []
         self.loop.events.append(lambda text, sev, k: self.events.append(text))
@@ -467,6 +469,54 @@ def test_the_compiled_frame_is_bit_for_bit_the_ordinary_path(rig):
     }
 
 
+def test_several_instances_compiled_frames_are_bit_for_bit_the_ordinary_path(rig, tmp_path):
+    """Three instances' barrier frames run as one compiled call; against a bridge that
+    takes the ordinary path always: the same replies byte for byte, states and counts,
+    through each instance's own parking-brake release, clamped and out-of-range PWM, a
+    channel not driven, a packet repeated while it waits at the barrier, and a frame
+    rate that differs between instances."""
+    path = str(two_vehicle_scenario(tmp_path, n=3))
+    rigs = [rig(path=path, start=None, rate=1200, base_port=free_base_port(3)) for _ in range(2)]
+    assert rigs[0].bridge._frame is not None
+    rigs[1].bridge._frame = None  # the ordinary path only
+    clients = [[r.client(k) for k in range(3)] for r in rigs]
+    pwm0 = trim_pwm(rigs[0].sim)
+    noise = np.random.default_rng(5)
+    for count in range(900):
+        datas = []
+        for k in range(3):
+            pwm = [v + int(noise.integers(-40, 41)) for v in pwm0]
+            pwm[2] = 1000 + count % 30 if count < 200 + 150 * k else 1900  # take-off power
+            if count % (97 + k) == 5:
+                pwm[1] = 2150  # pitch clamped to 1
+            if count % 89 == 7 + k:
+                pwm[0] = 0  # roll not driven
+            if count % 83 == 3 + k:
+                pwm[3] = 2500  # out of range: ignored
+            rate = 600 if k == 1 and 500 <= count < 520 else 1200
+            datas.append(packet(count, pwm, rate=rate, channels=32 if (count + k) % 5 else 16))
+        for cs in clients:
+            for k in (2, 0, 1):
+                cs[k].send(datas[k])
+                if k == 2 and count % 50 == 9:
+                    cs[k].send(datas[k])  # a repeat while it waits at the barrier
+        replies = [[c.recv(65536) for c in cs] for cs in clients]
+        assert replies[0] == replies[1], count
+    for r in rigs:
+        r.close()
+    a, b = (r.bridge for r in rigs)
+    assert np.array_equal(rigs[0].sim.fleets[0].x, rigs[1].sim.fleets[0].x)
+    assert a.dropped == b.dropped and a.dropped["pwm_out_of_range"] > 0
+    stats = [r.loop.arbiter.stats() for r in rigs]
+    assert stats[0] == stats[1] and stats[0]["sanitize"]["autopilot"]["clamped"]["pitch"] > 0
+    assert b.counters["compiled_frames"] == 0 and a.counters["rate_mismatch"] > 0
+    assert 0.5 * 900 < a.counters["compiled_frames"] < 900
+    assert (rigs[0].sim.fleets[0].u[:, C.U_PARKING_BRAKE] == 0.0).all()
+    assert {k: v for k, v in a.counters.items() if k != "compiled_frames"} == {
+        k: v for k, v in b.counters.items() if k != "compiled_frames"
+    }
+
+
 def test_the_frame_wait_polls_for_fast_frames_and_sleeps_through_slow_ones():
     """Frames that come sooner than SPIN_S after the last are polled for; frames further
     apart, and the first, are slept for; no frame in the timeout gives None."""
@@ -564,6 +614,25 @@ def test_port_in_use_and_second_sender(rig):
         c2.recv(4096)
     assert r.bridge.dropped["other_sender"] == 1
     assert sim_json_parse(r.exchange(c1, packet(1, [1500] * 4))) is not None
+
+
+def free_base_port(n):
+    """A UDP base port whose n instance ports (PORT_STRIDE apart) are free now."""
+    for _ in range(50):
+        base = random.randrange(20000, 60000)
+        probes = []
+        try:
+            for k in range(n):
+                p = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                probes.append(p)
+                p.bind(("127.0.0.1", base + AP.PORT_STRIDE * k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for p in probes:
+                p.close()
+    raise RuntimeError("no free UDP base port")
 
 
 def two_vehicle_scenario(tmp_path, n=2):

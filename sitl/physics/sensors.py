@@ -618,7 +618,7 @@ def measure(xs, us, model, env, outs, mag_ned, params, states, ys):
 
 @entry_kernel
 def advance_and_measure(
-    row,
+    rows,
     xs,
     us,
     dx_prev,
@@ -634,13 +634,15 @@ def advance_and_measure(
     states,
     ys,
 ):
-    """An autopilot's lockstep frame for a fleet of one vehicle, in one call: its
-    controls ``us[0]`` set to ``row`` (NU,; the autopilot's controls, as the control
-    arbiter applies the winning source's), n_steps of dt s
-    (:func:`sitl.physics.integrators.advance`), then :func:`measure`. Returns the
-    status bits."""
-    for j in range(row.shape[0]):
-        us[0, j] = row[j]
+    """The autopilots' lockstep frame for a fleet, in one call: the controls ``us[k]``
+    of vehicle k set to ``rows[k]`` (a tuple of (NU,) arrays, one per vehicle, the
+    autopilots' controls, as the control arbiter applies the winning source's), n_steps
+    of dt s (:func:`sitl.physics.integrators.advance`), then :func:`measure`. Returns
+    the status bits."""
+    for k in range(len(rows)):
+        row = rows[k]
+        for j in range(row.shape[0]):
+            us[k, j] = row[j]
     status = integrators.advance(xs, us, dx_prev, model, env, dt, n_steps, method, normalize)
     measure(xs, us, model, env, outs, mag_ned, params, states, ys)
     return status
