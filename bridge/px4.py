@@ -300,13 +300,17 @@ class PX4Bridge:
             np.zeros(2, dtype=np.int64),
         )
         self._slow = False
-        self._row = None
-        self._step_frame = None  # one vehicle: its ordinary step compiled
+        self._rows = None
+        self._step_frame = None  # the instances' ordinary step compiled (one fleet)
         self._act_mix = None  # one vehicle: its mix for the compiled actuator read
-        if len(self.instances) == 1:
+        if len(sim.fleets) == 1 and all(
+            inst.fleet_index == 0 and inst.row == inst.k for inst in self.instances
+        ):
+            rows = tuple(np.zeros(C.NU) for _ in self.instances)
             self._step_frame = jit.bind(
-                SN.advance_and_measure, *lockstep_physics(sim, self.sensors, (np.zeros(C.NU),), 1)
+                SN.advance_and_measure, *lockstep_physics(sim, self.sensors, rows, 1)
             )
+        if len(self.instances) == 1:
             self._act_mix = mix_table(self.instances[0].mix)
             self._act_in = np.zeros(12 + HIL_ACTUATOR_CONTROLS.size, dtype=np.uint8)
             self._act_view = memoryview(self._act_in)
@@ -628,24 +632,27 @@ class PX4Bridge:
             self._send_all()
 
     def _compiled_step(self):
-        """One vehicle's ordinary step in one compiled call
+        """The instances' ordinary step in one compiled call
         (:func:`sitl.physics.sensors.advance_and_measure` through
         :meth:`sitl.runtime.loop.Loop.advance_compiled`): the same state and readings
         as :meth:`sitl.runtime.loop.Loop.advance` and :meth:`Sensors.sample`. Returns
-        False, with nothing done, when the step needs the ordinary path: several
-        vehicles, another source's controls (or none yet), a failure injected, the
-        sensors' field due, the loop paused or recording."""
+        False, with nothing done, when the step needs the ordinary path: vehicles of
+        several fleets; for any instance, another source's controls (or none yet) or a
+        failure injected; the sensors' field due, the loop paused or recording."""
         if self._step_frame is None:
             return False
-        inst = self.instances[0]
         sim, loop = self.sim, self.loop
-        if sim.failures[inst.k] or loop.arbiter.active[inst.k] != SOURCE_AUTOPILOT:
-            return False
+        rows = []
+        for inst in self.instances:
+            if sim.failures[inst.k] or loop.arbiter.active[inst.k] != SOURCE_AUTOPILOT:
+                return False
+            row = loop.arbiter.row(SOURCE_AUTOPILOT, inst.k)
+            if row is None:
+                return False
+            rows.append(row)
         if self.sensors.field_due((sim.steps + 1) * sim.dt_s):
             return False
-        self._row = loop.arbiter.row(SOURCE_AUTOPILOT, inst.k)
-        if self._row is None:
-            return False
+        self._rows = tuple(rows)
         if loop.advance_compiled(1, self._run_step, self._send_all) is None:
             return False
         self.counters["compiled_steps"] += 1
@@ -653,7 +660,7 @@ class PX4Bridge:
 
     def _run_step(self, n_steps):
         """The compiled step (under the loop's lock): its status bits."""
-        return self._step_frame(*lockstep_physics(self.sim, self.sensors, (self._row,), n_steps))
+        return self._step_frame(*lockstep_physics(self.sim, self.sensors, self._rows, n_steps))
 
     def _send_all(self):
         """Every instance's sensor frames for the step just made."""

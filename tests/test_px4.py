@@ -697,6 +697,80 @@ def test_each_instance_reports_its_own_rangefinder_range(close_after, tmp_path):
             p.close()
 
 
+def test_several_instances_compiled_steps_are_bit_for_bit_the_ordinary_path(close_after, tmp_path):
+    """Two PX4s flying one fleet: their lockstep steps run as one compiled call; against
+    a bridge that takes the ordinary path always, each PX4 gets the same bytes in every
+    message, through arming at different times, take-off power and NaN controls."""
+    from sitl.tools.bench import fleet_scenario
+
+    path = fleet_scenario(2, tmp_path)
+    bridges, sims = [], []
+    for _ in range(2):
+        sim = Simulation(scenario.load(str(path)))
+        assert len(sim.fleets) == 1
+        loop = L.Loop(sim, lockstep=True)
+        set_physics_step(sim, loop, PX.STEP_S)
+        bridge = close_after(PX.PX4Bridge(sim, loop, base_port=0))
+        bridge.open()
+        bridge._free_due = lambda now: math.inf  # no free-running steps: lockstep only
+        bridges.append(bridge)
+        sims.append(sim)
+    assert bridges[0]._step_frame is not None and bridges[0]._act_mix is None
+    bridges[1]._step_frame = None  # the ordinary path only
+    stop = threading.Event()
+
+    def serve(bridge):
+        while not stop.is_set():
+            bridge.serve(0.02)
+
+    threads = [threading.Thread(target=serve, args=(b,), daemon=True) for b in bridges]
+    for t in threads:
+        t.start()
+    try:
+        peers = [
+            [Px4Peer(inst.port, sysid=k + 1) for k, inst in enumerate(b.instances)] for b in bridges
+        ]
+        end = time.monotonic() + 5.0
+        while not all(i.conn is not None for b in bridges for i in b.instances):
+            assert time.monotonic() < end, "the bridges did not accept the PX4s"
+            time.sleep(0.01)
+        got = [[[], []], [[], []]]
+        for side in range(2):
+            for k in range(2):  # what each PX4 gets on connecting, up to its HIL_SENSOR
+                got[side][k].append(bytes(peers[side][k].recv("HIL_SENSOR").get_msgbuf()))
+        noise = np.random.default_rng(9)
+        t_us = [0, 0]
+        for step in range(600):
+            for k in range(2):
+                roll, pitch, yaw = noise.uniform(-0.3, 0.3, 3)
+                c = controls_1030(roll, pitch, yaw, throttle=0.9 if step >= 200 + 100 * k else 0.0)
+                if step % 41 == 7 + k:
+                    c[C1030["elev"]] = float("nan")
+                for side in range(2):
+                    peers[side][k].actuators(c, t_us[k], armed=step >= 50 + 30 * k)
+            for side in range(2):
+                for k in range(2):
+                    while True:
+                        m = peers[side][k].recv()
+                        got[side][k].append(bytes(m.get_msgbuf()))
+                        if m.get_type() == "HIL_SENSOR":
+                            break
+                    t_us[k] = m.time_usec
+        assert got[0] == got[1]
+        assert np.array_equal(sims[0].fleets[0].x, sims[1].fleets[0].x)
+        assert (sims[0].fleets[0].x[:, S.VEL] > 1.0).all()  # both rolled
+        a, b = bridges
+        assert b.counters["compiled_steps"] == 0 and a.counters["compiled_steps"] > 400
+        assert a.dropped == b.dropped and a.dropped["nan_controls"] > 0
+        for side in peers:
+            for p in side:
+                p.close()
+    finally:
+        stop.set()
+        for t in threads:
+            t.join()
+
+
 def test_a_px4_that_reads_nothing_never_blocks_the_loop(close_after):
     """A PX4 that connects and never reads: the bridge's writes never wait (the loop
     keeps its pace); once TX_MAX_BYTES wait, the link is dropped and said why."""
