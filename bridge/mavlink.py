@@ -65,6 +65,10 @@ Piloting (source ``mavlink`` of the control arbiter, see ``sitl.runtime.loop``)
   ArduPilot's pitch input), 3 throttle ``(pwm - 1000) / 1000``, 4 yaw
   ``(pwm - 1500) / 500``; 0 and 65535 leave a channel unchanged.
 Values out of range are clamped by ``sitl.physics.controls.sanitize`` and counted there.
+- The parking brake: the pilot's first throttle beyond BRAKE_RELEASE_THROTTLE releases it
+  (as the autopilot bridges do), and from then on the pilot's controls hold it off;
+  MAV_CMD_COMPONENT_ARM_DISARM arms (param1 1: brake off) and disarms (0: brake on).
+  A reset sets it back to the scenario's.
 
 Bad input and the counters
 --------------------------
@@ -99,6 +103,7 @@ import traceback
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from bridge import mavlink_wire as wire
+from bridge.ardupilot_reply import BRAKE_RELEASE_THROTTLE
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
 from sitl.physics import environment as E
@@ -569,6 +574,7 @@ class MavlinkBridge:
         self._rx_reported = (0, 0)
         self._rx_report_at = -math.inf
         self._statustext_id = 0
+        self._brake_off = [False] * len(self.vehicles)  # per vehicle: the pilot released it
         self._outs = None
         self._home = self._homes()
         self.field = SN.EarthField()  # HIGHRES_IMU's magnetometer: the WMM at each vehicle
@@ -620,6 +626,7 @@ class MavlinkBridge:
 
     def on_reset(self, sim):
         self._outs = None
+        self._brake_off = [False] * len(self.vehicles)
 
     # ----------------------------------------------------------------------- events
     def _log(self, text, severity=SEV_INFO):
@@ -1322,8 +1329,18 @@ class MavlinkBridge:
         if self.arbiter is None or not values:
             return None
         for k in ks:
-            self.arbiter.submit(SOURCE_MAVLINK, k, values)
+            if not self._brake_off[k] and values.get("throttle", 0.0) > BRAKE_RELEASE_THROTTLE:
+                self._set_parking_brake(k, False, "take-off power")
+            held = dict(values, parking_brake=0.0) if self._brake_off[k] else values
+            self.arbiter.submit(SOURCE_MAVLINK, k, held)
         return None
+
+    def _set_parking_brake(self, k, on, why):
+        """Set (on) or release vehicle k's parking brake through the pilot's controls."""
+        self._brake_off[k] = not on
+        self.arbiter.submit(SOURCE_MAVLINK, k, {"parking_brake": 1.0 if on else 0.0})
+        what = "set" if on else "released"
+        self._log(f"{self.vehicles[k][0]}: parking brake {what} ({why})", SEV_NOTICE)
 
     def _on_command_long(self, msg, ks, via):
         p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
@@ -1374,6 +1391,8 @@ class MavlinkBridge:
             name = message_name(mid)
             if name not in STREAMABLE:
                 return denied, [], None
+            if us < 0 and us != -1:
+                return denied, [], "bad_value"  # -1 disables; no other negative interval
             for k in ks:
                 if us < 0:
                     self.intervals[k][name] = None
@@ -1402,6 +1421,14 @@ class MavlinkBridge:
             return ok, [(k, "PROTOCOL_VERSION") for k in ks], None
         if cmd == mavlink.MAV_CMD_GET_HOME_POSITION:
             return ok, [(k, "HOME_POSITION") for k in ks], None
+        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if self.arbiter is None:
+                return mavlink.MAV_RESULT_UNSUPPORTED, [], None
+            if p[0] not in (0.0, 1.0):
+                return denied, [], "bad_value"
+            for k in ks:
+                self._set_parking_brake(k, p[0] == 0.0, "armed" if p[0] == 1.0 else "disarmed")
+            return ok, [], None
         if cmd == mavlink.MAV_CMD_DO_PAUSE_CONTINUE:
             if self.loop is None:
                 return mavlink.MAV_RESULT_UNSUPPORTED, [], None
@@ -1423,7 +1450,7 @@ class MavlinkBridge:
             if not need(0, 1):
                 return denied, [], "bad_value"
             index = int(p[0])
-            if not 0 <= index < len(self.params):
+            if index != p[0] or not 0 <= index < len(self.params):
                 return denied, [], "bad_value"
             reason = self._apply_param(ks, index, p[1])
             ok_now = reason is None and self.params[index].set is not None

@@ -772,6 +772,51 @@ def test_pymavlink_client_flies_the_airplane(trimmed, sitl_process):
     assert loop["controls"]["losses"] >= 1
 
 
+def test_a_ground_station_pilot_releases_the_parking_brake_and_sets_it_again(sitl_process):
+    """On the default runway, parked with the brake set: the pilot's take-off power over
+    MANUAL_CONTROL releases the parking brake (said in a STATUSTEXT) and the airplane
+    rolls; disarming sets it again and the airplane stops; arming releases it."""
+    tcp = free_port()
+    sitl = sitl_process(
+        "--gcs", "off", "--mavlink-udp-listen", "off", "--mavlink-tcp-listen", tcp,
+        "--no-view", "--no-zenoh",
+    )  # fmt: skip
+    conn = None
+    try:
+        wait_ready(sitl)
+        conn = connect_tcp(tcp)
+        rec = Recorder(conn)
+
+        def arm(value):
+            conn.mav.command_long_send(
+                1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, value, 0, 0, 0, 0, 0, 0
+            )
+
+        rec.pump(1.0, every=lambda: conn.mav.manual_control_send(1, 0, 0, 40, 0, 0))
+        rec.pump(3.0, every=lambda: conn.mav.manual_control_send(1, 0, 0, 40, 0, 0))
+        assert rec.last["VFR_HUD"].groundspeed < 0.2  # idle power: still parked
+        assert "parking brake" not in "".join(rec.texts)  # STATUSTEXT comes in 50-byte chunks
+        rec.pump(6.0, every=lambda: conn.mav.manual_control_send(1, 0, 0, 1000, 0, 0))
+        assert "parking brake released (take-off power)" in "".join(rec.texts), rec.texts
+        rolling = rec.last["VFR_HUD"].groundspeed
+        assert rolling > 6.0, rolling
+        arm(0)
+        rec.pump(10.0, every=lambda: conn.mav.manual_control_send(1, 0, 0, 0, 0, 0))
+        assert rec.last["COMMAND_ACK"].result == mavlink.MAV_RESULT_ACCEPTED
+        assert "parking brake set (disarmed)" in "".join(rec.texts), rec.texts
+        assert rec.last["VFR_HUD"].groundspeed < 0.5, rec.last["VFR_HUD"].groundspeed
+        arm(0.5)
+        rec.pump(0.5)
+        assert rec.last["COMMAND_ACK"].result == mavlink.MAV_RESULT_DENIED
+        arm(1)
+        rec.pump(4.0, every=lambda: conn.mav.manual_control_send(1, 0, 0, 1000, 0, 0))
+        assert "parking brake released (armed)" in "".join(rec.texts), rec.texts
+        assert rec.last["VFR_HUD"].groundspeed > 3.0
+    finally:
+        if conn is not None:
+            conn.close()
+
+
 def test_tlog_replays_with_every_message_sent_and_received(tmp_path, trimmed, sitl_process):
     path, controls = trimmed
     tcp = free_port()
