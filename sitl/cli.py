@@ -30,6 +30,11 @@ def _positive(text):
     return value
 
 
+def _file_error(e):
+    """An OSError of a file as 'FILE: reason'."""
+    return f"{e.filename}: {e.strerror or e}" if e.filename else str(e)
+
+
 def _unit_interval(text):
     value = float(text)
     if not 0.0 <= value <= 1.0:
@@ -93,21 +98,26 @@ def cmd_run(args):
 
     manoeuvre_mod.attach(args, loop, sim)
     # --- end flight-test manoeuvres ---
-    log = None
-    if args.log:
-        every = max(1, round(1.0 / (args.log_rate * dt)))
-        log = CsvLog(args.log, sim, every_steps=every, report=loop.report)
-        loop.outputs.append(log)
-    recorder = None
-    if args.record:
-        from sitl.runtime.replay import Recorder
+    log = recorder = None
+    try:
+        if args.log:
+            every = max(1, round(1.0 / (args.log_rate * dt)))
+            log = CsvLog(args.log, sim, every_steps=every, report=loop.report)
+            loop.outputs.append(log)
+        if args.record:
+            from sitl.runtime.replay import Recorder
 
-        scenario_args = {"name_or_path": str(sc.file), "vehicle": args.vehicle}
-        scenario_args |= {"start": args.start, "vehicles": args.vehicles}
-        every = log.every_steps if log else None
-        recorder = Recorder(args.record, sim, scenario_args, every_steps=every)
-        sim.recorder = recorder
-        loop.outputs.append(recorder)
+            scenario_args = {"name_or_path": str(sc.file), "vehicle": args.vehicle}
+            scenario_args |= {"start": args.start, "vehicles": args.vehicles}
+            every = log.every_steps if log else None
+            recorder = Recorder(args.record, sim, scenario_args, every_steps=every)
+            sim.recorder = recorder
+            loop.outputs.append(recorder)
+    except OSError as e:
+        print(f"sitl: error: {_file_error(e)}", file=sys.stderr)
+        if log:
+            log.close()
+        return 2
     bridge = tlog = None
     if args.no_mavlink:
         if args.tlog:
@@ -136,7 +146,14 @@ def cmd_run(args):
             if log:
                 log.close()
             return 2
-        tlog = bridge.tlog = TlogWriter(args.tlog) if args.tlog else None
+        try:
+            tlog = bridge.tlog = TlogWriter(args.tlog) if args.tlog else None
+        except OSError as e:
+            print(f"sitl: error: --tlog: {_file_error(e)}", file=sys.stderr)
+            for opened in (log, recorder, bridge):
+                if opened:
+                    opened.close()
+            return 2
         made, warnings = bridge.open()
         for w in warnings:
             print(f"sitl: warning: {w}", file=sys.stderr, flush=True)
@@ -299,9 +316,16 @@ def cmd_trim(args):
 
 def cmd_replay(args):
     from sitl.runtime.loop import finite_state
-    from sitl.runtime.replay import replay
+    from sitl.runtime.replay import ReplayError, replay
 
-    sim = replay(args.file, args.log, args.log_rate)
+    try:
+        sim = replay(args.file, args.log, args.log_rate)
+    except ReplayError as e:
+        print(f"sitl: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"sitl: error: {_file_error(e)}", file=sys.stderr)
+        return 2
     finite = finite_state(sim)
     print(f"sitl: replayed {args.file}: t = {sim.t_s:.6f} s, {sim.steps} steps, finite {finite}")
     return 0 if finite else 1

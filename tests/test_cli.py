@@ -91,3 +91,49 @@ def test_trim_that_cannot_be_flown_says_why_without_a_traceback(sitl):
     assert "Traceback" not in proc.stderr
     assert "pa28.toml" in proc.stderr and "70 KCAS" in proc.stderr
     assert "throttle full" in proc.stderr
+
+
+@pytest.mark.parametrize("option", ["--log", "--record", "--tlog"])
+def test_an_output_file_that_cannot_be_written_is_one_line_naming_it(sitl, tmp_path, option):
+    path = tmp_path / "no_such_dir" / "out.file"
+    args = ("run", "--duration", 1, "--speedup", "max", "--no-view", "--no-zenoh")
+    args += ("--gcs", "off", "--mavlink-udp-listen", "off", "--mavlink-tcp-listen", "off")
+    proc = sitl(*args, option, path, check=False)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert f"sitl: error: {option + ': ' if option == '--tlog' else ''}{path}: " in proc.stderr
+    assert "No such file or directory" in proc.stderr
+
+
+def test_a_replay_that_cannot_be_read_is_one_line_naming_the_file(sitl, tmp_path):
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"bad": 1}\n')
+    for path in (bad, tmp_path / "missing.jsonl"):
+        proc = sitl("replay", path, check=False)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+        assert proc.stderr.startswith("sitl: error: ") and str(path) in proc.stderr
+
+
+@pytest.mark.parametrize(
+    "option, value, said",
+    [
+        ("--view-rate", "0", "finite rate > 0"),
+        ("--view-rate", "nan", "finite rate > 0"),
+        ("--view-rate", "-5", "finite rate > 0"),
+        ("--control", "throttle=2", "throttle = 2: must lie in 0..1"),
+        ("--control", "magnetos=4", "magnetos = 4: must lie in 0..3"),
+        ("--control", "pitch=up", "expected a number, got 'up'"),
+    ],
+)
+def test_a_bad_run_option_is_refused_before_anything_starts(sitl, option, value, said):
+    proc = sitl("run", "--duration", 1, "--no-mavlink", option, value, check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert option in proc.stderr and said in proc.stderr
+
+
+def test_trim_beyond_the_envelope_with_no_control_on_a_stop_says_so(sitl):
+    """200 KCAS is beyond the C172's envelope (Vne 158 KIAS), and no control is on its
+    stop when the solver gives up: the error says that no steady flight was found."""
+    proc = sitl("trim", "--vehicle", "c172", "--kcas", 200, "--alt-ft", 4000, check=False)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert "200 KCAS" in proc.stderr and "no steady flight found" in proc.stderr

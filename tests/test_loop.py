@@ -408,7 +408,7 @@ def test_script_source_never_times_out(sim):
 
 def test_parse_control():
     assert parse_control("throttle=0.5") == ("throttle", 0.5)
-    for bad in ("throttle", "thrust=1", "pitch=nan", "pitch=x"):
+    for bad in ("throttle", "thrust=1", "pitch=nan", "pitch=x", "throttle=1.5", "pitch=-1.01"):
         with pytest.raises(ValueError):
             parse_control(bad)
 

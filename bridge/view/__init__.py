@@ -103,6 +103,7 @@ processes over Zenoh). Above it: ``server`` (the view process; ``python -m bridg
 runs its ``main``) and ``snapshot`` (the ``sitl snapshot`` command).
 """
 
+import argparse
 import atexit
 import json
 import math
@@ -368,6 +369,17 @@ class View:
             pass
 
 
+def _rate_hz(text):
+    """A --view-rate: a finite rate > 0 (Hz)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a rate in Hz, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite rate > 0 Hz, got {text!r}")
+    return value
+
+
 def add_arguments(parser):
     """The view's options of ``sitl run``."""
     g = parser.add_argument_group("browser view (bridge/view/)")
@@ -383,7 +395,7 @@ def add_arguments(parser):
     )
     g.add_argument(
         "--view-rate",
-        type=float,
+        type=_rate_hz,
         default=VIEW_RATE_HZ,
         metavar="HZ",
         help=f"most updates per second to a browser (default {VIEW_RATE_HZ:g}; the loop's "

@@ -125,9 +125,15 @@ def parse_control(text):
     if not sep or name not in controls.NAMES:
         known = ", ".join(controls.NAMES)
         raise ValueError(f"expected NAME=VALUE with NAME one of {known}, got {text!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except ValueError:
+        raise ValueError(f"control {name}: expected a number, got {value!r}") from None
     if not math.isfinite(v):
         raise ValueError(f"control {name} must be finite, got {value!r}")
+    lo, hi = controls.RANGES[controls.NAMES[name]]
+    if not lo <= v <= hi:
+        raise ValueError(f"control {name} = {v:g}: must lie in {lo:g}..{hi:g}")
     return name, v
 
 

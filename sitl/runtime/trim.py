@@ -357,9 +357,13 @@ def trim(
             )
             if hit
         ]
+        if not limits:
+            limits = [
+                "no steady flight found near this speed and height (outside the airplane's "
+                "envelope, or beyond its data)"
+            ]
         raise RuntimeError(
-            f"trim did not converge: worst residual {worst:.3g}"
-            + (f"; {', '.join(limits)}" if limits else "")
+            f"trim did not converge: worst residual {worst:.3g}; {', '.join(limits)}"
             + f"; residuals {np.round(r, 6)} at unknowns {z}"
         )
     x, u = build(z)
