@@ -608,3 +608,62 @@ def test_carb_heat_costs_power():
     ratio = warm[D.O_SHAFT_POWER_W] / cold[D.O_SHAFT_POWER_W]
     print(f"\ncarb heat: shaft power x{ratio:.3f}")
     assert 0.85 < ratio < 0.98
+
+
+# ---------------------------------------------------------------- propeller strike
+def test_a_propeller_strike_stops_the_engine_for_good(tmp_path):
+    """Full power on the parking brake with the stick full forward and full right pedal:
+    the C172 pivots onto its nose until the propeller hub's contact touches; the engine
+    stops at once (MODE_STOPPED_STRUCK, the strike in the status bits) and stays
+    stopped, the starter held; the state stays finite."""
+    from sitl.physics import propulsion as P
+
+    sim = make_sim(tmp_path, "nose_over", ON_GROUND, "parking_brake = 1.0")
+    u = fleet(sim).u[0]
+    u[C.U_THROTTLE], u[C.U_PITCH], u[C.U_YAW] = 1.0, -1.0, 1.0
+    x = fleet(sim).x[0]
+    prop = contact_of_kind(sim, G.KIND_PROPELLER)
+    mode = S.ENGINE_MODE + P.ED_MODE
+    struck_at = None
+    for step in range(round(8.0 / DT_S)):
+        rpm_before = out(sim)[D.O_RPM]
+        sim.step(1)
+        if x[mode] == P.MODE_STOPPED_STRUCK:
+            struck_at = step
+            break
+        assert not int(x[S.STATUS]) & S.STATUS_PROP_STRIKE
+    assert struck_at is not None, "the propeller never struck"
+    assert int(x[S.SCRAPE]) & (1 << prop), "struck without the propeller contact touching"
+    assert rpm_before > 2000.0 and int(x[S.STATUS]) & S.STATUS_PROP_STRIKE
+    assert "propeller strike: the engine stopped" in S.status_text(x[S.STATUS])
+    fleet(sim).u[0, C.U_STARTER] = 1.0
+    for _ in range(round(2.0 / DT_S)):
+        sim.step(1)
+        assert out(sim)[D.O_RPM] == 0.0 and x[mode] == P.MODE_STOPPED_STRUCK
+    assert np.isfinite(x).all()
+
+
+def contact_of_kind(sim, kind):
+    """Index of the C172's first contact of ``kind`` (gear.KIND_*) in its contact table."""
+    kinds = fleet(sim).model.contacts[:, G.G_KIND]
+    return int(np.flatnonzero(kinds == kind)[0])
+
+
+@pytest.mark.parametrize(
+    "kind, struck", [(G.KIND_PROPELLER, True), (G.KIND_TAIL, False), (G.KIND_WING_TIP, False)]
+)
+def test_only_the_propeller_contact_strikes_the_propeller(tmp_path, kind, struck):
+    """The propeller contact touching while the shaft turns stops the engine; the tail
+    skid and a wing tip touching do not."""
+    from sitl.physics import propulsion as P
+
+    sim = make_sim(tmp_path, "touch", ON_GROUND, "throttle = 0.5")
+    fl = fleet(sim)
+    contact = contact_of_kind(sim, kind)
+    x = fl.x[0].copy()
+    assert x[S.ENGINE + P.EC_OMEGA_RADPS] > 0.0
+    x[S.SCRAPE] = float(1 << contact)
+    status = D.systems_update(x, fl.u[0], fl.model, sim.env, DT_S)
+    assert (x[S.ENGINE_MODE + P.ED_MODE] == P.MODE_STOPPED_STRUCK) == struck
+    assert (status == S.STATUS_PROP_STRIKE) == struck
+    assert (x[S.ENGINE + P.EC_OMEGA_RADPS] == 0.0) == struck

@@ -994,8 +994,13 @@ def gear_update(x, ctrl, model, env):
 @kernel
 def systems_update(x, ctrl, model, env, dt):
     """Once per step, after it: the retractable gear moving toward its lever, empty tanks
-    clamped at zero, and the engine's discrete state machine
-    (``sitl.physics.propulsion.engine_mode_step``), in x."""
+    clamped at zero, a propeller strike, and the engine's discrete state machine
+    (``sitl.physics.propulsion.engine_mode_step``), in x. Returns the status bits
+    (``S.STATUS_PROP_STRIKE`` when the propeller struck the ground in this step).
+
+    A propeller strike: a contact point of kind ``propeller`` touching the ground
+    (``x[S.SCRAPE]``, from the step's start) while the shaft turns stops the engine for
+    good (``propulsion.MODE_STOPPED_STRUCK``, until a reset)."""
     rate = model.params[VP_GEAR_RATE_PER_S]
     if rate > 0.0:
         # A squat switch keeps the gear down while a wheel carries weight.
@@ -1006,7 +1011,16 @@ def systems_update(x, ctrl, model, env, dt):
         x[S.FUEL + i] = max(0.0, x[S.FUEL + i])
     ep_ = model.eng_params
     if ep_.shape[0] == 0:
-        return
+        return 0
+    status = 0
+    touching = int(x[S.SCRAPE])
+    mode_at = S.ENGINE_MODE + propulsion.ED_MODE
+    omega_at = S.ENGINE + propulsion.EC_OMEGA_RADPS
+    if touching != 0 and x[omega_at] > 0.0 and x[mode_at] != propulsion.MODE_STOPPED_STRUCK:
+        for k in range(model.contacts.shape[0]):
+            if (touching >> k) & 1 and model.contacts[k, gear.G_KIND] == gear.KIND_PROPELLER:
+                x[mode_at] = propulsion.MODE_STOPPED_STRUCK
+                status = S.STATUS_PROP_STRIKE
     h = kinematics(x, env)[5]
     T_K, p_pa, _rho, _a, _mu, _ok = environment.air(h, env.params)
     mask = int(ep_[propulsion.EP_FEED_TANK_MASK])
@@ -1030,3 +1044,4 @@ def systems_update(x, ctrl, model, env, dt):
     x[S.ENGINE + propulsion.EC_P_M_PA] = pm
     x[S.ENGINE + propulsion.EC_OMEGA_RADPS] = om
     x[S.ENGINE + propulsion.EC_BLADE_RAD] = blade
+    return status

@@ -149,7 +149,7 @@ def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work, out):
         x[S.SCRAPE_EVENTS] += 1.0
     x[S.SCRAPE] = float(touching)
     x[S.WOW] = k1[S.WOW]
-    dynamics.systems_update(x, u, model, env, dt)
+    status |= dynamics.systems_update(x, u, model, env, dt)
     v2 = ua * ua + wa * wa
     x[S.ALPHA_DOT_RADPS] = (ua * k1[S.VEL + 2] - wa * k1[S.VEL]) / v2 if v2 > 1.0 else 0.0
 

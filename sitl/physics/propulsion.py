@@ -205,6 +205,9 @@ MODE_CRANKING = 1
 MODE_RUNNING = 2
 MODE_STOPPED_STARVED = 3
 MODE_STOPPED_MIXTURE = 4
+MODE_STOPPED_STRUCK = 5
+"""The propeller struck the ground (``sitl.physics.dynamics.systems_update``): the shaft
+is stopped and stays stopped until a reset."""
 
 MANIFOLD_AUTO = 0
 MANIFOLD_DYNAMIC = 1
@@ -754,7 +757,7 @@ def propulsion_evaluate(
     qbar_induced = 0.5 * rho_kgpm3 * vs * vs
 
     domega = (q_shaft - q_prop) / params[EP_INERTIA_KGM2]
-    if omega <= 0.0 and domega < 0.0:
+    if (omega <= 0.0 and domega < 0.0) or int(mode) == MODE_STOPPED_STRUCK:
         domega = 0.0
     dblade = _governor_rate(omega, blade, ctrl_propeller, params)
 
@@ -858,17 +861,22 @@ def engine_mode_step(
     A stopped engine runs when it has spark, fuel and a mixture inside the limits and
     turns above the stall speed (windmilling), or above the start speed on the
     starter; otherwise it is CRANKING while the starter is on, OFF when the starter is
-    released after cranking, and keeps its stop reason otherwise.
+    released after cranking, and keeps its stop reason otherwise. STRUCK (a propeller
+    strike) is for good: the shaft stays at rest.
     """
     mode = int(eng_disc[ED_MODE])
     omega = max(eng_cont[EC_OMEGA_RADPS], 0.0)
+    if mode == MODE_STOPPED_STRUCK:
+        omega = 0.0
     blade = min(max(eng_cont[EC_BLADE_RAD], params[EP_BLADE_MIN_RAD]), params[EP_BLADE_MAX_RAD])
     fa = fuel_air_ratio(ctrl_mixture, p_amb_pa, params)
     mixture_ok = fa > params[EP_FA_LEAN_LIMIT] and fa < params[EP_FA_RICH_LIMIT]
     fuel = fuel_available > 0.5
     spark = int(ctrl_magnetos + 0.5) > 0
     starter = ctrl_starter > 0.5
-    if mode == MODE_RUNNING:
+    if mode == MODE_STOPPED_STRUCK:
+        pass
+    elif mode == MODE_RUNNING:
         if not fuel:
             mode = MODE_STOPPED_STARVED
         elif not mixture_ok:

@@ -92,6 +92,9 @@ STATUS_SCRAPE = 32
 STATUS_AERO_STOP = 16
 """The aerodynamic model left its domain under the "stop" policy: the run should stop
 or reset (the physics clamps the inputs meanwhile)."""
+STATUS_PROP_STRIKE = 64
+"""The propeller contact point touched the ground while the propeller turned: the engine
+stopped for good (``sitl.physics.propulsion.MODE_STOPPED_STRUCK``)."""
 
 STATUS_NAMES = {
     STATUS_ATMOSPHERE_RANGE: "altitude outside the atmosphere model",
@@ -100,6 +103,7 @@ STATUS_NAMES = {
     STATUS_AERO_DOMAIN: "aerodynamic model outside its domain of accuracy",
     STATUS_AERO_STOP: "aerodynamic model outside its domain: stop requested",
     STATUS_SCRAPE: "a tail, wing tip or propeller touched the ground",
+    STATUS_PROP_STRIKE: "propeller strike: the engine stopped",
 }
 
 FIELDS = {

@@ -149,9 +149,11 @@ SETTLE_S = 8.0
 
 def settle_on_ground(x, u, model, env, dt_s):
     """The state row x at rest on its gear: dropped from just above the ground with the
-    controls u but the parking brake on, settled for SETTLE_S (the engine, if running,
-    settles to its speed at u's throttle), then put back at its horizontal position and
-    heading with zero velocity, time 0 and its fuel as it was."""
+    controls u but the parking brake on and the stick and pedals centred, settled for
+    SETTLE_S (the engine, if running, settles to its speed at u's throttle), then put
+    back at its horizontal position and heading with zero velocity, time 0 and its fuel
+    as it was. (Full power with the stick forward would stand the airplane on its nose
+    before t = 0; the controls as given act from t = 0.)"""
     drop = settle_drop(x, u, model, env)
     xs, us = drop.x[None, :].copy(), drop.u[None, :].copy()
     dx_prev = np.zeros_like(xs)
@@ -167,8 +169,9 @@ def settle_steps(dt_s):
 @dataclass
 class Drop:
     """A state row about to settle on its gear: ``x`` dropped 2 cm above the ground,
-    ``u`` the controls with the parking brake on, ``keep`` the row as given, and where
-    it was (``n0_m``, ``e0_m``, the body -> NED matrix ``c_b2n``), for :func:`settle_finish`."""
+    ``u`` the controls with the parking brake on and the stick and pedals centred,
+    ``keep`` the row as given, and where it was (``n0_m``, ``e0_m``, the body -> NED
+    matrix ``c_b2n``), for :func:`settle_finish`."""
 
     x: np.ndarray
     u: np.ndarray
@@ -194,6 +197,8 @@ def settle_drop(x, u, model, env):
     _shift_down(dropped, env, ground_d - lowest - 0.02 - d0)
     braked = np.array(u, dtype=np.float64)
     braked[controls.U_PARKING_BRAKE] = 1.0
+    for j in (controls.U_ROLL, controls.U_PITCH, controls.U_YAW):
+        braked[j] = 0.0
     return Drop(dropped, braked, keep, n0, e0, c_b2n, n_contacts)
 
 
