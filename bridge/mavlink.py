@@ -1204,6 +1204,9 @@ class MavlinkBridge:
         index = self._param_index(msg.param_id)
         if index is None:
             self.ignored["PARAM_SET(unknown)"] = self.ignored.get("PARAM_SET(unknown)", 0) + 1
+            name = msg.param_id if isinstance(msg.param_id, str) else repr(msg.param_id)
+            for k in ks:  # no PARAM_VALUE to send: say why, as a refused value is said
+                self._statustext(k, f"PARAM_SET: no parameter {name!r}", SEV_WARNING)
             return None
         return self._apply_param(ks, index, msg.param_value)
 

@@ -403,7 +403,8 @@ def test_commands_acked_refused_and_pause_reset(level):
     version, vmin, vmax = struct.unpack("<HHH", raw[0][10 : 10 + plen].ljust(6, b"\0")[:6])
     assert (version, vmin, vmax) == (200, 100, 200)
     assert command(31000)[0] == unsupported
-    assert command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == unsupported
+    assert command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == ok  # the parking brake off
+    assert command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.5)[0] == mavlink.MAV_RESULT_DENIED
     assert command(mavlink.MAV_CMD_REQUEST_MESSAGE, 31999)[0] == mavlink.MAV_RESULT_DENIED
 
     sim.step(100)
@@ -419,8 +420,19 @@ def test_commands_acked_refused_and_pause_reset(level):
     result, msgs = command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 30)
     interval = [m for m in msgs if m.get_type() == "MESSAGE_INTERVAL"][0]
     assert interval.interval_us == 50000
+    assert command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 30, -5)[0] == mavlink.MAV_RESULT_DENIED
+    assert bridge.intervals[0]["ATTITUDE"] == pytest.approx(0.05)  # only -1 turns it off
     assert command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 30, -1)[0] == ok
     assert bridge.intervals[0]["ATTITUDE"] is None
+    wind_speed = sim.env.wind[0]
+    assert command(mavlink.MAV_CMD_DO_SET_PARAMETER, 0.5, 9.0)[0] == mavlink.MAV_RESULT_DENIED
+    assert sim.env.wind[0] == wind_speed  # a fractional index names no parameter
+    sent.clear()
+    bridge._datagram(
+        gcs_frames(mavlink.MAVLink_param_set_message(1, 1, b"NOPE_PARAM", 1.0, 9)), "test"
+    )
+    texts = [m.text for m in decoded(sent) if m is not None and m.get_type() == "STATUSTEXT"]
+    assert texts == ["PARAM_SET: no parameter 'NOPE_PARAM'"]
 
 
 def test_mission_lists_are_empty_and_streams_follow_requests(level):
