@@ -431,3 +431,21 @@ def test_bad_autopilot_outputs_fail(tmp_path, body, key, words):
     with pytest.raises(ConfigError) as info:
         vehicle_file.load(path)
     assert key in str(info.value) and words in str(info.value), str(info.value)
+
+
+@pytest.mark.parametrize(
+    "line, said",
+    [
+        ("0.1, abc, 0.3", "line 3, column 2: 'abc' is not a number"),
+        ("0.1, 0.2, 0.3, 0.4", "line 3 has 4 values, line 2 has 3"),
+    ],
+)
+def test_a_bad_csv_table_line_is_named_by_its_line_and_column(tmp_path, line, said):
+    from sitl.runtime.vehicle_file import read_csv_numbers
+
+    path = tmp_path / "t.csv"
+    path.write_text(f"# a comment\n1, 2, 3  # trailing comment\n{line}\n\n4, 5, 6\n")
+    with pytest.raises(ValueError, match=re.escape(said)):
+        read_csv_numbers(path)
+    path.write_text("# a comment\n1, 2, 3  # trailing comment\n\n4, 5, 6\n")
+    assert read_csv_numbers(path).tolist() == [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]

@@ -282,6 +282,38 @@ _TABLE_VARIABLES = {k: v for k, v in aero.VARIABLES.items() if v not in (aero.VA
 tables have been evaluated."""
 
 
+def read_csv_numbers(path):
+    """The numbers of a CSV file as a (rows, columns) float array: comma-separated, '#'
+    starting a comment, blank lines skipped. ValueError names the file's line (from 1)
+    and column of a value that is not a number, or a line whose count of values differs
+    from the first line's."""
+    rows, width, first_line = [], None, None
+    with open(path, encoding="utf-8") as f:
+        for line_no, line in enumerate(f, start=1):
+            text = line.split("#", 1)[0].strip()
+            if not text:
+                continue
+            cells = text.split(",")
+            row = []
+            for col, cell in enumerate(cells, start=1):
+                try:
+                    row.append(float(cell))
+                except ValueError:
+                    raise ValueError(
+                        f"line {line_no}, column {col}: {cell.strip()!r} is not a number"
+                    ) from None
+            if width is None:
+                width, first_line = len(row), line_no
+            elif len(row) != width:
+                raise ValueError(
+                    f"line {line_no} has {len(row)} values, line {first_line} has {width}"
+                )
+            rows.append(row)
+    if not rows:
+        raise ValueError("no numbers in it")
+    return np.array(rows, dtype=np.float64)
+
+
 def _tables(sec, path, params):
     """[[aerodynamics.tables]] -> the packed arrays of sitl.physics.aero.tables and the table terms.
 
@@ -316,7 +348,7 @@ def _tables(sec, path, params):
         if values_key == "values_csv":
             csv_path = Path(path).parent / t.string("values_csv")
             try:
-                values = np.loadtxt(csv_path, delimiter=",", ndmin=2)
+                values = read_csv_numbers(csv_path)
             except OSError as e:
                 raise t.error("values_csv", str(csv_path), f"cannot read: {e}") from None
             except ValueError as e:
