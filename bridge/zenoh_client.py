@@ -264,7 +264,10 @@ def _pairs(items, what):
         name, sep, value = item.partition("=")
         if not sep:
             raise RemoteError(f"{what}: expected NAME=VALUE, got {item!r}")
-        out[name] = _value(value)
+        v = _value(value)
+        if isinstance(v, float) and not math.isfinite(v):
+            raise RemoteError(f"{what}: {item!r}: {value!r} is not a finite number")
+        out[name] = v
     return out
 
 

@@ -7,6 +7,7 @@ Zenoh session of its own. Every process started here is ended by the fixture.
 
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -587,3 +588,12 @@ def test_which_listeners_count_as_exposed():
         assert zb.exposed_listeners(conf) == [], listen  # user/password locks them all
     per_mode = [("listen/endpoints", '{router: ["tcp/0.0.0.0:1"], peer: ["tcp/127.0.0.1:2"]}')]
     assert zb.exposed_listeners(zb.make_config(options=per_mode)) == ["tcp/0.0.0.0:1"]
+
+
+@pytest.mark.parametrize("text", ["SIM_WIND_SPD=nan", "SIM_WIND_SPD=inf", "SIM_WIND_SPD=-inf"])
+def test_the_remote_refuses_a_value_that_is_not_finite_before_sending_it(text):
+    from bridge.zenoh_client import _pairs
+
+    with pytest.raises(RemoteError, match=re.escape(f"{text!r}: {text.split('=')[1]!r}")):
+        _pairs([text], "params")
+    assert _pairs(["SIM_WIND_SPD=5"], "params") == {"SIM_WIND_SPD": 5}
