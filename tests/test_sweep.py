@@ -389,6 +389,12 @@ def test_a_bad_sweep_file_names_the_file_key_and_value(tmp_path, old, new, key):
     assert str(tmp_path) in str(e.value)
 
 
+def test_an_unknown_variable_in_a_condition_is_named(tmp_path):
+    f = _write(tmp_path, DROP_SWEEP.replace('event = "t_s > 1.005"', 'event = "hagl > 17"'))
+    with pytest.raises(ConfigError, match="unknown variable 'hagl'; known: "):
+        sweep.load(f)
+
+
 def test_sitl_sweep_writes_parquet_summary_and_plots(tmp_path):
     f = _write(tmp_path)
     out = tmp_path / "r.parquet"

@@ -192,7 +192,11 @@ def _condition(sec, name):
     terms = []
     for part in text.split(" and "):
         words = part.split()
-        if len(words) != 3 or words[0] not in VARIABLES or words[1] not in OPS:
+        if len(words) == 3 and words[0] not in VARIABLES:
+            raise sec.error(
+                name, text, f"unknown variable {words[0]!r}; known: {', '.join(VARIABLES)}"
+            )
+        if len(words) != 3 or words[1] not in OPS:
             raise sec.error(
                 name,
                 text,
