@@ -175,7 +175,7 @@ try:
 
     _json_encode = msgspec.json.Encoder(enc_hook=_enc_hook).encode
     _json_decoder = msgspec.json.Decoder()
-    _JSON_ERRORS = (msgspec.DecodeError, UnicodeDecodeError)
+    _JSON_ERRORS = (msgspec.DecodeError, UnicodeDecodeError, RecursionError)  # too deep
 
     def _json_decode(data):
         return _json_decoder.decode(data)
@@ -187,7 +187,7 @@ except ImportError:  # pragma: no cover - msgspec is a dependency; this is a fal
         return json.dumps(obj, separators=(",", ":"), default=lambda o: o.tolist()).encode()
 
     _json_decode = json.loads
-    _JSON_ERRORS = (ValueError, UnicodeDecodeError)
+    _JSON_ERRORS = (ValueError, UnicodeDecodeError, RecursionError)
 
 SCHEMA_VERSION = 1
 SCHEMA_TAG = f"sitl/{SCHEMA_VERSION}"

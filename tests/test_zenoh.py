@@ -271,6 +271,8 @@ def test_info_params_and_bad_queries(net):
     wrong = raw_get_error(c, "sitl/par/c172/params", b'{"schema": 2, "get": ["SIM_DT"]}')
     assert "schema version 2" in wrong
     assert "not valid JSON" in raw_get_error(c, "sitl/par/c172/params", b"{oops")
+    deep = b'{"a":' * 5000 + b"1" + b"}" * 5000
+    assert "not valid JSON" in raw_get_error(c, "sitl/par/c172/params", deep)  # too deep
     nan = raw_get_error(
         c, "sitl/par/c172/cmd/controls", b'{"schema":1,"seq":1,"controls":{"roll":NaN}}'
     )
