@@ -613,16 +613,15 @@ def test_carb_heat_costs_power():
 # ---------------------------------------------------------------- propeller strike
 def test_a_propeller_strike_stops_the_engine_for_good(tmp_path):
     """Full power on the parking brake with the stick full forward and full right pedal:
-    the C172 pivots onto its nose until the propeller hub's contact touches; the engine
-    stops at once (MODE_STOPPED_STRUCK, the strike in the status bits) and stays
-    stopped, the starter held; the state stays finite."""
+    the C172 noses down until its blade tips reach the ground; the engine stops at once
+    (MODE_STOPPED_STRUCK, the strike in the status bits) and stays stopped, the starter
+    held; the airplane does not go over, and the state stays finite."""
     from sitl.physics import propulsion as P
 
     sim = make_sim(tmp_path, "nose_over", ON_GROUND, "parking_brake = 1.0")
     u = fleet(sim).u[0]
     u[C.U_THROTTLE], u[C.U_PITCH], u[C.U_YAW] = 1.0, -1.0, 1.0
     x = fleet(sim).x[0]
-    prop = contact_of_kind(sim, G.KIND_PROPELLER)
     mode = S.ENGINE_MODE + P.ED_MODE
     struck_at = None
     for step in range(round(8.0 / DT_S)):
@@ -633,37 +632,63 @@ def test_a_propeller_strike_stops_the_engine_for_good(tmp_path):
             break
         assert not int(x[S.STATUS]) & S.STATUS_PROP_STRIKE
     assert struck_at is not None, "the propeller never struck"
-    assert int(x[S.SCRAPE]) & (1 << prop), "struck without the propeller contact touching"
+    pitch_deg = out(sim)[D.O_PITCH_DEG]
+    assert -12.0 < pitch_deg < 0.0, pitch_deg  # nose down, the tips in the ground
     assert rpm_before > 2000.0 and int(x[S.STATUS]) & S.STATUS_PROP_STRIKE
     assert "propeller strike: the engine stopped" in S.status_text(x[S.STATUS])
     fleet(sim).u[0, C.U_STARTER] = 1.0
     for _ in range(round(2.0 / DT_S)):
         sim.step(1)
         assert out(sim)[D.O_RPM] == 0.0 and x[mode] == P.MODE_STOPPED_STRUCK
+    o = out(sim)
+    assert abs(o[D.O_ROLL_DEG]) < 20.0 and o[D.O_PITCH_DEG] > -20.0, (
+        o[D.O_ROLL_DEG],
+        o[D.O_PITCH_DEG],
+    )
     assert np.isfinite(x).all()
 
 
-def contact_of_kind(sim, kind):
-    """Index of the C172's first contact of ``kind`` (gear.KIND_*) in its contact table."""
-    kinds = fleet(sim).model.contacts[:, G.G_KIND]
-    return int(np.flatnonzero(kinds == kind)[0])
-
-
 @pytest.mark.parametrize(
-    "kind, struck", [(G.KIND_PROPELLER, True), (G.KIND_TAIL, False), (G.KIND_WING_TIP, False)]
+    "drop_m, omega_scale, struck",
+    [(0.0, 1.0, False), (0.15, 1.0, False), (0.35, 1.0, True), (0.35, 0.0, False)],
 )
-def test_only_the_propeller_contact_strikes_the_propeller(tmp_path, kind, struck):
-    """The propeller contact touching while the shaft turns stops the engine; the tail
-    skid and a wing tip touching do not."""
+def test_the_turning_propellers_disc_in_the_ground_is_a_strike(
+    tmp_path, drop_m, omega_scale, struck
+):
+    """Parked, the C172's blade tips clear the ground by about 0.24 m: lowered 0.15 m
+    they still clear it, lowered 0.35 m the turning disc is in the ground (a strike); a
+    propeller at rest is not struck."""
     from sitl.physics import propulsion as P
 
     sim = make_sim(tmp_path, "touch", ON_GROUND, "throttle = 0.5")
     fl = fleet(sim)
-    contact = contact_of_kind(sim, kind)
     x = fl.x[0].copy()
     assert x[S.ENGINE + P.EC_OMEGA_RADPS] > 0.0
-    x[S.SCRAPE] = float(1 << contact)
+    x[S.POS + 2] += drop_m  # flat Earth: POS is local NED, down +
+    x[S.ENGINE + P.EC_OMEGA_RADPS] *= omega_scale
     status = D.systems_update(x, fl.u[0], fl.model, sim.env, DT_S)
     assert (x[S.ENGINE_MODE + P.ED_MODE] == P.MODE_STOPPED_STRUCK) == struck
     assert (status == S.STATUS_PROP_STRIKE) == struck
-    assert (x[S.ENGINE + P.EC_OMEGA_RADPS] == 0.0) == struck
+    if struck:
+        assert x[S.ENGINE + P.EC_OMEGA_RADPS] == 0.0
+
+
+def test_disc_clearance_is_the_lowest_point_of_the_disc():
+    """Hand cases on level ground (the plane through the origin, normal up): a disc of
+    radius 1 with its centre 3 m up is 2 m clear with a horizontal shaft, 3 m with a
+    vertical one, 3 - sin(30 deg) m with the shaft 30 deg from the vertical (the disc tilted
+    30 deg)."""
+    ground = np.zeros((1, G.N_GROUND_FIELDS))
+    ground[0, G.GR_NORMAL_N : G.GR_NORMAL_N + 3] = (0.0, 0.0, -1.0)
+    eye = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+    pos, cg, hub = (0.0, 0.0, -3.0), (0.0, 0.0, 0.0), np.zeros(3)
+    for axis, want in (
+        ((1.0, 0.0, 0.0), 2.0),
+        ((0.0, 0.0, 1.0), 3.0),
+        (
+            (math.sin(math.radians(30.0)), 0.0, math.cos(math.radians(30.0))),
+            3.0 - math.sin(math.radians(30.0)),
+        ),
+    ):
+        got = G.disc_clearance_m(hub, np.array(axis), 1.0, pos, eye, cg, 0.0, ground, 0)
+        assert got == pytest.approx(want, abs=1e-12), axis

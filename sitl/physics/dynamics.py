@@ -992,15 +992,63 @@ def gear_update(x, ctrl, model, env):
 
 
 @kernel
+def _propeller_strike(x, ctrl, model, env, c_b2n, pos, h_m):
+    """:func:`systems_update`'s propeller strike: S.STATUS_PROP_STRIKE (and the engine
+    set STRUCK in x) when the turning propeller's disc reaches the ground; else 0."""
+    ep_ = model.eng_params
+    mode_at = S.ENGINE_MODE + propulsion.ED_MODE
+    if (
+        model.contacts.shape[0] == 0
+        or x[S.ENGINE + propulsion.EC_OMEGA_RADPS] <= 0.0
+        or x[mode_at] == propulsion.MODE_STOPPED_STRUCK
+    ):
+        return 0
+    p = model.params
+    hub = ep_[propulsion.EP_THRUST_POINT_B_M : propulsion.EP_THRUST_POINT_B_M + 3]
+    radius = 0.5 * ep_[propulsion.EP_DIAMETER_M]
+    # Far above the ground (more than the hub's reach from the dry CG, plus a margin
+    # for the CG's travel and the ground's slope): no strike, and no mass properties.
+    reach = math.sqrt(
+        (hub[0] - p[VP_CG_B_M]) ** 2
+        + (hub[1] - p[VP_CG_B_M + 1]) ** 2
+        + (hub[2] - p[VP_CG_B_M + 2]) ** 2
+    )
+    if h_m - env.ground[0, gear.GR_H_MSL_M] > reach + radius + 10.0:
+        return 0
+    _m, cgx, cgy, cgz, _a, _b, _c, _d, _e, _f = mass_mod.mass_properties(
+        p[VP_MASS_KG : VP_MASS_KG + 10],
+        model.tanks,
+        x[S.FUEL : S.FUEL + mass_mod.MAX_TANKS],
+        ctrl[C.U_PAYLOAD_KG],
+    )
+    clearance = gear.disc_clearance_m(
+        hub,
+        ep_[propulsion.EP_THRUST_AXIS_B : propulsion.EP_THRUST_AXIS_B + 3],
+        radius,
+        pos,
+        c_b2n,
+        (cgx, cgy, cgz),
+        env.params[E_H0_M],
+        env.ground,
+        0,
+    )
+    if clearance >= 0.0:
+        return 0
+    x[mode_at] = propulsion.MODE_STOPPED_STRUCK
+    return S.STATUS_PROP_STRIKE
+
+
+@kernel
 def systems_update(x, ctrl, model, env, dt):
     """Once per step, after it: the retractable gear moving toward its lever, empty tanks
     clamped at zero, a propeller strike, and the engine's discrete state machine
     (``sitl.physics.propulsion.engine_mode_step``), in x. Returns the status bits
     (``S.STATUS_PROP_STRIKE`` when the propeller struck the ground in this step).
 
-    A propeller strike: a contact point of kind ``propeller`` touching the ground
-    (``x[S.SCRAPE]``, from the step's start) while the shaft turns stops the engine for
-    good (``propulsion.MODE_STOPPED_STRUCK``, until a reset)."""
+    A propeller strike: the turning propeller's disc (its diameter about the hub, in
+    the plane normal to the shaft) reaching the ground plane under the first contact
+    (``gear.disc_clearance_m``) at the step's end stops the engine for good
+    (``propulsion.MODE_STOPPED_STRUCK``, until a reset)."""
     rate = model.params[VP_GEAR_RATE_PER_S]
     if rate > 0.0:
         # A squat switch keeps the gear down while a wheel carries weight.
@@ -1012,16 +1060,9 @@ def systems_update(x, ctrl, model, env, dt):
     ep_ = model.eng_params
     if ep_.shape[0] == 0:
         return 0
-    status = 0
-    touching = int(x[S.SCRAPE])
-    mode_at = S.ENGINE_MODE + propulsion.ED_MODE
-    omega_at = S.ENGINE + propulsion.EC_OMEGA_RADPS
-    if touching != 0 and x[omega_at] > 0.0 and x[mode_at] != propulsion.MODE_STOPPED_STRUCK:
-        for k in range(model.contacts.shape[0]):
-            if (touching >> k) & 1 and model.contacts[k, gear.G_KIND] == gear.KIND_PROPELLER:
-                x[mode_at] = propulsion.MODE_STOPPED_STRUCK
-                status = S.STATUS_PROP_STRIKE
-    h = kinematics(x, env)[5]
+    kin = kinematics(x, env)
+    h = kin[5]
+    status = _propeller_strike(x, ctrl, model, env, kin[1], (kin[2], kin[3], kin[4]), h)
     T_K, p_pa, _rho, _a, _mu, _ok = environment.air(h, env.params)
     mask = int(ep_[propulsion.EP_FEED_TANK_MASK])
     fuel_ok = _fuel_available(x, mask)

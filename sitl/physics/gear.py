@@ -252,6 +252,26 @@ def _ground_normal(ground, k):
 
 
 @kernel
+def disc_clearance_m(hub_b_m, axis_b, radius_m, pos, c, cg, h_ref, ground, k):
+    """Height (m) above contact k's ground plane of the lowest point of a disc (a
+    propeller: centre ``hub_b_m`` and unit axis ``axis_b``, body axes about the body
+    reference point, m; ``radius_m``), the vehicle's CG at local NED ``pos`` (m) with
+    body -> NED matrix ``c`` and CG ``cg`` (body, m); negative when the disc reaches
+    into the ground. The disc's lowest point lies ``radius sqrt(1 - (n . a)^2)`` below
+    its centre, n the ground's unit normal and a the axis."""
+    px, py, pz = mat_vec(c, hub_b_m[0] - cg[0], hub_b_m[1] - cg[1], hub_b_m[2] - cg[2])
+    nx, ny, nz = _ground_normal(ground, k)
+    height = (
+        nx * (pos[0] + px - ground[k, GR_POINT_N_M])
+        + ny * (pos[1] + py - ground[k, GR_POINT_E_M])
+        + nz * (pos[2] + pz - (h_ref - ground[k, GR_H_MSL_M]))
+    )
+    ax, ay, az = mat_vec(c, axis_b[0], axis_b[1], axis_b[2])
+    na = nx * ax + ny * ay + nz * az
+    return height - radius_m * math.sqrt(max(0.0, 1.0 - na * na))
+
+
+@kernel
 def contact_point_n(contacts, k, pos_cg_n_m, c_b2n, cg_b_m):
     """Local NED position (m) of contact k's extended point (e.g. for a terrain query)."""
     dx, dy, dz = mat_vec(
