@@ -692,3 +692,50 @@ def test_disc_clearance_is_the_lowest_point_of_the_disc():
     ):
         got = G.disc_clearance_m(hub, np.array(axis), 1.0, pos, eye, cg, 0.0, ground, 0)
         assert got == pytest.approx(want, abs=1e-12), axis
+
+
+def test_no_strike_while_settling_on_the_gear(tmp_path):
+    """A PA-28 that starts on the runway in a 5 m/s crosswind and light turbulence: its
+    settling before t = 0 starts level, the propeller's disc in the ground (the PA-28
+    parks 3.6 deg nose up with 0.14 m to spare); it is not a strike, and the settled
+    airplane has its engine running and no settling bit left in its status."""
+    from sitl.physics import propulsion as P
+
+    path = tmp_path / "pa28.toml"
+    path.write_text(
+        """name = "PA-28 on runway 24 at KUNV, crosswind"
+[simulation]
+seed = 5
+dt_s = 0.008333333333333333
+integrator = "ab2"
+[earth]
+model = "flat"
+[origin]
+lat_deg = 40.8543
+lon_deg = -77.8391
+h_m = 378.0
+ground_h_m = 378.0
+[wind]
+speed_mps = 5.0
+from_deg = 326.0
+[turbulence]
+w20_mps = 7.7
+[[vehicle]]
+name = "pa28"
+model = "pa28"
+[vehicle.initial]
+n_m = 0.0
+e_m = 0.0
+yaw_deg = 236.0
+on_ground = true
+engine = "running"
+[vehicle.controls]
+throttle = 0.0
+parking_brake = 1.0
+"""
+    )
+    sim = Simulation(scenario.load(path))
+    x = fleet(sim).x[0]
+    assert x[S.ENGINE_MODE + P.ED_MODE] == P.MODE_RUNNING
+    assert not int(x[S.STATUS]) & (S.STATUS_SETTLING | S.STATUS_PROP_STRIKE)
+    assert out(sim)[D.O_RPM] > 500.0

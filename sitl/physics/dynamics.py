@@ -1001,6 +1001,7 @@ def _propeller_strike(x, ctrl, model, env, c_b2n, pos, h_m):
         model.contacts.shape[0] == 0
         or x[S.ENGINE + propulsion.EC_OMEGA_RADPS] <= 0.0
         or x[mode_at] == propulsion.MODE_STOPPED_STRUCK
+        or int(x[S.STATUS]) & S.STATUS_SETTLING
     ):
         return 0
     p = model.params

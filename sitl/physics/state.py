@@ -93,8 +93,12 @@ STATUS_AERO_STOP = 16
 """The aerodynamic model left its domain under the "stop" policy: the run should stop
 or reset (the physics clamps the inputs meanwhile)."""
 STATUS_PROP_STRIKE = 64
-"""The propeller contact point touched the ground while the propeller turned: the engine
-stopped for good (``sitl.physics.propulsion.MODE_STOPPED_STRUCK``)."""
+"""The turning propeller's disc reached the ground: the engine stopped for good
+(``sitl.physics.propulsion.MODE_STOPPED_STRUCK``)."""
+STATUS_SETTLING = 128
+"""Set while a vehicle settles on its gear before t = 0 (``sitl.runtime.sim``), which
+starts from an attitude that may put the propeller in the ground: no strike then. Not
+reported; the settled state gets its own status back."""
 
 STATUS_NAMES = {
     STATUS_ATMOSPHERE_RANGE: "altitude outside the atmosphere model",

@@ -195,6 +195,7 @@ def settle_drop(x, u, model, env):
     lowest = max(frames.mat_vec(c_b2n, *(model.contacts[k, :3] - cg))[2] for k in range(n_contacts))
     ground_d = env.params[environment.E_H0_M] - env.params[environment.E_GROUND_H_M]
     _shift_down(dropped, env, ground_d - lowest - 0.02 - d0)
+    dropped[S.STATUS] = float(int(dropped[S.STATUS]) | S.STATUS_SETTLING)
     braked = np.array(u, dtype=np.float64)
     braked[controls.U_PARKING_BRAKE] = 1.0
     for j in (controls.U_ROLL, controls.U_PITCH, controls.U_YAW):
