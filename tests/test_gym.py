@@ -7,6 +7,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import sitl.tools.gym_env as gym_env
+from sitl.physics import state as S
 
 TASKS = ("AttitudeHold", "Takeoff")
 
@@ -115,6 +116,21 @@ def test_a_hand_flown_takeoff_reaches_the_target_height_and_its_bonus():
     assert obs[idx["height_m"]] >= 50.0
     assert 1.8 < total < 2.0
     assert 15 < steps * 0.1 < 60
+
+
+def test_full_power_with_the_stick_forward_strikes_the_propeller_and_fails_the_takeoff():
+    """Full throttle with the stick held full forward: the C172 noses down on its nose
+    wheel until its propeller strikes; the episode ends terminated with the -1."""
+    env = gymnasium.make("sitl/Takeoff-v0")
+    env.reset(seed=3)
+    for _ in range(600):
+        _, r, term, trunc, _ = env.step(np.array([-1.0, 0.0, 0.0, 1.0], dtype=np.float32))
+        if term or trunc:
+            break
+    lanes = env.unwrapped.lanes
+    assert term and not trunc and r < -0.5
+    assert int(lanes.b.x[0, S.STATUS]) & S.STATUS_PROP_STRIKE
+    assert lanes.b.x[0, S.SCRAPE_EVENTS] == 0  # ended by the strike, not by a scrape
 
 
 def test_the_physics_rate_is_a_choice_and_a_bad_one_is_refused():

@@ -39,8 +39,9 @@ rates in rad/s, speeds m/s, distances m):
   along the runway (m). Reward per step: the climb toward the target height (the change
   of min(height, 50 m) / 50 m, so 1 in all) - 0.002 (|cross| / 10 m on the ground +
   |bank| / 30 deg) per step; +1 and terminated on reaching 50 m; -1 and terminated on a
-  scrape (a part other than a wheel touches), a bank over 60 deg, off the runway (on
-  the ground 30 m from the centre line), or a state that is not finite.
+  scrape (a part other than a wheel touches), a propeller strike, a bank over 60 deg,
+  off the runway (on the ground 30 m from the centre line), or a state that is not
+  finite.
 """
 
 import math
@@ -233,8 +234,10 @@ class Takeoff(_Task):
         self.progress = progress
         r -= 0.002 * (obs[:, 10] * np.abs(obs[:, 6]) / 10.0 + np.abs(obs[:, 4]) / 30.0)
         done = obs[:, 1] >= self.target_m
+        struck = (b.x[:, S.STATUS].astype(np.int64) & S.STATUS_PROP_STRIKE) != 0
         failed = (
             (b.x[:, S.SCRAPE_EVENTS] > 0)
+            | struck
             | (np.abs(obs[:, 4]) > 60.0)
             | ((obs[:, 10] > 0) & (np.abs(obs[:, 6]) > 30.0))
         )
