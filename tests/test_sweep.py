@@ -395,6 +395,36 @@ def test_an_unknown_variable_in_a_condition_is_named(tmp_path):
         sweep.load(f)
 
 
+def test_a_propeller_strike_is_a_variable(tmp_path):
+    """The C172 at full power on its parking brake: with the stick centred it stands,
+    with the stick full forward it noses down until its propeller strikes."""
+    scenario_text = (
+        (sweep.SWEEP_DIR.parent / "scenarios" / "default.toml")
+        .read_text()
+        .replace("throttle = 0.0", "throttle = 1.0")
+    )
+    sweep_text = """
+name = "run-up"
+scenario = "drop.toml"
+runs = 2
+duration_s = 4.0
+[[vary]]
+key = "vehicle.controls.pitch"
+dist = "grid"
+values = [0.0, -1.0]
+[[metric]]
+name = "struck"
+end = "prop_strike"
+[[metric]]
+name = "struck_at_s"
+event = "prop_strike > 0.5"
+"""
+    rows = sweep.run_local(sweep.load(_write(tmp_path, sweep_text, scenario_text)))
+    assert [r["vehicle.controls.pitch"] for r in rows] == [0.0, -1.0]
+    assert [r["struck"] for r in rows] == [0.0, 1.0]
+    assert math.isnan(rows[0]["struck_at_s"]) and 0.0 < rows[1]["struck_at_s"] < 4.0
+
+
 def test_sitl_sweep_writes_parquet_summary_and_plots(tmp_path):
     f = _write(tmp_path)
     out = tmp_path / "r.parquet"

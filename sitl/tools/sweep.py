@@ -64,7 +64,8 @@ Earth); ``dist_m`` (horizontal distance from the start), ``along_m`` and ``cross
 (along the start heading and to its right); ``heading_change_deg`` (heading minus the
 start heading, -180..180, positive to the right); ``load_factor`` (-az/g, g units);
 ``sink_mps`` (the vertical speed, positive down, m/s); ``scrapes`` (how many times a
-contact other than a wheel touched the ground).
+contact other than a wheel touched the ground); ``prop_strike`` (1 once the propeller has
+struck the ground, else 0).
 """
 
 import argparse
@@ -99,6 +100,7 @@ DERIVED = (
     "load_factor",
     "sink_mps",
     "scrapes",
+    "prop_strike",
 )
 VARIABLES = tuple(dynamics.OUTPUT_COLUMNS) + DERIVED
 _OUT_INDEX = {name: i for i, name in enumerate(dynamics.OUTPUT_COLUMNS)}
@@ -526,6 +528,7 @@ def _variables(b, out, x, origin):
     vals["load_factor"] = -out[:, dynamics.O_AZ_B_MPS2] / G0_MPS2
     vals["sink_mps"] = out[:, dynamics.O_VD_MPS]
     vals["scrapes"] = x[:, S.SCRAPE_EVENTS]
+    vals["prop_strike"] = ((x[:, S.STATUS].astype(np.int64) & S.STATUS_PROP_STRIKE) != 0) * 1.0
     return vals
 
 
