@@ -179,17 +179,17 @@ def _private_namespace():
 def run_private(argv, tmp_path, timeout_s=2400):
     """Run ``argv`` from the repository in a network and /tmp of its own when the
     machine allows it (PX4's /tmp/px4-sock-N and /tmp/px4_lock-N: a tmpfs on /tmp, with
-    the work folder, when under /tmp, bound back into it from the old /tmp kept on
-    /mnt); returns the CompletedProcess."""
+    the work folder and the repository, when under /tmp, bound back into it from the
+    old /tmp kept on /mnt); returns the CompletedProcess."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     if _private_namespace():
         script = (
             "ip link set lo up && mount --bind /tmp /mnt && mount -t tmpfs tmpfs /tmp && "
-            'case "$W" in /tmp/*) mkdir -p "$W" && mount --bind "/mnt${W#/tmp}" "$W";; esac '
-            '&& exec "$@"'
+            'for d in "$R" "$W"; do case "$d" in /tmp/*) '
+            'mkdir -p "$d" && mount --bind "/mnt${d#/tmp}" "$d";; esac; done && exec "$@"'
         )
         argv = ["unshare", "-n", "-m", "sh", "-c", script, "sh", *argv]
-        env["W"] = str(tmp_path)
+        env["W"], env["R"] = str(tmp_path), str(ROOT)
     return subprocess.run(
         argv, capture_output=True, text=True, timeout=timeout_s, cwd=ROOT, env=env
     )
