@@ -183,6 +183,15 @@ STREAMABLE = tuple(DEFAULT_RATES_HZ)
 REQUESTABLE = STREAMABLE + ON_REQUEST
 
 
+MISSION_TYPES = (
+    mavlink.MAV_MISSION_TYPE_MISSION,
+    mavlink.MAV_MISSION_TYPE_FENCE,
+    mavlink.MAV_MISSION_TYPE_RALLY,
+)
+"""The mission lists served (all empty); MISSION_CLEAR_ALL also takes
+MAV_MISSION_TYPE_ALL. Other types are answered MAV_MISSION_UNSUPPORTED."""
+
+
 class MAVLink_protocol_version_message(mavlink.MAVLink_message):  # noqa: N801 - pymavlink's
     """PROTOCOL_VERSION (id 300, MAVLink 2 only), missing from pymavlink's dialects: the
     version, min_version, max_version (uint16) and the two 8-byte hashes; CRC extra 217."""
@@ -1225,6 +1234,9 @@ class MavlinkBridge:
         return None
 
     def _on_mission_request_list(self, msg, ks, via):
+        if msg.mission_type not in MISSION_TYPES:
+            self._mission_ack(msg, ks, mavlink.MAV_MISSION_UNSUPPORTED)
+            return "bad_value"
         for k in ks:
             self._send(
                 k,
@@ -1255,6 +1267,9 @@ class MavlinkBridge:
         return None
 
     def _on_mission_clear_all(self, msg, ks, via):
+        if msg.mission_type not in MISSION_TYPES + (mavlink.MAV_MISSION_TYPE_ALL,):
+            self._mission_ack(msg, ks, mavlink.MAV_MISSION_UNSUPPORTED)
+            return "bad_value"
         self._mission_ack(msg, ks, mavlink.MAV_MISSION_ACCEPTED)
         return None
 

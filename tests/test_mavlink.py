@@ -443,6 +443,23 @@ def test_mission_lists_are_empty_and_streams_follow_requests(level):
     )
     counts = [m for m in decoded(sent) if m and m.get_type() == "MISSION_COUNT"]
     assert [(m.count, m.mission_type) for m in counts] == [(0, 0), (0, 1), (0, 2)]
+    sent.clear()
+    bridge._datagram(
+        gcs_frames(
+            mavlink.MAVLink_mission_request_list_message(1, 1, 7),  # no such mission type
+            mavlink.MAVLink_mission_clear_all_message(1, 1, 99),
+            mavlink.MAVLink_mission_clear_all_message(1, 1, mavlink.MAV_MISSION_TYPE_ALL),
+        ),
+        "test",
+    )
+    replies = [(m.get_type(), getattr(m, "type", None)) for m in decoded(sent) if m]
+    unsupported, accepted = mavlink.MAV_MISSION_UNSUPPORTED, mavlink.MAV_MISSION_ACCEPTED
+    assert [r for r in replies if r[0].startswith("MISSION")] == [
+        ("MISSION_ACK", unsupported),
+        ("MISSION_ACK", unsupported),
+        ("MISSION_ACK", accepted),
+    ]
+    assert bridge.rx.dropped["bad_value"] >= 2
     bridge._datagram(
         gcs_frames(
             mavlink.MAVLink_request_data_stream_message(1, 1, mavlink.MAV_DATA_STREAM_ALL, 0, 0),
