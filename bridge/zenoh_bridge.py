@@ -459,8 +459,9 @@ def decode_cmd_controls(data, encoding):
     else:
         obj = decode_json_object(data)
         seq = obj.get("seq", None)
-        if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
-            raise BadInput("malformed", f'"seq" must be an integer >= 0, got {seq!r}')
+        if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq < 2**63:
+            # the binary form's i64: one range for both encodings
+            raise BadInput("malformed", f'"seq" must be an integer in 0..2**63-1, got {seq!r}')
         t = obj.get("time", None)
         if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float))):
             raise BadInput("bad_value", f'"time" must be a number (Unix time, s), got {t!r}')

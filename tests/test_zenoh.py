@@ -162,6 +162,7 @@ def test_codec_round_trips_and_refuses_bad_payloads():
         (b'{"schema": 1, "seq": 1, "controls": {"pitch": 3}}', zb.ENC_JSON, "out_of_range"),
         (b'{"schema": 1, "seq": 1, "controls": {"pitch": "up"}}', zb.ENC_JSON, "bad_value"),
         (b'{"schema": 1, "seq": -1, "controls": {}}', zb.ENC_JSON, "malformed"),
+        (b'{"schema": 1, "seq": 9223372036854775808, "controls": {}}', zb.ENC_JSON, "malformed"),
         (payload[:-3], zb.ENC_BINARY, "malformed"),
         (b"{}", "image/png", "encoding"),
         (b"{}", "application/json;sitl/9", "schema"),
