@@ -93,8 +93,10 @@ from bridge.ardupilot_reply import REPLY_BYTES, write_vehicle_reply
 from bridge.autopilot import (
     FrameWait,
     add_instance_argument,
+    autopilot_rows,
     home_text,
     lockstep_physics,
+    one_fleet,
     quiet_mavlink_for_autopilot,
     reset_vehicle,
     set_physics_step,
@@ -357,7 +359,6 @@ class _Instance:
         self.submitted_pwm = None
         self.submitted_at = -math.inf
         self.submitted_bad = 0
-        self.n_channels = 0  # PWM words in the last packet
         self.pkt = None  # memoryview of its row of the bridge's packets: its new frame
 
 
@@ -453,7 +454,9 @@ class ArduPilotBridge:
         )
         self._frame = None  # the ordinary frame of every instance compiled (_bind_frame)
         self._rows = None
-        if self._one_fleet():
+        # The compiled frame serves one fleet flown with one servo table.
+        first = self.instances[0].outputs
+        if one_fleet(sim, self.instances) and all(i.outputs == first for i in self.instances):
             self._bind_frame()
         self._socks = []
         self.steps_per_frame = 1
@@ -461,17 +464,6 @@ class ArduPilotBridge:
         self._rate_warned = False
         self.opened = False
         self.print_stats = False
-
-    def _one_fleet(self):
-        """True when the instances fly vehicles 0..K-1 of one fleet with one servo
-        table: what the compiled frame (:func:`bridge.ardupilot_reply.frame`) serves."""
-        sim = self.sim
-        return len(sim.fleets) == 1 and all(
-            inst.fleet_index == 0
-            and inst.row == inst.k
-            and inst.outputs == self.instances[0].outputs
-            for inst in self.instances
-        )
 
     def _bind_frame(self):
         """Compile (or load) :func:`bridge.ardupilot_reply.frame` for the instances."""
@@ -650,9 +642,8 @@ class ArduPilotBridge:
         inst.pending_count = count
         inst.rate = rate
         inst.pwm = pwm_struct.unpack_from(self._buf, 8)
-        inst.n_channels = (n - 8) // 2
         inst.pkt[:n] = self._view[:n]  # kept for the compiled frame (the buffer is reused)
-        self._n_channels[inst.k] = inst.n_channels
+        self._n_channels[inst.k] = (n - 8) // 2  # its PWM words
         self.counters["frames"] += 1
 
     def _restart(self, inst, count):
@@ -744,25 +735,16 @@ class ArduPilotBridge:
         field due, the loop paused or recording."""
         sim, loop = self.sim, self.loop
         rate = self.instances[0].rate
-        rows = []
         for inst in self.instances:
-            if (
-                inst.frozen
-                or inst.own_failed
-                or sim.failures[inst.k]
-                or loop.arbiter.active[inst.k] != SOURCE_AUTOPILOT
-                or inst.rate != rate
-            ):
+            if inst.frozen or inst.own_failed or inst.rate != rate:
                 return False
-            row = loop.arbiter.row(SOURCE_AUTOPILOT, inst.k)
-            if row is None:
-                return False
-            rows.append(row)
             self._brakes[inst.k] = inst.brake_released
+        self._rows = autopilot_rows(sim, loop, self.instances)
+        if self._rows is None:
+            return False
         n = self._steps_for(rate)
         if self.sensors.field_due((sim.steps + n) * sim.dt_s):
             return False
-        self._rows = tuple(rows)
         if loop.advance_compiled(n, self._run_frame, self._send_replies) is None:
             return False
         self.counters["steps"] += n

@@ -34,6 +34,31 @@ def set_physics_step(sim, loop, frame_s):
     return k
 
 
+def one_fleet(sim, instances):
+    """True when the autopilot ``instances`` (each with ``k``, ``fleet_index`` and
+    ``row``) fly vehicles 0..K-1 of the simulation's only fleet: what
+    :func:`lockstep_physics` serves."""
+    return len(sim.fleets) == 1 and all(
+        inst.fleet_index == 0 and inst.row == inst.k for inst in instances
+    )
+
+
+def autopilot_rows(sim, loop, instances):
+    """The autopilots' controls rows (a tuple, one (NU,) array per instance, from the
+    control arbiter, written in place by a compiled frame), or None when an instance
+    has a failure injected, another source flies its vehicle, or it has submitted no
+    controls yet: then the frame takes the ordinary path."""
+    rows = []
+    for inst in instances:
+        if sim.failures[inst.k] or loop.arbiter.active[inst.k] != SOURCE_AUTOPILOT:
+            return None
+        row = loop.arbiter.row(SOURCE_AUTOPILOT, inst.k)
+        if row is None:
+            return None
+        rows.append(row)
+    return tuple(rows)
+
+
 def lockstep_physics(sim, sensors, rows, n_steps):
     """The arguments of :func:`sitl.physics.sensors.advance_and_measure` for a
     simulation of one fleet (``sim.fleets[0]``) read by ``sensors`` (a

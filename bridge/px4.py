@@ -93,8 +93,10 @@ from pymavlink.dialects.v20 import common as mavlink
 from bridge import mavlink_wire as wire
 from bridge.autopilot import (
     add_instance_argument,
+    autopilot_rows,
     home_text,
     lockstep_physics,
+    one_fleet,
     quiet_mavlink_for_autopilot,
     reset_vehicle,
     set_physics_step,
@@ -303,9 +305,7 @@ class PX4Bridge:
         self._rows = None
         self._step_frame = None  # the instances' ordinary step compiled (one fleet)
         self._act_mix = None  # one vehicle: its mix for the compiled actuator read
-        if len(sim.fleets) == 1 and all(
-            inst.fleet_index == 0 and inst.row == inst.k for inst in self.instances
-        ):
+        if one_fleet(sim, self.instances):
             rows = tuple(np.zeros(C.NU) for _ in self.instances)
             self._step_frame = jit.bind(
                 SN.advance_and_measure, *lockstep_physics(sim, self.sensors, rows, 1)
@@ -642,17 +642,9 @@ class PX4Bridge:
         if self._step_frame is None:
             return False
         sim, loop = self.sim, self.loop
-        rows = []
-        for inst in self.instances:
-            if sim.failures[inst.k] or loop.arbiter.active[inst.k] != SOURCE_AUTOPILOT:
-                return False
-            row = loop.arbiter.row(SOURCE_AUTOPILOT, inst.k)
-            if row is None:
-                return False
-            rows.append(row)
-        if self.sensors.field_due((sim.steps + 1) * sim.dt_s):
+        self._rows = autopilot_rows(sim, loop, self.instances)
+        if self._rows is None or self.sensors.field_due((sim.steps + 1) * sim.dt_s):
             return False
-        self._rows = tuple(rows)
         if loop.advance_compiled(1, self._run_step, self._send_all) is None:
             return False
         self.counters["compiled_steps"] += 1
