@@ -992,9 +992,10 @@ def gear_update(x, ctrl, model, env):
 
 
 @kernel
-def _propeller_strike(x, ctrl, model, env, c_b2n, pos, h_m):
+def _propeller_strike(x, ctrl, model, env, h_m):
     """:func:`systems_update`'s propeller strike: S.STATUS_PROP_STRIKE (and the engine
-    set STRUCK in x) when the turning propeller's disc reaches the ground; else 0."""
+    set STRUCK in x) when the turning propeller's disc reaches the ground; else 0. The
+    CG at h_m (m above sea level) far above the ground costs no more than a compare."""
     ep_ = model.eng_params
     mode_at = S.ENGINE_MODE + propulsion.ED_MODE
     if (
@@ -1007,15 +1008,15 @@ def _propeller_strike(x, ctrl, model, env, c_b2n, pos, h_m):
     p = model.params
     hub = ep_[propulsion.EP_THRUST_POINT_B_M : propulsion.EP_THRUST_POINT_B_M + 3]
     radius = 0.5 * ep_[propulsion.EP_DIAMETER_M]
-    # Far above the ground (more than the hub's reach from the dry CG, plus a margin
-    # for the CG's travel and the ground's slope): no strike, and no mass properties.
-    reach = math.sqrt(
-        (hub[0] - p[VP_CG_B_M]) ** 2
-        + (hub[1] - p[VP_CG_B_M + 1]) ** 2
-        + (hub[2] - p[VP_CG_B_M + 2]) ** 2
+    # Far above the ground (more than the hub's reach from the dry CG, bounded by the
+    # sum of its components, plus a margin for the CG's travel and the ground's slope):
+    # no strike, and no attitude or mass properties.
+    reach = (
+        abs(hub[0] - p[VP_CG_B_M]) + abs(hub[1] - p[VP_CG_B_M + 1]) + abs(hub[2] - p[VP_CG_B_M + 2])
     )
     if h_m - env.ground[0, gear.GR_H_MSL_M] > reach + radius + 10.0:
         return 0
+    kin = kinematics(x, env)
     _m, cgx, cgy, cgz, _a, _b, _c, _d, _e, _f = mass_mod.mass_properties(
         p[VP_MASS_KG : VP_MASS_KG + 10],
         model.tanks,
@@ -1026,8 +1027,8 @@ def _propeller_strike(x, ctrl, model, env, c_b2n, pos, h_m):
         hub,
         ep_[propulsion.EP_THRUST_AXIS_B : propulsion.EP_THRUST_AXIS_B + 3],
         radius,
-        pos,
-        c_b2n,
+        (kin[2], kin[3], kin[4]),
+        kin[1],
         (cgx, cgy, cgz),
         env.params[E_H0_M],
         env.ground,
@@ -1061,9 +1062,8 @@ def systems_update(x, ctrl, model, env, dt):
     ep_ = model.eng_params
     if ep_.shape[0] == 0:
         return 0
-    kin = kinematics(x, env)
-    h = kin[5]
-    status = _propeller_strike(x, ctrl, model, env, kin[1], (kin[2], kin[3], kin[4]), h)
+    h = kinematics(x, env)[5]
+    status = _propeller_strike(x, ctrl, model, env, h)
     T_K, p_pa, _rho, _a, _mu, _ok = environment.air(h, env.params)
     mask = int(ep_[propulsion.EP_FEED_TANK_MASK])
     fuel_ok = _fuel_available(x, mask)
