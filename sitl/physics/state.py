@@ -44,6 +44,8 @@ step to apply (``AERO_OUTSIDE``, ``AERO_DOMAIN_VAR``, ``AERO_HOLD``, ``WOW``,
 ``SCRAPE``); integrators never integrate them.
 """
 
+import numpy as np
+
 from sitl.physics.environment import wind
 
 POS = 0
@@ -136,6 +138,11 @@ def field(x, name):
     """View of one named field of a state array x of shape (N, NX): shape (N, length)."""
     start, length = FIELDS[name]
     return x[:, start : start + length]
+
+
+def flagged(x, flag):
+    """(N,) bool: which rows of the states x (N, NX) have the status bit(s) ``flag``."""
+    return (x[:, STATUS].astype(np.int64) & flag) != 0
 
 
 def status_text(bits):

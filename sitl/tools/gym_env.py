@@ -234,10 +234,9 @@ class Takeoff(_Task):
         self.progress = progress
         r -= 0.002 * (obs[:, 10] * np.abs(obs[:, 6]) / 10.0 + np.abs(obs[:, 4]) / 30.0)
         done = obs[:, 1] >= self.target_m
-        struck = (b.x[:, S.STATUS].astype(np.int64) & S.STATUS_PROP_STRIKE) != 0
         failed = (
             (b.x[:, S.SCRAPE_EVENTS] > 0)
-            | struck
+            | S.flagged(b.x, S.STATUS_PROP_STRIKE)
             | (np.abs(obs[:, 4]) > 60.0)
             | ((obs[:, 10] > 0) & (np.abs(obs[:, 6]) > 30.0))
         )
@@ -301,9 +300,7 @@ class _Lanes:
         out = b.outputs()
         obs = self.task.observe(b, out)
         reward, terminated = self.task.reward(b, out, obs)
-        bad = ~np.isfinite(obs).all(axis=1) | (
-            (b.x[:, S.STATUS].astype(np.int64) & S.STATUS_NONFINITE) != 0
-        )
+        bad = ~np.isfinite(obs).all(axis=1) | S.flagged(b.x, S.STATUS_NONFINITE)
         terminated = terminated | bad
         reward = np.where(bad, 0.0, reward)
         truncated = ~terminated & (b.x[:, S.TIME] - self.t0 >= self.episode_s - 1e-9)

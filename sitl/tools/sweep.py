@@ -528,7 +528,7 @@ def _variables(b, out, x, origin):
     vals["load_factor"] = -out[:, dynamics.O_AZ_B_MPS2] / G0_MPS2
     vals["sink_mps"] = out[:, dynamics.O_VD_MPS]
     vals["scrapes"] = x[:, S.SCRAPE_EVENTS]
-    vals["prop_strike"] = ((x[:, S.STATUS].astype(np.int64) & S.STATUS_PROP_STRIKE) != 0) * 1.0
+    vals["prop_strike"] = S.flagged(x, S.STATUS_PROP_STRIKE) * 1.0
     return vals
 
 
