@@ -33,14 +33,19 @@ NOSE, LEFT, RIGHT = 0, 1, 2
 
 
 # ------------------------------------------------------------------------ scaffolding
-def make_sim(tmp_path, name, initial, controls="", origin="", wind=""):
-    """A Simulation of one C172 on a flat Earth at sea level (standard day)."""
+def make_sim(
+    tmp_path, name, initial, controls="", origin="", wind="", model="c172", simulation="", tables=""
+):
+    """A Simulation of one airplane (the C172 unless ``model`` says) on a flat Earth at
+    sea level (standard day); ``simulation`` adds keys to [simulation], ``tables``
+    more tables (e.g. [turbulence])."""
     path = tmp_path / f"{name}.toml"
     path.write_text(
         f"""name = "{name}"
 [simulation]
 dt_s = {DT_S!r}
 integrator = "ab2"
+{simulation}
 [earth]
 model = "flat"
 [origin]
@@ -51,9 +56,10 @@ ground_h_m = 0.0
 {origin}
 [wind]
 {wind}
+{tables}
 [[vehicle]]
-name = "c172"
-model = "c172"
+name = "{model}"
+model = "{model}"
 [vehicle.initial]
 n_m = 0.0
 e_m = 0.0
@@ -701,40 +707,16 @@ def test_no_strike_while_settling_on_the_gear(tmp_path):
     airplane has its engine running and no settling bit left in its status."""
     from sitl.physics import propulsion as P
 
-    path = tmp_path / "pa28.toml"
-    path.write_text(
-        """name = "PA-28 on runway 24 at KUNV, crosswind"
-[simulation]
-seed = 5
-dt_s = 0.008333333333333333
-integrator = "ab2"
-[earth]
-model = "flat"
-[origin]
-lat_deg = 40.8543
-lon_deg = -77.8391
-h_m = 378.0
-ground_h_m = 378.0
-[wind]
-speed_mps = 5.0
-from_deg = 326.0
-[turbulence]
-w20_mps = 7.7
-[[vehicle]]
-name = "pa28"
-model = "pa28"
-[vehicle.initial]
-n_m = 0.0
-e_m = 0.0
-yaw_deg = 236.0
-on_ground = true
-engine = "running"
-[vehicle.controls]
-throttle = 0.0
-parking_brake = 1.0
-"""
+    sim = make_sim(
+        tmp_path,
+        "pa28_crosswind",
+        'yaw_deg = 236.0\non_ground = true\nengine = "running"',
+        "throttle = 0.0\nparking_brake = 1.0",
+        wind="speed_mps = 5.0\nfrom_deg = 326.0",
+        model="pa28",
+        simulation="seed = 5",
+        tables="[turbulence]\nw20_mps = 7.7",
     )
-    sim = Simulation(scenario.load(path))
     x = fleet(sim).x[0]
     assert x[S.ENGINE_MODE + P.ED_MODE] == P.MODE_RUNNING
     assert not int(x[S.STATUS]) & (S.STATUS_SETTLING | S.STATUS_PROP_STRIKE)
