@@ -74,6 +74,12 @@ ArduPilot computes the magnetometer and the GPS itself from position and attitud
 home to give ArduPilot is printed by :func:`attach` (:func:`home_argument`). The reply is
 written by a compiled kernel (:func:`bridge.ardupilot_reply.write_vehicle_reply`, fixed decimals
 per number) into a preallocated buffer: no formatting or allocation per number.
+
+While the frames come faster than SPIN_S apart (ArduPilot faster than real time) and
+each is ordinary, the frames are received, stepped and answered in compiled code
+(:func:`bridge.ardupilot_reply.serve_frames`) for up to SLICE_S of wall time at a time;
+anything else (a repeat, a restart, a packet to drop, a failure, another control
+source, a sampled output or the field refresh due) goes back to this module's Python.
 """
 
 import math
@@ -86,11 +92,13 @@ import threading
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from bridge import ardupilot_reply as AR
 from bridge.ardupilot_reply import REPLY_BYTES, write_vehicle_reply
 from bridge.autopilot import (
+    SPIN_S,
     FrameWait,
     add_instance_argument,
     autopilot_rows,
@@ -129,6 +137,9 @@ WAIT_REPORT_S = 2.0
 RECV_TIMEOUT_S = 0.01
 SERVE_WINDOW_S = 0.05
 """How long one :meth:`ArduPilotBridge.poll` serves frames before returning to the loop."""
+SLICE_S = 0.005
+"""Longest run of compiled frames (wall s), under the loop's lock, between two looks of
+Python's (commands, failures, other control sources)."""
 
 CENTRED = "centred"  # (pwm - 1500) / 500
 RANGE = "range"  # (pwm - 1000) / 1000
@@ -362,6 +373,19 @@ class _Instance:
         self.pkt = None  # memoryview of its row of the bridge's packets: its new frame
 
 
+def _sockaddr(address):
+    """The sockaddr_in bytes (16, uint8) of an IPv4 (host, port)."""
+    host, port = address
+    raw = struct.pack("<H", socket.AF_INET) + struct.pack(">H", port)
+    return np.frombuffer(raw + socket.inet_aton(host) + bytes(8), dtype=np.uint8)
+
+
+def _address(sockaddr):
+    """The (host, port) of sockaddr_in bytes (uint8 array)."""
+    raw = sockaddr.tobytes()
+    return socket.inet_ntoa(raw[4:8]), int.from_bytes(raw[2:4], "big")
+
+
 def output_table(outputs):
     """``outputs`` ((servo channel, control name, kind), ...) as the (M, 4) int64 rows of
     :func:`bridge.ardupilot_reply.frame`: channel, kind, control index, second control
@@ -413,6 +437,7 @@ class ArduPilotBridge:
                 "frames",
                 "steps",
                 "compiled_frames",
+                "served_frames",
                 "replies",
                 "repeats",
                 "repeats_pending",
@@ -454,6 +479,15 @@ class ArduPilotBridge:
         )
         self._frame = None  # the ordinary frame of every instance compiled (_bind_frame)
         self._rows = None
+        self._rx = np.zeros(RX_BYTES, dtype=np.uint8)  # serve_frames' receive buffer
+        self._rx_addr = np.zeros(AR.SOCKADDR_IN_BYTES, dtype=np.uint8)
+        self._peers = np.zeros((n_inst, AR.SOCKADDR_IN_BYTES), dtype=np.uint8)
+        self._pending = np.zeros(n_inst, dtype=np.bool_)
+        self._counts = np.zeros(n_inst, dtype=np.int64)
+        self._tally = np.zeros(AR.N_TALLY, dtype=np.int64)
+        self._fds = np.zeros(n_inst, dtype=np.int64)
+        self._serve = None  # serve_frames compiled for these arguments (open)
+        self._fast = False  # the last frame came within SPIN_S: serve_frames may wait
         # The compiled frame serves one fleet flown with one servo table.
         first = self.instances[0].outputs
         if one_fleet(sim, self.instances) and all(i.outputs == first for i in self.instances):
@@ -513,10 +547,15 @@ class ArduPilotBridge:
                 inst.port = s.getsockname()[1]
         self._socks = [inst.sock for inst in self.instances]
         self._by_fd = {inst.sock.fileno(): inst for inst in self.instances}
+        self._fds[:] = [inst.sock.fileno() for inst in self.instances]
+        if self._frame is not None and not numba.config.DISABLE_JIT:
+            rows = tuple(np.zeros(controls.NU) for _ in self.instances)
+            self._serve = jit.bind(AR.serve_frames, *self._serve_arguments(rows, 1, 1, 0))
         self.opened = True
         return [f"udp {self.host}:{inst.port}" for inst in self.instances]
 
     def close(self):
+        self._serve = None
         for inst in self.instances:
             if inst.sock is not None:
                 inst.sock.close()
@@ -551,6 +590,10 @@ class ArduPilotBridge:
             inst = self.instances[0]
             wait, buf = inst.wait, self._buf
             while self.clock() < end:
+                served = self._serve_compiled(end) if wait.spin else None
+                if served is not None:
+                    advances += served
+                    continue
                 try:
                     got = wait.recv_into(buf)
                 except OSError:  # ICMP port unreachable from a vanished peer, and the like
@@ -567,10 +610,16 @@ class ArduPilotBridge:
                 left = end - self.clock()
                 if left <= 0.0:
                     break
+                served = self._serve_compiled(end) if self._fast else None
+                if served is not None:
+                    advances += served
+                    continue
+                t0 = self.clock()
                 ready = select.select(self._socks, (), (), left)[0]
                 for s in ready:
                     self._drain(self._by_fd[s.fileno()])
                 if self._barrier_complete():
+                    self._fast = self.clock() - t0 < SPIN_S
                     self._step_and_reply()
                     advances += 1
         self._check_waiting()
@@ -757,11 +806,11 @@ class ArduPilotBridge:
             inst.reply = self._replies[inst.k, : self._reply_n[inst.k]].tobytes()
         return True
 
-    def _run_frame(self, n_steps):
-        """The compiled frame of n_steps (under the loop's lock): its status bits, or None
-        when it declined."""
+    def _run_frame(self, n_steps, max_frames):
+        """The compiled frame of n_steps (under the loop's lock): (1 frame, its status
+        bits), or None when it declined."""
         status = self._frame(*self._frame_arguments(self._rows, n_steps))
-        return None if status == AR.DECLINED else status
+        return None if status == AR.DECLINED else (1, status)
 
     def _send_replies(self):
         """The compiled frame's replies, sent at once (the bookkeeping follows while
@@ -769,6 +818,124 @@ class ArduPilotBridge:
         self.wait.stepped(self.clock())
         for inst in self.instances:
             self._send(inst, self._reply_views[inst.k][: self._reply_n[inst.k]])
+
+    def _serve_arguments(self, rows, n_steps, max_frames, deadline_ns):
+        """The arguments of :func:`bridge.ardupilot_reply.serve_frames`."""
+        sim = self.sim
+        rate = self.instances[0].rate or 0
+        limits = (
+            int(max_frames),
+            int(deadline_ns),
+            int(SPIN_S * 1e9),
+            float(self.sensors.field_t_s),
+            int(self.loop.reported_status),
+            int(rate),
+            float(sim.dt_s),
+            int(n_steps),
+        )
+        physics = lockstep_physics(sim, self.sensors, rows, n_steps)
+        frame = (self._table, self._brakes, physics, self._home, self._replies, self._reply_n)
+        sockets = (self._fds, self._peers, self._rx, self._rx_addr)
+        return (
+            sockets,
+            limits,
+            self._pkts,
+            self._n_channels,
+            self._pending,
+            self._counts,
+            frame,
+            int(sim.steps),
+            self._tally,
+        )
+
+    def _serve_compiled(self, end):
+        """Serve frames in compiled code (:func:`bridge.ardupilot_reply.serve_frames`)
+        until SLICE_S, ``end`` (this bridge's clock) or the loop's outputs are due, or
+        until a frame or a datagram needs this module's Python; then do the Python's
+        part. Returns the physics advances made, or None, with nothing done, when the
+        next frame is not an ordinary one for every instance."""
+        if self._serve is None or self._frame is None:
+            return None
+        sim, loop = self.sim, self.loop
+        rate = self.instances[0].rate
+        for inst in self.instances:
+            if inst.frozen or inst.own_failed or inst.rate != rate or inst.last_count is None:
+                return None
+            if inst.peer is None or (inst.pending and inst.pending_count != inst.last_count + 1):
+                return None
+        rows = autopilot_rows(sim, loop, self.instances)
+        if rows is None:
+            return None
+        for inst in self.instances:
+            k = inst.k
+            self._brakes[k] = inst.brake_released
+            self._pending[k] = inst.pending
+            self._counts[k] = inst.last_count
+            self._peers[k] = _sockaddr(inst.peer)
+        n = self._steps_for(rate)
+        wait_s = min(SLICE_S, end - self.clock(), loop.output_wait_s())
+        deadline_ns = time.monotonic_ns() + int(max(0.0, wait_s) * 1e9)
+        self._tally[:] = 0
+        self._why = None
+
+        def run(n_steps, max_frames):
+            args = self._serve_arguments(rows, n_steps, max_frames, deadline_ns)
+            self._why = self._serve(*args)
+            frames = int(self._tally[AR.T_FRAMES])
+            return (frames, int(self._tally[AR.T_STATUS])) if frames else None
+
+        with loop.lock:  # the counts and the frames are seen together
+            done = loop.advance_compiled(n, run, lambda: None)
+            if done is None and self._why in (None, AR.SERVE_LIMIT):
+                return None  # nothing received: the loop or the sensors need the ordinary path
+            return self._after_serve(n, 0 if done is None else done[0])
+
+    def _after_serve(self, n_steps, frames):
+        """The Python's part of :meth:`_serve_compiled`: the counters and each
+        instance's bookkeeping for the ``frames`` made, then the packets the compiled
+        loop left: the ones it took for a frame it did not make, and the datagram it
+        handed over, each through :meth:`_packet` as if just received, and the frame
+        they complete through the ordinary path. Returns the physics advances made."""
+        tally, c, now = self._tally, self.counters, self.clock()
+        n_inst = len(self.instances)
+        c["received"] += frames * n_inst + int(tally[AR.T_REPEATS_PENDING])
+        c["repeats_pending"] += int(tally[AR.T_REPEATS_PENDING])
+        c["replies"] += int(tally[AR.T_REPLIES])
+        c["send_errors"] += int(tally[AR.T_SEND_ERRORS])
+        if frames:
+            c["frames"] += frames * n_inst
+            c["steps"] += frames * n_steps
+            c["compiled_frames"] += frames
+            c["served_frames"] += frames
+            for inst in self.instances:
+                k = inst.k
+                self.loop.arbiter.renew(SOURCE_AUTOPILOT, k)
+                inst.submitted_pwm = None  # the row holds the last packet's controls
+                inst.last_count = int(self._counts[k])
+                inst.pending = False
+                inst.reply = self._replies[k, : self._reply_n[k]].tobytes()
+                inst.last_rx = now
+                inst.lost = False
+            self.wait.stepped(now)
+        if self._why == AR.SERVE_IDLE:
+            self._fast = False
+            for inst in self.instances:
+                if inst.wait is not None:
+                    inst.wait.spin = False
+        for inst in self.instances:
+            if self._pending[inst.k] and not inst.pending:
+                size = 8 + 2 * int(self._n_channels[inst.k])
+                self._buf[:size] = self._pkts[inst.k, :size].tobytes()
+                self._packet(inst, size, inst.peer)
+        if self._why == AR.SERVE_HANDED:
+            inst = self.instances[int(tally[AR.T_HANDED_K])]
+            size = int(tally[AR.T_HANDED_N])
+            self._buf[:size] = self._rx[:size].tobytes()
+            self._packet(inst, size, _address(self._rx_addr))
+        if self._barrier_complete():
+            self._step_and_reply()
+            frames += 1
+        return frames
 
     def _failed_readings(self, inst, y, failed):
         """The readings ArduPilot gets with sensor failures (``sim.failures``): a dead

@@ -1,9 +1,10 @@
 """The JSON reply ArduPilot's SITL reads every frame (:mod:`bridge.ardupilot` states its
 keys, frames and units), written by a compiled kernel (:func:`write_reply`) into a
 preallocated buffer: fixed decimals per number (``REPLY_KEYS``), no formatting or
-allocation per number; and the whole ordinary lockstep frame of every instance in one
+allocation per number; the whole ordinary lockstep frame of every instance in one
 compiled call (:func:`frame`: the servo packets' controls, the physics steps, the
-sensors, the replies).
+sensors, the replies); and a run of such frames with the sockets' receiving and sending
+compiled too (:func:`serve_frames`, libc's ``recvfrom`` and ``sendto`` called from it).
 
 A module of its own so that the fuzzer can instrument :mod:`bridge.ardupilot` (numba
 compiles a kernel from its plain bytecode).
@@ -12,6 +13,10 @@ compiles a kernel from its plain bytecode).
 import math
 
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from sitl.physics import controls as C
 from sitl.physics import dynamics as D
@@ -247,3 +252,184 @@ def frame(pkts, n_channels, outputs, brake_released, physics, t_s, home, replies
     for k in range(n_inst):
         reply_n[k] = write_vehicle_reply(replies[k], t_s, xs[k], ys[k], outs[k], env, home)
     return status
+
+
+# ------------------------------------------------------------- compiled sockets
+_I8P = ir.IntType(8).as_pointer()
+_I32 = ir.IntType(32)
+_I64 = ir.IntType(64)
+MSG_DONTWAIT = 0x40
+CLOCK_MONOTONIC = 1
+SOCKADDR_IN_BYTES = 16
+
+
+def _data(context, builder, array_type, array):
+    """(char pointer to the data, item count) of a numba array value."""
+    a = cgutils.create_struct_proxy(array_type)(context, builder, value=array)
+    return builder.bitcast(a.data, _I8P), a.nitems
+
+
+@intrinsic
+def _recvfrom_nowait(typingctx, fd, buf, addr, addr_len):
+    """libc ``recvfrom(fd, buf, buf.size, MSG_DONTWAIT, addr, addr_len)``: the datagram's
+    length, or -1 when none waits (or on an error). buf, addr uint8 arrays; addr_len a
+    (1,) int32 array holding addr's size, set to the sender's address length."""
+
+    def codegen(context, builder, signature, args):
+        fn_type = ir.FunctionType(_I64, [_I32, _I8P, _I64, _I32, _I8P, _I32.as_pointer()])
+        fn = cgutils.get_or_insert_function(builder.module, fn_type, "recvfrom")
+        data, n = _data(context, builder, signature.args[1], args[1])
+        sender = _data(context, builder, signature.args[2], args[2])[0]
+        length = builder.bitcast(
+            _data(context, builder, signature.args[3], args[3])[0], _I32.as_pointer()
+        )
+        fd_ = builder.trunc(args[0], _I32)
+        return builder.call(fn, [fd_, data, n, ir.Constant(_I32, MSG_DONTWAIT), sender, length])
+
+    return types.int64(fd, buf, addr, addr_len), codegen
+
+
+@intrinsic
+def _sendto(typingctx, fd, buf, n, addr):
+    """libc ``sendto(fd, buf, n, 0, addr, 16)`` (addr a sockaddr_in in a uint8 array):
+    the bytes sent, or -1 on an error."""
+
+    def codegen(context, builder, signature, args):
+        fn_type = ir.FunctionType(_I64, [_I32, _I8P, _I64, _I32, _I8P, _I32])
+        fn = cgutils.get_or_insert_function(builder.module, fn_type, "sendto")
+        data = _data(context, builder, signature.args[1], args[1])[0]
+        to = _data(context, builder, signature.args[3], args[3])[0]
+        fd_ = builder.trunc(args[0], _I32)
+        zero, size = ir.Constant(_I32, 0), ir.Constant(_I32, SOCKADDR_IN_BYTES)
+        return builder.call(fn, [fd_, data, args[2], zero, to, size])
+
+    return types.int64(fd, buf, n, addr), codegen
+
+
+@intrinsic
+def _monotonic_ns(typingctx, timespec):
+    """libc ``clock_gettime(CLOCK_MONOTONIC)`` in ns (Python's ``time.monotonic_ns``);
+    timespec a (2,) int64 scratch array."""
+
+    def codegen(context, builder, signature, args):
+        fn_type = ir.FunctionType(_I32, [_I32, _I8P])
+        fn = cgutils.get_or_insert_function(builder.module, fn_type, "clock_gettime")
+        data = _data(context, builder, signature.args[0], args[0])[0]
+        builder.call(fn, [ir.Constant(_I32, CLOCK_MONOTONIC), data])
+        words = builder.bitcast(data, _I64.as_pointer())
+        s = builder.load(words)
+        ns = builder.load(builder.gep(words, [ir.Constant(_I32, 1)]))
+        return builder.add(builder.mul(s, ir.Constant(_I64, 1_000_000_000)), ns)
+
+    return types.int64(timespec), codegen
+
+
+MAGIC_16, MAGIC_32 = 18458, 29569
+SIZE_16, SIZE_32 = 8 + 2 * 16, 8 + 2 * 32
+SERVE_LIMIT, SERVE_STATUS, SERVE_IDLE, SERVE_HANDED, SERVE_DECLINED = 0, 1, 2, 3, 4
+""":func:`serve_frames` returned because: it made ``max_frames`` frames, reached its
+deadline or the sensors' field refresh; a frame raised status bits not yet reported; no
+packet came within its spin time; a datagram needs the ordinary path (``tally``
+T_HANDED_K, T_HANDED_N say whose and how long: it is in ``rx``, its sender in
+``rx_addr``); a frame's controls need the ordinary path (the packets are kept)."""
+T_FRAMES, T_STATUS, T_REPEATS_PENDING, T_REPLIES, T_SEND_ERRORS, T_HANDED_K, T_HANDED_N = range(7)
+N_TALLY = 7
+_OTHER, _NEW, _REPEAT = 0, 1, 2
+
+
+@kernel
+def _classify(rx, n, sender, peer, rate_hz, last_count, pending):
+    """Whether datagram rx[:n] from ``sender`` (sockaddr_in bytes) is instance's next
+    ordinary servo packet (_NEW: the expected size, magic and rate ``rate_hz``, from its
+    ``peer``, frame count last_count + 1), a repeat of the packet already ``pending``
+    (_REPEAT), or anything else (_OTHER), which the ordinary path handles."""
+    if n == SIZE_16:
+        magic = MAGIC_16
+    elif n == SIZE_32:
+        magic = MAGIC_32
+    else:
+        return _OTHER
+    if (int(rx[0]) | int(rx[1]) << 8) != magic or (int(rx[2]) | int(rx[3]) << 8) != rate_hz:
+        return _OTHER
+    for j in range(8):  # family, port, IPv4 address
+        if sender[j] != peer[j]:
+            return _OTHER
+    count = int(rx[4]) | int(rx[5]) << 8 | int(rx[6]) << 16 | int(rx[7]) << 24
+    if count != last_count + 1:
+        return _OTHER
+    return _REPEAT if pending else _NEW
+
+
+@entry_kernel
+def serve_frames(sockets, limits, pkts, n_channels, pending, counts, frame_args, steps0, tally):
+    """Ordinary lockstep frames of every instance (:func:`frame`), received and answered
+    here: the loop :mod:`bridge.ardupilot` runs in Python, while every datagram is an
+    instance's next servo packet and every frame an ordinary one.
+
+    ``sockets`` = (fds (K,) int64, peers (K, 16) uint8 sockaddr_in of each instance's
+    ArduPilot, rx (RX,) uint8 receive buffer, rx_addr (16,) uint8 its sender);
+    ``limits`` = (max_frames, deadline_ns (CLOCK_MONOTONIC), spin_ns (how long to wait
+    for a packet), field_t_s (the sensors' last field refresh), reported (status bits
+    reported already), rate_hz, dt_s, n_steps (per frame)); pkts, n_channels as in
+    :func:`frame`; pending (K,) bool: instance k's next packet is in pkts[k], counts
+    (K,) int64 each instance's last frame count stepped; frame_args = :func:`frame`'s
+    (outputs, brake_released, physics, home, replies, reply_n); steps0 the steps made
+    before. Frame j's replies carry t = (steps0 + j n_steps) dt_s. tally (N_TALLY,)
+    int64 receives the counts (T_*). Returns why it stopped (SERVE_*)."""
+    fds, peers, rx, rx_addr = sockets
+    max_frames, deadline_ns, spin_ns, field_t_s, reported, rate_hz, dt_s, n_steps = limits
+    outputs, brake_released, physics, home, replies, reply_n = frame_args
+    timespec = np.empty(2, dtype=np.int64)
+    addr_len = np.empty(1, dtype=np.int32)
+    n_inst = fds.shape[0]
+    while True:
+        frames = tally[T_FRAMES]
+        t_s = (steps0 + (frames + 1) * n_steps) * dt_s
+        if frames >= max_frames or t_s - field_t_s >= 1.0 or t_s < field_t_s:
+            return SERVE_LIMIT
+        if frames > 0 and _monotonic_ns(timespec) >= deadline_ns:
+            return SERVE_LIMIT
+        give_up_ns = _monotonic_ns(timespec) + spin_ns
+        while True:
+            complete = True
+            for k in range(n_inst):
+                while True:
+                    addr_len[0] = SOCKADDR_IN_BYTES
+                    n = _recvfrom_nowait(fds[k], rx, rx_addr, addr_len)
+                    if n < 0:
+                        break
+                    kind = _classify(rx, n, rx_addr, peers[k], rate_hz, counts[k], pending[k])
+                    if kind == _REPEAT:
+                        tally[T_REPEATS_PENDING] += 1
+                        continue
+                    if kind == _OTHER:
+                        tally[T_HANDED_K] = k
+                        tally[T_HANDED_N] = n
+                        return SERVE_HANDED
+                    for j in range(n):
+                        pkts[k, j] = rx[j]
+                    n_channels[k] = (n - 8) // 2
+                    pending[k] = True
+                    if n_inst == 1:
+                        break
+                complete = complete and pending[k]
+            if complete:
+                break
+            if _monotonic_ns(timespec) >= give_up_ns:
+                return SERVE_IDLE
+        status = frame(
+            pkts, n_channels, outputs, brake_released, physics, t_s, home, replies, reply_n
+        )
+        if status == DECLINED:
+            return SERVE_DECLINED
+        for k in range(n_inst):
+            if _sendto(fds[k], replies[k], reply_n[k], peers[k]) < 0:
+                tally[T_SEND_ERRORS] += 1
+            else:
+                tally[T_REPLIES] += 1
+            counts[k] += 1
+            pending[k] = False
+        tally[T_FRAMES] = frames + 1
+        tally[T_STATUS] |= status
+        if status & ~reported:
+            return SERVE_STATUS

@@ -650,9 +650,10 @@ class PX4Bridge:
         self.counters["compiled_steps"] += 1
         return True
 
-    def _run_step(self, n_steps):
-        """The compiled step (under the loop's lock): its status bits."""
-        return self._step_frame(*lockstep_physics(self.sim, self.sensors, self._rows, n_steps))
+    def _run_step(self, n_steps, max_frames):
+        """The compiled step (under the loop's lock): (1 frame, its status bits)."""
+        args = lockstep_physics(self.sim, self.sensors, self._rows, n_steps)
+        return 1, self._step_frame(*args)
 
     def _send_all(self):
         """Every instance's sensor frames for the step just made."""

@@ -189,6 +189,12 @@ class Rig:
         c.send(data)
         return c.recv(65536)
 
+    def steps(self):
+        """The steps made, once the serving thread is between frames (compiled frames
+        are counted when their run ends)."""
+        with self.loop.lock:
+            return self.sim.steps
+
     def close(self):
         self._stop.set()
         self.thread.join()
@@ -271,8 +277,9 @@ def test_failed_sensors_reach_the_json_reply(rig):
     pwm = trim_pwm(r.sim)
     first, _ = sim_json_parse(r.exchange(c, packet(0, pwm)))
     assert first["airspeed"] >= 0.0 and first["rng_1"] > 0.0  # parked: the ground below
-    r.sim.failures[0]["sensor"] = {"airspeed": "dead", "rangefinder": "dead", "imu": "frozen"}
-    r.sim.failures[0]["sensor"]["gps"] = "dead"
+    with r.loop.lock:  # between frames, as the loop's commands and inputs change things
+        sensors = {"airspeed": "dead", "rangefinder": "dead", "imu": "frozen", "gps": "dead"}
+        r.sim.failures[0]["sensor"] = sensors
     frozen, _ = sim_json_parse(r.exchange(c, packet(1, pwm)))
     later = [sim_json_parse(r.exchange(c, packet(n, pwm)))[0] for n in range(2, 40)]
     for f in later:
@@ -280,7 +287,8 @@ def test_failed_sensors_reach_the_json_reply(rig):
         assert f["imu.gyro"] == frozen["imu.gyro"]
         assert f["imu.accel_body"] == frozen["imu.accel_body"]
     assert any("SIM_GPS1_ENABLE 0" in e for e in r.events)
-    r.sim.failures[0].clear()
+    with r.loop.lock:
+        r.sim.failures[0].clear()
     live = [sim_json_parse(r.exchange(c, packet(n, pwm)))[0] for n in range(40, 60)]
     assert all(f["rng_1"] > 0.0 for f in live)
     assert len({tuple(f["imu.accel_body"]) for f in live}) > 1  # noisy again
@@ -402,10 +410,10 @@ def test_a_frame_rate_going_down_to_sim_rate_hz_warns_once_and_steps_whole_steps
     c = r.client()
     count = 0
     for rate in [1200] + list(range(1199, 1100, -1)) + [600] * 5:
-        before = r.sim.steps
+        before = r.steps()
         reply = r.exchange(c, packet(count, [1500] * 4, rate=rate))
         count += 1
-        assert r.sim.steps - before == (2 if rate == 600 else 1)
+        assert r.steps() - before == (2 if rate == 600 else 1)
     assert sim_json_parse(reply)[0]["timestamp"] == pytest.approx((100 + 10) / 1200, abs=1e-9)
     warned = [e for e in r.events if "not a multiple" in e]
     assert len(warned) == 1 and "1199 Hz" in warned[0] and "--ardupilot-rate" in warned[0]
@@ -420,6 +428,15 @@ class StepProbe:
 
     def on_frame(self, sim, t_s):
         self.seen.append((sim.steps, sim.fleets[0].x.copy()))
+
+
+def same_counts(a, b):
+    """Bridges a and b counted the same frames, replies, repeats and drops (how many of
+    the frames were compiled aside)."""
+    ours = ("compiled_frames", "served_frames")
+    return {k: v for k, v in a.counters.items() if k not in ours} == {
+        k: v for k, v in b.counters.items() if k not in ours
+    }
 
 
 def test_the_compiled_frame_is_bit_for_bit_the_ordinary_path(rig):
@@ -461,12 +478,63 @@ def test_the_compiled_frame_is_bit_for_bit_the_ordinary_path(rig):
     assert a.dropped == b.dropped and a.dropped["pwm_out_of_range"] > 0
     stats = [r.loop.arbiter.stats() for r in rigs]
     assert stats[0] == stats[1] and stats[0]["sanitize"]["autopilot"]["clamped"]["pitch"] > 0
-    assert b.counters["compiled_frames"] == 0
+    assert b.counters["compiled_frames"] == b.counters["served_frames"] == 0
     assert 0.8 * 2400 < a.counters["compiled_frames"] < 2400
+    print("served", a.counters["served_frames"], "compiled", a.counters["compiled_frames"])
+    assert a.counters["served_frames"] > 0  # received and answered in compiled code too
     assert rigs[0].sim.fleets[0].u[0, C.U_PARKING_BRAKE] == 0.0  # released at take-off power
-    assert {k: v for k, v in a.counters.items() if k != "compiled_frames"} == {
-        k: v for k, v in b.counters.items() if k != "compiled_frames"
-    }
+    assert same_counts(a, b)
+
+
+def fly_stream(r, n_frames):
+    """Fly rig r with a fast peer: n_frames servo packets, each sent as soon as the last
+    reply came, with the oddities ArduPilot's stream has among them: a repeat
+    (every 401st), three frames skipped (at 1000), a datagram of the wrong size
+    (every 211th) and one from a second sender (at 1500), none of them answered but the
+    repeat; take-off power from 600. Returns the replies."""
+    c, intruder = r.client(), r.client()
+    pwm0 = trim_pwm(r.sim)
+    noise = np.random.default_rng(5)
+    replies, count = [], 0
+    for j in range(n_frames):
+        pwm = [v + int(noise.integers(-30, 31)) for v in pwm0]
+        pwm[2] = 1000 if j < 600 else 1850
+        data = packet(count, pwm)
+        if j % 211 == 100:
+            c.send(data[:-2])
+        if j == 1500:
+            intruder.send(data)
+        replies.append(r.exchange(c, data))
+        if j % 401 == 200:
+            replies.append(r.exchange(c, data))
+        count += 4 if j == 1000 else 1
+    return replies
+
+
+def test_frames_received_and_answered_in_compiled_code_are_the_ordinary_path(rig):
+    """A fast peer's stream (:func:`fly_stream`) served by serve_frames, with every
+    oddity handed back to the Python, against the ordinary path alone: the same replies
+    byte for byte, the same states at the sampled outputs, the same counts."""
+    rigs = [rig(start="runway", rate=1200) for _ in range(2)]
+    rigs[1].bridge._frame = None  # the ordinary path only
+    probes = [StepProbe(250) for _ in rigs]
+    for r, probe in zip(rigs, probes, strict=True):
+        r.loop.outputs.append(probe)
+    streams = [fly_stream(r, 3000) for r in rigs]
+    for r in rigs:
+        r.close()
+    assert streams[0] == streams[1]
+    a, b = (r.bridge for r in rigs)
+    assert np.array_equal(rigs[0].sim.fleets[0].x, rigs[1].sim.fleets[0].x)
+    seen_a, seen_b = (p.seen for p in probes)
+    assert [s for s, _ in seen_a] == [s for s, _ in seen_b]
+    assert all(np.array_equal(x, y) for (_, x), (_, y) in zip(seen_a, seen_b, strict=True))
+    assert a.dropped == b.dropped and a.dropped["bad_size"] == len(range(100, 3000, 211))
+    assert a.dropped["other_sender"] == 1 and a.counters["skipped_frames"] == 3
+    assert a.counters["repeats"] == len(range(200, 3000, 401))
+    assert same_counts(a, b)
+    print("served", a.counters["served_frames"], "compiled", a.counters["compiled_frames"])
+    assert b.counters["served_frames"] == 0 and a.counters["served_frames"] > 1500
 
 
 def test_several_instances_compiled_frames_are_bit_for_bit_the_ordinary_path(rig, tmp_path):
@@ -511,10 +579,10 @@ def test_several_instances_compiled_frames_are_bit_for_bit_the_ordinary_path(rig
     assert stats[0] == stats[1] and stats[0]["sanitize"]["autopilot"]["clamped"]["pitch"] > 0
     assert b.counters["compiled_frames"] == 0 and a.counters["rate_mismatch"] > 0
     assert 0.5 * 900 < a.counters["compiled_frames"] < 900
+    print("served", a.counters["served_frames"], "compiled", a.counters["compiled_frames"])
+    assert a.counters["served_frames"] > 0
     assert (rigs[0].sim.fleets[0].u[:, C.U_PARKING_BRAKE] == 0.0).all()
-    assert {k: v for k, v in a.counters.items() if k != "compiled_frames"} == {
-        k: v for k, v in b.counters.items() if k != "compiled_frames"
-    }
+    assert same_counts(a, b)
 
 
 def test_the_frame_wait_polls_for_fast_frames_and_sleeps_through_slow_ones():
@@ -661,7 +729,7 @@ def test_two_instances_barrier_and_a_vanishing_autopilot(rig, tmp_path, monkeypa
         b.send(packet(k, [1500] * 4))
         ra, rb = a.recv(4096), b.recv(4096)
         assert sim_json_parse(ra)[0]["timestamp"] == sim_json_parse(rb)[0]["timestamp"]
-    assert r.sim.steps == 5
+    assert r.steps() == 5
     # b vanishes: a's frame waits, nothing steps, the wait is reported
     a.settimeout(0.3)
     a.send(packet(5, [1500] * 4))
@@ -769,7 +837,8 @@ def test_closed_loop_json_autopilot_flies_120_s(rig):
     )
     assert t_end == pytest.approx(120.0, abs=1e-6)
     assert worst_h < 30.0 and worst_psi < 10.0
-    assert r.bridge.counters["frames"] == 120 * 1200
+    with r.loop.lock:
+        assert r.bridge.counters["frames"] == 120 * 1200
     assert sum(r.bridge.dropped.values()) == 0 and L.finite_state(sim)
     ap.sock.close()
 

@@ -759,6 +759,11 @@ class Sensors:
             self._measure[k](*args)
         return self.ys
 
+    @property
+    def field_t_s(self):
+        """Simulated time (s) of the last refresh of the Earth's field (-inf: none yet)."""
+        return self._field_t
+
     def field_due(self, t_s):
         """True when :meth:`sample` at simulated time ``t_s`` (s) refreshes the Earth's
         field (once a simulated second)."""

@@ -299,6 +299,11 @@ class _HookFailure:
         self.since = self.reported_at = self.last_at = now
 
 
+FRAMES_PER_SLICE = 1 << 20
+"""Most compiled frames one :meth:`Loop.advance_compiled` takes (the bridges bound
+theirs by wall time)."""
+
+
 class LockstepWait:
     """The waits of a lockstep bridge for its autopilot(s), in wall time (s).
 
@@ -657,37 +662,51 @@ class Loop:
             return int(n_steps)
 
     def advance_compiled(self, n_steps, frame, then):
-        """Lockstep: advance n_steps through ``frame(n_steps)``, a bridge's compiled
-        frame that steps the physics with its autopilot's controls (the active source's
-        row, :meth:`ControlArbiter.row`) and reads the sensors in one
-        call, and returns the status bits, or None when it declines; then, with the
-        steps counted, ``then()`` (the bridge sends its reply: the autopilot computes
-        while the loop does its own bookkeeping). Only an ordinary frame goes this way:
-        returns None, with nothing done, when the loop is paused or recording, or a
-        sampled output falls inside the steps; the caller then takes :meth:`advance`.
-        Otherwise returns the status bits."""
+        """Lockstep: advance through ``frame(n_steps, max_frames)``, a bridge's compiled
+        frames that step the physics n_steps each with its autopilot's controls (the
+        active source's row, :meth:`ControlArbiter.row`) and read the sensors, at most
+        ``max_frames`` of them (the frames before the next sampled output), and return
+        (frames made, status bits), or None when they decline with nothing done; then,
+        with the steps counted, ``then()`` (the bridge sends its reply or does its
+        bookkeeping: the autopilot computes meanwhile). Only ordinary frames go this way:
+        returns None, with nothing done, when the loop is paused or recording, or the
+        next sampled output falls inside the first frame's steps; the caller then takes
+        :meth:`advance`. Otherwise returns (frames, status bits)."""
         with self.lock:
             self.process_commands()
             sim = self.sim
             if self.paused or sim.recorder is not None:
                 return None
             sampled = self._sampled()
+            max_frames = FRAMES_PER_SLICE
             for h in sampled:
-                if h.every_steps - sim.steps % h.every_steps < n_steps:
-                    return None
-            status = frame(n_steps)
-            if status is None:
+                max_frames = min(max_frames, (h.every_steps - sim.steps % h.every_steps) // n_steps)
+            if max_frames < 1:
                 return None
-            sim.stepped(n_steps)
+            done = frame(n_steps, max_frames)
+            if done is None:
+                return None
+            frames, status = done
+            sim.stepped(frames * n_steps)
             then()
             self.status |= status
             self._report_status()
             for h in sampled:
                 if sim.steps % h.every_steps == 0:
                     self._hook(h, "on_frame", sim, sim.t_s)
-            self.counters["lockstep_advances"] += 1
+            self.counters["lockstep_advances"] += frames
             self._call_outputs()
-            return status
+            return done
+
+    @property
+    def reported_status(self):
+        """The status bits reported so far (each is reported once, until a reset)."""
+        return self._reported_status
+
+    def output_wait_s(self):
+        """Wall seconds until the unsampled outputs are due (:meth:`_call_outputs`;
+        0 when they are due now): how long a bridge's compiled frames may run on."""
+        return max(0.0, self._last_output_wall + 1.0 / self.rate_hz - self.clock())
 
     # ------------------------------------------------------------------------- run
     def run(self, duration_s=None):
