@@ -6,7 +6,9 @@
   0.5 ft (measured 0.19 ft);
 - linear modes at 100 KCAS against JSBSim's own numerical linearisation: phugoid period
   and short-period frequency within 3 % (measured -0.7 % and +0.2 %);
-- the pilot sign convention of sitl.physics.controls on this airplane.
+- the pilot sign convention of sitl.physics.controls on this airplane;
+- the stall: the stick brought full back at idle, the angle of attack, speed and height
+  lost against JSBSim's (measured 18.7 / 18.5 deg at most, 48.9 / 48.4 KEAS).
 
 Run with ``pytest -s tests/test_c172.py`` to see the comparison tables.
 """
@@ -214,3 +216,56 @@ def test_pilot_sign_convention(c172, tmp_path, control, rate):
     value = _outputs(sim)[rate]
     print(f"\n{C.NAME_OF[control]} +0.1 from trim: rate after 0.5 s {value:+.4f} rad/s")
     assert value > 1e-3
+
+
+def _stall_pilot(t_s, p0, phi_deg, p_dps):
+    """(stick pitch, stick roll): the stick from its trim p0 to full back over 20 s,
+    then held; the wings held level on bank and roll rate."""
+    pitch = min(1.0, p0 + (1.0 - p0) * t_s / 20.0)
+    roll = max(-1.0, min(1.0, -0.05 * phi_deg - 0.02 * p_dps))
+    return pitch, roll
+
+
+def test_the_stall_matches_jsbsim(c172, tmp_path):
+    """Idle from the 70 KCAS trim at 4000 ft and the stick brought full back over 20 s,
+    then held 20 s (wings held level), in both simulators. The lift breaks past its
+    maximum (seed 3.1.6: the fits hold through the stall): the airplane, stick on its
+    stop, settles at JSBSim's angle of attack and speed instead of climbing to ever
+    higher alpha (before the fits went through the stall it reached 24 deg)."""
+    env = environment.standard_env()
+    t, _ = our_trim(c172, 70.0, env)
+    sim, _sc = scenario_from_trim(tmp_path, t, env)
+    sim.fleets[0].x[0], sim.fleets[0].u[0] = t.x, t.u
+    fdm = jsbsim_trim("c172p", 70.0, ALT_FT)
+    u = sim.fleets[0].u[0]
+    p_ours, p_jsb = u[C.U_PITCH], -fdm["fcs/elevator-cmd-norm"]
+    u[C.U_THROTTLE] = 0.0
+    fdm["fcs/throttle-cmd-norm"] = 0.0
+    ours, jsb = [], []
+    for k in range(round(40.0 / DT_S)):
+        o = _outputs(sim)
+        keas = o[D.O_AIRSPEED_MPS] * math.sqrt(o[D.O_RHO_KGPM3] / 1.225) / KT_MPS
+        ours.append((o[D.O_ALPHA_DEG], keas, o[D.O_H_MSL_M] / FT_M))
+        pitch, roll = _stall_pilot(k * DT_S, p_ours, o[D.O_ROLL_DEG], math.degrees(o[D.O_P_RADPS]))
+        u[C.U_PITCH], u[C.U_ROLL] = pitch, roll
+        sim.step(1)
+        jsb.append((fdm["aero/alpha-deg"], fdm["velocities/ve-kts"], fdm["position/h-sl-ft"]))
+        pitch, roll = _stall_pilot(
+            k * DT_S, p_jsb, fdm["attitude/phi-deg"], math.degrees(fdm["velocities/p-rad_sec"])
+        )
+        fdm["fcs/elevator-cmd-norm"], fdm["fcs/aileron-cmd-norm"] = -pitch, roll
+        fdm.run()
+    ours, jsb = np.array(ours), np.array(jsb)
+    held = slice(round(30.0 / DT_S), None)  # the last 10 s, the stick on its stop
+    print(
+        f"\nstall: max alpha {ours[:, 0].max():.1f} / {jsb[:, 0].max():.1f} deg, held alpha "
+        f"{ours[held, 0].mean():.1f} / {jsb[held, 0].mean():.1f} deg, min KEAS "
+        f"{ours[:, 1].min():.1f} / {jsb[:, 1].min():.1f} kt, height lost "
+        f"{ours[0, 2] - ours[:, 2].min():.0f} / {jsb[0, 2] - jsb[:, 2].min():.0f} ft "
+        "(ours / JSBSim)"
+    )
+    assert abs(ours[:, 0].max() - jsb[:, 0].max()) < 1.5
+    assert abs(ours[held, 0].mean() - jsb[held, 0].mean()) < 1.0
+    assert abs(ours[:, 1].min() - jsb[:, 1].min()) < 1.5
+    height_lost = (ours[0, 2] - ours[:, 2].min(), jsb[0, 2] - jsb[:, 2].min())
+    assert height_lost[0] == pytest.approx(height_lost[1], rel=0.1)

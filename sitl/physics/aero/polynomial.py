@@ -31,7 +31,7 @@ import math
 from sitl.physics.aero import tables
 from sitl.physics.jit import inline_kernel, kernel
 
-MAX_FACTORS = 6
+MAX_FACTORS = 10
 
 VAR_ALPHA = 0
 VAR_BETA = 1
