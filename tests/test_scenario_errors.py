@@ -9,8 +9,11 @@ The command runs in subprocesses; they are started together to keep the test fas
 import shutil
 from concurrent.futures import ThreadPoolExecutor
 
+import numpy as np
 import pytest
 from conftest import ROOT, run_sitl
+
+from sitl.runtime.config import ConfigError
 
 GOOD_SCENARIO = ROOT / "tests" / "data" / "scenarios" / "free_fall_flat.toml"
 GOOD_VEHICLE = ROOT / "vehicles" / "nesc_brick.toml"
@@ -92,6 +95,13 @@ CASES = {
         "s",
         "vehicle[0].initial.quaternion",
         "[1.0, 0.1, 0.0, 0.0]",
+    ),
+    "start_below_the_ground": (
+        "scenario",
+        [("h_msl_m = 5000.0", "h_msl_m = -10.0")],
+        "s",
+        "vehicle[0].initial.h_msl_m",
+        "-10.0",
     ),
     "altitude_above_atmosphere": (
         "scenario",
@@ -235,6 +245,7 @@ def test_messages_say_what_is_wrong(checked):
         "inf_in_vector": "must be finite",
         "non_unit_quaternion": "not unit length",
         "altitude_above_atmosphere": "outside the us1976 atmosphere model",
+        "start_below_the_ground": "10.00 m below the ground (0.00 m MSL here)",
         "unknown_top_key": "unknown key",
         "unknown_integrator": "expected one of euler, ab2, pc2, rk4",
         "missing_vehicle_file": "no vehicle file",
@@ -299,3 +310,52 @@ def test_a_start_the_vehicle_or_earth_cannot_take_is_named(args, named, key):
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr and proc.stderr.startswith("sitl: error: ")
     assert named in proc.stderr and key in proc.stderr, proc.stderr
+
+
+def _c172_in_the_air(tmp_path, h_msl_m, pitch_deg=0.0):
+    """The default scenario's C172 at h_msl_m (runway at 378 m) with 20 m/s, not settled."""
+    text = (ROOT / "sitl" / "scenarios" / "default.toml").read_text()
+    base = text.split("[[vehicle]]")[0]
+    path = tmp_path / "low.toml"
+    path.write_text(
+        base + '[[vehicle]]\nname = "c172"\nmodel = "c172"\n[vehicle.initial]\n'
+        f"n_m = 0.0\ne_m = 0.0\nh_msl_m = {h_msl_m}\npitch_deg = {pitch_deg}\n"
+        "v_body_mps = [20.0, 0.0, 0.0]\n"
+    )
+    return path
+
+
+def test_a_start_with_the_gear_in_the_ground_is_named(tmp_path):
+    """A start in the air whose wheels (not only whose reference point) would be in the
+    ground is refused, with the depth; just above it is taken."""
+    from sitl.runtime import scenario
+
+    with pytest.raises(ConfigError) as e:
+        scenario.load(str(_c172_in_the_air(tmp_path, 379.0)))
+    assert "initial.h_msl_m = 379.0" in str(e.value) and "below the ground" in str(e.value)
+    assert "lowest ground contact" in str(e.value)
+    with pytest.raises(ConfigError):  # nose down: the nose wheel lower still
+        scenario.load(str(_c172_in_the_air(tmp_path, 379.6, pitch_deg=-20.0)))
+    scenario.load(str(_c172_in_the_air(tmp_path, 379.6)))
+
+
+def test_a_diverging_step_is_rejected_and_reported(tmp_path):
+    """A vehicle whose gear cannot hold it (a C172 of 1e9 kg on its runway) diverges
+    within a few steps; the step that would leave the speed or rate limits is rejected
+    as a non-finite one is: the state stays finite and bounded, the status says so."""
+    from sitl.physics import integrators
+    from sitl.physics import state as S
+    from sitl.runtime import scenario
+    from sitl.runtime.sim import Simulation
+
+    text = (ROOT / "vehicles" / "c172.toml").read_text()
+    heavy = tmp_path / "heavy.toml"
+    heavy.write_text(text.replace("mass_kg = ", "mass_kg = 1.0e9 # ", 1))
+    sim = Simulation(scenario.load("default", vehicle=str(heavy)))
+    for _ in range(120):
+        sim.step(1)
+    x = sim.fleets[0].x[0]
+    assert S.flagged(sim.fleets[0].x, S.STATUS_NONFINITE).all()
+    assert np.isfinite(x).all()
+    assert np.abs(x[S.VEL : S.VEL + 3]).max() <= integrators.SPEED_LIMIT_MPS
+    assert np.abs(x[S.OMEGA : S.OMEGA + 3]).max() <= integrators.RATE_LIMIT_RADPS

@@ -14,8 +14,9 @@ Quaternion policy: after every ``normalize_every`` steps (1 = every step, the de
 0 = never) the attitude quaternion is renormalised to unit length.
 
 Each step also advances the discrete state: time, step counter, Dryden filters.
-A step whose derivatives are not finite is rejected: the vehicle's state is held and
-``STATUS_NONFINITE`` is raised, so the state never becomes NaN.
+A step whose derivatives are not finite, or that ends diverged (beyond
+``SPEED_LIMIT_MPS`` or ``RATE_LIMIT_RADPS``), is rejected: the vehicle's state is held and
+``STATUS_NONFINITE`` is raised, so the state never becomes NaN or absurd.
 """
 
 import math
@@ -59,6 +60,25 @@ def _finite(a):
         if not math.isfinite(a[j]):
             return False
     return True
+
+
+SPEED_LIMIT_MPS = 1.0e5
+RATE_LIMIT_RADPS = 1.0e3
+"""A step that ends beyond these (a velocity or angular rate component: 100 km/s, over
+eight times orbital speed, and 1000 rad/s) has diverged, as a start deep in the ground
+or a gear far too soft for the mass does: it is rejected as a non-finite one is."""
+
+
+@kernel
+def _sane(a):
+    """The continuous block a[:N_CONT] is finite and its speeds and rates are within
+    SPEED_LIMIT_MPS and RATE_LIMIT_RADPS."""
+    for j in range(3):
+        if not abs(a[S.VEL + j]) <= SPEED_LIMIT_MPS:
+            return False
+        if not abs(a[S.OMEGA + j]) <= RATE_LIMIT_RADPS:
+            return False
+    return _finite(a)
 
 
 WORK_ROWS = 7
@@ -111,7 +131,7 @@ def step_vehicle(x, u, dx_prev, model, env, dt, method, normalize, work, out):
         for j in range(S.N_CONT):
             new[j] = x[j] + 0.5 * dt * (k1[j] + k2[j])
 
-    if not (_finite(k1) and _finite(new)):
+    if not (_finite(k1) and _sane(new)):
         x[S.STATUS] = float(int(x[S.STATUS]) | S.STATUS_NONFINITE)
         x[S.HAS_PREV] = 0.0
         return status | S.STATUS_NONFINITE

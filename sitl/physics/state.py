@@ -105,7 +105,7 @@ reported; the settled state gets its own status back."""
 STATUS_NAMES = {
     STATUS_ATMOSPHERE_RANGE: "altitude outside the atmosphere model",
     STATUS_EULER_SINGULAR: "Euler kinematics at pitch +-90 deg",
-    STATUS_NONFINITE: "non-finite derivative, step rejected",
+    STATUS_NONFINITE: "non-finite derivative or diverging state, step rejected",
     STATUS_AERO_DOMAIN: "aerodynamic model outside its domain of accuracy",
     STATUS_AERO_STOP: "aerodynamic model outside its domain: stop requested",
     STATUS_SCRAPE: "a tail, wing tip or propeller touched the ground",

@@ -66,7 +66,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.physics import controls, dynamics, environment, gear, integrators
+from sitl.physics import controls, dynamics, environment, frames, gear, integrators
 from sitl.physics.environment import Env, atmosphere, geodesy, wind
 from sitl.physics.units import FT_M, G0_MPS2, P0_PA
 from sitl.runtime import vehicle_file
@@ -234,6 +234,39 @@ def _initial(sec, ground_h_m):
         on_ground=on_ground,
         trim_kcas=trim_kcas,
     )
+
+
+def _check_above_ground(sec, vehicle, initial, env):
+    """ConfigError (naming initial.h_msl_m) when a start in the air has its reference
+    point or one of its ground contacts (at the initial attitude; level for a trimmed
+    start) below the ground plane: the gear would start compressed by that depth."""
+    kind, a, b, h_m = initial.position
+    p = env.params
+    if kind == "geodetic":  # north, east of the origin near it (the check needs no more)
+        r = geodesy.WGS84_A_M
+        a = (a - p[environment.E_LAT0_RAD]) * r
+        b = (b - p[environment.E_LON0_RAD]) * r * math.cos(p[environment.E_LAT0_RAD])
+    up_n, up_e, up_d = env.ground[0, gear.GR_NORMAL_N : gear.GR_NORMAL_N + 3]
+    ground_h_m = p[environment.E_GROUND_H_M] + (up_n * a + up_e * b) / up_d
+    if initial.attitude[0] == "euler" and not initial.trim_kcas:
+        dcm = frames.euler_to_dcm(*initial.attitude[1:])
+    elif initial.attitude[0] == "quaternion":
+        dcm = frames.quat_to_dcm(*initial.attitude[1:])
+    else:
+        dcm = frames.euler_to_dcm(0.0, 0.0, 0.0)
+    m = vehicle.model
+    lowest_m = h_m
+    for c in m.contacts[: int(m.params[dynamics.VP_N_CONTACTS])]:
+        x, y, z = c[gear.G_POS_B_M : gear.G_POS_B_M + 3]
+        lowest_m = min(lowest_m, h_m - (dcm[6] * x + dcm[7] * y + dcm[8] * z))
+    if lowest_m < ground_h_m:
+        raise sec.error(
+            "initial.h_msl_m",
+            h_m,
+            f"{ground_h_m - lowest_m:.2f} m below the ground ({ground_h_m:.2f} m MSL here) "
+            "at the start (its lowest ground contact): start higher, or with on_ground = "
+            "true to start at rest on the gear",
+        )
 
 
 def _override(data, path, vehicle, start, load_vehicle):
@@ -412,6 +445,8 @@ def load(name_or_path, vehicle=None, start=None, vehicles=None, overrides=None, 
                 h,
                 f"outside the {atm_model} atmosphere model ({lo:g} to {hi:g} m)",
             )
+        if not initial.on_ground:
+            _check_above_ground(vs, vehicle, initial, env)
         vs.close()
         scenario.vehicles.append(VehicleSpec(vname, vehicle, initial, vid))
     if not scenario.vehicles:
