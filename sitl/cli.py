@@ -1,6 +1,7 @@
 """The ``sitl`` command: the one place that wires scenario, physics, logs and bridges."""
 
 import argparse
+import math
 import sys
 import time
 
@@ -12,6 +13,8 @@ from sitl.runtime.log import CsvLog
 from sitl.runtime.sim import Simulation
 
 DEFAULT_SCENARIO = "default"
+TRIM_ALT_FT = 4000.0
+"""`sitl trim`'s altitude (ft MSL) for a vehicle file without an [initial] alt_ft."""
 
 
 def _speedup(text):
@@ -25,8 +28,15 @@ def _speedup(text):
 
 def _positive(text):
     value = float(text)
-    if not value > 0.0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    if not 0.0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def _finite(text):
+    value = float(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
     return value
 
 
@@ -44,7 +54,6 @@ def _unit_interval(text):
 
 def cmd_run(args):
     import json
-    import math
     import signal
 
     from sitl.runtime import loop as loop_mod
@@ -93,15 +102,23 @@ def cmd_run(args):
         return 2
     dt = sim.dt_s
     # --- end autopilot in the loop ---
-    # --- flight-test manoeuvres (sitl/tools/manoeuvre.py): trim plus doublets / 3-2-1-1 ---
-    from sitl.tools import manoeuvre as manoeuvre_mod
-
-    manoeuvre_mod.attach(args, loop, sim)
-    # --- end flight-test manoeuvres ---
+    if duration is not None and duration < dt:
+        print(
+            f"sitl: error: duration {duration:g} s (--duration, or the scenario's "
+            f"duration_s) is shorter than one physics step ({dt:g} s)",
+            file=sys.stderr,
+        )
+        return 2
     log = recorder = None
     try:
         if args.log:
             every = max(1, round(1.0 / (args.log_rate * dt)))
+            if args.log_rate * dt > 1.0:
+                print(
+                    f"sitl: --log-rate {args.log_rate:g}: one row per physics step, "
+                    f"{1.0 / dt:g} rows per simulated second",
+                    file=sys.stderr,
+                )
             log = CsvLog(args.log, sim, every_steps=every, report=loop.report)
             loop.outputs.append(log)
         if args.record:
@@ -118,6 +135,13 @@ def cmd_run(args):
         if log:
             log.close()
         return 2
+    # --- flight-test manoeuvres (sitl/tools/manoeuvre.py): trim plus doublets / 3-2-1-1;
+    # after the log, so that a row at a pulse's edge shows the controls the step before
+    # it flew with, as the replay of its recording does ---
+    from sitl.tools import manoeuvre as manoeuvre_mod
+
+    manoeuvre_mod.attach(args, loop, sim)
+    # --- end flight-test manoeuvres ---
     bridge = tlog = None
     if args.no_mavlink:
         if args.tlog:
@@ -244,7 +268,6 @@ def cmd_check(args):
 
 def cmd_trim(args):
     import json
-    import math
 
     from sitl.physics import controls as C
     from sitl.physics import dynamics as D
@@ -254,6 +277,8 @@ def cmd_trim(args):
 
     vehicle = vehicle_file.load(args.vehicle)
     env = environment.standard_env()
+    if args.alt_ft is None:
+        args.alt_ft = vehicle.initial.alt_ft if vehicle.initial else TRIM_ALT_FT
     h_m = args.alt_ft * units.FT_M
     u0 = C.DEFAULTS.copy()
     u0[C.U_PROPELLER] = args.propeller
@@ -475,9 +500,14 @@ def build_parser():
     t = sub.add_parser("trim", help="trim a vehicle and print its linear modes")
     t.add_argument("--vehicle", required=True)
     t.add_argument("--kcas", type=_positive, required=True, help="calibrated airspeed, kt")
-    t.add_argument("--alt-ft", type=float, default=0.0, help="altitude MSL, ft")
-    t.add_argument("--gamma-deg", type=float, default=0.0, help="flight-path angle, deg")
-    t.add_argument("--turn-rate-dps", type=float, default=0.0, help="turn rate, deg/s")
+    t.add_argument(
+        "--alt-ft",
+        type=_finite,
+        default=None,
+        help=f"altitude MSL, ft (default: the vehicle file's [initial] alt_ft, or {TRIM_ALT_FT:g})",
+    )
+    t.add_argument("--gamma-deg", type=_finite, default=0.0, help="flight-path angle, deg")
+    t.add_argument("--turn-rate-dps", type=_finite, default=0.0, help="turn rate, deg/s")
     t.add_argument(
         "--propeller",
         type=_unit_interval,

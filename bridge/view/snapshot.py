@@ -1,6 +1,7 @@
 """``sitl snapshot``: one out-the-window PNG of a vehicle's pilot by the seed's renderer
 (``sitl/runtime/render.py``), in this process, without the view process."""
 
+import argparse
 import math
 import sys
 from pathlib import Path
@@ -10,6 +11,42 @@ import numpy as np
 from bridge.view import _scenery_arg
 from bridge.view.scene import _vehicle_specs, _vehicle_world_polygons, pilot_eye, scenery_for
 from bridge.view.shm import FIELDS
+
+MAX_PIXELS = 8192
+FOV_DEG = (0.0, 180.0)
+"""A pinhole's horizontal field of view lies strictly between these."""
+MAX_TIME_S = 86400.0
+
+
+def _pixels(text):
+    n = int(text)
+    if not 1 <= n <= MAX_PIXELS:
+        raise argparse.ArgumentTypeError(f"must lie in 1..{MAX_PIXELS}, got {text!r}")
+    return n
+
+
+def _number(lo, hi, open_ends=False):
+    """An argparse type: a float in lo..hi (exclusive ends when ``open_ends``)."""
+
+    def parse(text):
+        v = float(text)
+        inside = lo < v < hi if open_ends else lo <= v <= hi
+        if not inside:
+            ends = f"({lo:g}, {hi:g})" if open_ends else f"{lo:g}..{hi:g}"
+            raise argparse.ArgumentTypeError(f"must lie in {ends}, got {text!r}")
+        return v
+
+    return parse
+
+
+def _eye(text):
+    try:
+        v = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        v = ()
+    if len(v) != 3 or not all(math.isfinite(x) for x in v):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers x,y,z (m), got {text!r}")
+    return v
 
 
 def add_snapshot_command(subparsers):
@@ -23,13 +60,20 @@ def add_snapshot_command(subparsers):
     s.add_argument("--start", choices=("runway", "air"), help="as sitl run --start")
     s.add_argument("--out", default="view.png", help="PNG file (default view.png)")
     s.add_argument("--index", type=int, default=0, help="whose view: vehicle index (default 0)")
-    s.add_argument("--time-s", type=float, default=0.0, help="simulate this long first, s")
-    s.add_argument("--width", type=int, default=800)
-    s.add_argument("--height", type=int, default=500)
-    s.add_argument("--fov-deg", type=float, default=70.0, help="horizontal field of view")
+    s.add_argument(
+        "--time-s", type=_number(0.0, MAX_TIME_S), default=0.0, help="simulate this long first, s"
+    )
+    s.add_argument("--width", type=_pixels, default=800, help=f"pixels, 1..{MAX_PIXELS}")
+    s.add_argument("--height", type=_pixels, default=500, help=f"pixels, 1..{MAX_PIXELS}")
+    s.add_argument(
+        "--fov-deg",
+        type=_number(FOV_DEG[0], FOV_DEG[1], open_ends=True),
+        default=70.0,
+        help=f"horizontal field of view, deg ({FOV_DEG[0]:g}..{FOV_DEG[1]:g}, open)",
+    )
     s.add_argument(
         "--eye-m",
-        type=lambda t: tuple(float(x) for x in t.split(",")),
+        type=_eye,
         help="the eye in body axes about the geometry reference, 'x,y,z' m",
     )
     s.add_argument("--scenery", action="append", metavar="NAME|FILE", help="as sitl run")

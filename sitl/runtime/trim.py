@@ -23,9 +23,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sitl.physics import controls as C
-from sitl.physics import dynamics, environment, frames, mass, propulsion
+from sitl.physics import dynamics, environment, frames, gear, mass, propulsion
 from sitl.physics import state as S
-from sitl.physics.units import G0_MPS2, INHG_PA, KT_MPS, P0_PA
+from sitl.physics.environment import atmosphere
+from sitl.physics.units import FT_M, G0_MPS2, INHG_PA, KT_MPS, P0_PA
 
 OMEGA_SCALE_RADPS = 100.0
 """The trim solves for the engine's shaft speed in units of this, to keep Newton's
@@ -139,6 +140,33 @@ def _evaluate(x, u, model, env):
     return dx, out
 
 
+def _check_where(model, env, h_msl_m, gamma_rad, turn_rate_radps):
+    """RuntimeError, before any iteration, for a trim that cannot be asked: a height
+    outside the atmosphere model or with the airplane's ground contacts (level) below
+    the ground, or a flight-path angle or turn rate that is not a finite number."""
+    for name, value in (("flight-path angle", gamma_rad), ("turn rate", turn_rate_radps)):
+        if not math.isfinite(value):
+            raise RuntimeError(f"the {name} {value} is not a finite number")
+    p = env.params
+    if int(p[environment.E_ATMOSPHERE]) == atmosphere.ATMOSPHERE_MODELS["seed_fit"]:
+        lo, hi = atmosphere.SEED_H_MIN_M, atmosphere.SEED_H_MAX_M
+    else:
+        lo, hi = atmosphere.H_MIN_M, atmosphere.H_MAX_M
+    if not lo <= h_msl_m <= hi:
+        raise RuntimeError(
+            f"{h_msl_m / FT_M:.0f} ft is outside the atmosphere model "
+            f"({lo / FT_M:.0f} to {hi / FT_M:.0f} ft)"
+        )
+    n = int(model.params[dynamics.VP_N_CONTACTS])
+    lowest_m = min((h_msl_m - c[gear.G_POS_B_M + 2] for c in model.contacts[:n]), default=h_msl_m)
+    ground_m = p[environment.E_GROUND_H_M]
+    if lowest_m < ground_m:
+        raise RuntimeError(
+            f"the airplane would stand {ground_m - lowest_m:.2f} m in the ground (at "
+            f"{ground_m / FT_M:.0f} ft MSL): trim in the air, higher"
+        )
+
+
 def trim(
     model,
     env,
@@ -157,6 +185,7 @@ def trim(
     """
     if env.params[environment.E_EARTH] != environment.EARTH_FLAT:
         raise ValueError("trim works on a flat Earth only")
+    _check_where(model, env, h_msl_m, gamma_rad, turn_rate_radps)
     u_base = np.array(C.DEFAULTS if u0 is None else u0, dtype=float)
     turning = turn_rate_radps != 0.0
     # z = [alpha, beta, theta, phi, pitch, roll, yaw, throttle, engine unknown (shaft
