@@ -74,3 +74,43 @@ def test_a_recording_of_a_changed_vehicle_or_bad_lines_is_refused(tmp_path):
     cut = tmp_path / "cut.jsonl"  # killed while writing its last line: replayed to there
     cut.write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:5])
     assert R.replay(cut).steps == 60 - records[-1]["n"]
+
+
+def test_a_manoeuvre_replays_to_the_same_csv_at_its_edges(tmp_path):
+    """A 3-2-1-1 (controls that change on sampled steps, where the log samples too):
+    the replay's CSV is the flown one, byte for byte, edges included."""
+    flown, again, rec = tmp_path / "flown.csv", tmp_path / "again.csv", tmp_path / "run.jsonl"
+    run_sitl(
+        "run", "--start", "air", "--manoeuvre", "3211-elevator", "--duration", "5",
+        "--speedup", "max", "--no-view", "--no-zenoh", "--no-mavlink", "--no-progress",
+        "--log", flown, "--record", rec,
+    )  # fmt: skip
+    run_sitl("replay", rec, "--log", again)
+    assert again.read_bytes() == flown.read_bytes()
+    assert len({r["stick_pitch"] for r in csv.DictReader(flown.open())}) >= 3
+
+
+@pytest.mark.parametrize(
+    "line, words",
+    [
+        ('{"n": "x"}', "n = 'x': expected a step count"),
+        ('{"n": 1, "at": -4}', "at = -4: expected a step number"),
+        ('{"n": 1, "dt_s": 0}', "dt_s = 0: expected a time step > 0"),
+        ('{"n": 1, "speed": 3}', "unknown key 'speed'"),
+        ('{"n": 1, "u": {"7": "AAAA"}}', "u: fleet 7: the scenario has 1"),
+        ('{"n": 1, "env": {"gravity": "AAAA"}}', "env 'gravity': not a part"),
+        ('{"n": 1, "x": {"0": "AAAA"}}', "fleet 0 x: not an array of shape"),
+    ],
+)
+def test_a_bad_step_line_is_named_before_anything_flies(tmp_path, line, words):
+    rec = tmp_path / "run.jsonl"
+    run_sitl(
+        "run", "--start", "air", "--duration", "0.1", "--speedup", "max", "--no-view",
+        "--no-zenoh", "--no-mavlink", "--no-progress", "--record", rec,
+    )  # fmt: skip
+    lines = rec.read_text().splitlines()
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text("\n".join([lines[0], lines[1], line, *lines[2:]]) + "\n")
+    proc = run_sitl("replay", bad, check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert f"bad.jsonl:3: {words}" in proc.stderr, proc.stderr

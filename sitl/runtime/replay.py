@@ -148,6 +148,31 @@ class Recorder:
         self.file.close()
 
 
+_INTEGERS = {"n": "a step count", "at": "a step number"}
+_ARRAYS = ("env", "u", "x", "dx")
+
+
+def _check_record(where, rec):
+    """ReplayError naming ``where`` (file:line), the key and its value, for a step call
+    that is not one :class:`Recorder` writes."""
+    unknown = sorted(set(rec) - {*_INTEGERS, *_ARRAYS, "dt_s", "reset"})
+    if unknown:
+        raise ReplayError(f"{where}: unknown key {unknown[0]!r}")
+    for key, what in _INTEGERS.items():
+        v = rec.get(key, 0)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise ReplayError(f"{where}: {key} = {v!r}: expected {what}, an integer >= 0")
+    dt = rec.get("dt_s", 1.0)
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not 0.0 < dt < math.inf:
+        raise ReplayError(f"{where}: dt_s = {dt!r}: expected a time step > 0 (s)")
+    for key in _ARRAYS:
+        arrays = rec.get(key, {})
+        if not isinstance(arrays, dict) or not all(isinstance(t, str) for t in arrays.values()):
+            raise ReplayError(f"{where}: {key} = {arrays!r}: expected {{name: base64 array}}")
+        if key != "env" and not all(j.isdigit() for j in arrays):
+            raise ReplayError(f"{where}: {key}: fleet keys {list(arrays)}: expected fleet indices")
+
+
 def read(path):
     """(header, records) of a recording; ReplayError naming the file and line."""
     path = Path(path)
@@ -165,6 +190,8 @@ def read(path):
             raise ReplayError(f"{path}:{n}: not JSON: {e}") from None
         if not isinstance(obj, dict):
             raise ReplayError(f"{path}:{n}: not a JSON object")
+        if out:  # a step call (the header is checked as it is used)
+            _check_record(f"{path}:{n}", obj)
         out.append(obj)
     if not out or out[0].get("format") != FORMAT:
         raise ReplayError(f"{path}: not a sitl recording (its first line has no {FORMAT!r})")
@@ -246,6 +273,19 @@ def replay(path, log_path=None, log_rate_hz=None):
 
     header, records = read(path)
     sim = build(path, header)
+    for n, rec in enumerate(records, 2):  # every line checked before anything flies
+        for name, text in rec.get("env", {}).items():
+            if name not in sim.env._fields:
+                raise ReplayError(f"{path}:{n}: env {name!r}: not a part of the environment")
+            _dec(text, getattr(sim.env, name).shape, f"{path}:{n}: env {name}")
+        for key, attr in (("u", "u"), ("x", "x"), ("dx", "dx_prev")):
+            for j, text in rec.get(key, {}).items():
+                if int(j) >= len(sim.fleets):
+                    raise ReplayError(
+                        f"{path}:{n}: {key}: fleet {j}: the scenario has {len(sim.fleets)}"
+                    )
+                shape = getattr(sim.fleets[int(j)], attr).shape
+                _dec(text, shape, f"{path}:{n}: fleet {j} {key}")
     loop = Loop(sim, lockstep=True, speedup=math.inf)
     restore(path, header, sim)
     loop.dt_s = sim.dt_s
