@@ -140,3 +140,45 @@ def test_the_physics_rate_is_a_choice_and_a_bad_one_is_refused():
         gym_env.SitlVectorEnv(num_envs=1, physics_hz=5.0)
     with pytest.raises(ValueError, match="control_hz"):
         gym_env.SitlVectorEnv(num_envs=1, control_hz=200.0)
+    for bad in (0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="episode_s"):
+            gym_env.SitlVectorEnv(num_envs=1, episode_s=bad)
+
+
+def test_a_non_finite_action_ends_only_its_airplane_and_moves_nothing():
+    """A NaN or infinite component in one airplane's action (any axis, stick or
+    throttle) ends that airplane's episode with reward 0 and leaves its controls and
+    state where they were; the others fly on, bit for bit as without it."""
+    runs = []
+    for poison in (None, 0, 3):
+        vec = gym_env.SitlVectorEnv(num_envs=3, task="AttitudeHold")
+        vec.reset(seed=7)
+        a = np.tile(np.array([0.1, -0.1, 0.0, 0.3], np.float32), (3, 1))
+        vec.step(a)
+        before = vec.lanes.b.x[1].copy(), vec.lanes.b.u[1].copy()
+        if poison is not None:
+            a[1, poison] = np.nan if poison == 0 else np.inf
+        obs, r, term, trunc, _ = vec.step(a)
+        runs.append((obs, r, term, vec.lanes.b.x.copy()))
+        if poison is not None:
+            assert term[1] and r[1] == 0.0 and not term[[0, 2]].any()
+            assert np.array_equal(vec.lanes.b.x[1], before[0])
+            assert np.array_equal(vec.lanes.b.u[1], before[1])
+            assert np.isfinite(obs).all()
+    for *_, x in runs[1:]:
+        assert np.array_equal(x[[0, 2]], runs[0][3][[0, 2]])
+
+
+def test_seeds_and_action_shapes_are_checked():
+    vec = gym_env.SitlVectorEnv(num_envs=3, task="AttitudeHold")
+    a, _ = vec.reset(seed=[4, 5, 6])
+    b, _ = vec.reset(seed=np.int64(4))
+    assert np.array_equal(a, b)  # seeds 4, 5, 6 both ways
+    with pytest.raises(ValueError, match="2 seeds for 3 environments"):
+        vec.reset(seed=[1, 2])
+    with pytest.raises(ValueError, match="expected \\(3, 4\\)"):
+        vec.step(np.zeros((3, 3), np.float32))
+    env = gymnasium.make("sitl/AttitudeHold-v0")
+    env.reset(seed=1)
+    with pytest.raises(ValueError, match="expected \\(4,\\)"):
+        env.step(np.zeros((2, 2), np.float32))

@@ -16,7 +16,10 @@ with s + i: the episode that follows is bit for bit the same each time.
 
 Actions, ``Box`` float32 (4,) in -1..1: pilot inputs (``sitl.physics.controls``): stick
 pitch (+1 back, nose up), stick roll (+1 right wing down), pedals (+1 nose right), and
-the throttle, -1 closed to +1 full (throttle = (a + 1) / 2).
+the throttle, -1 closed to +1 full (throttle = (a + 1) / 2). Values beyond -1..1 are
+clipped; an action with a NaN or infinite component is not applied: that airplane's
+episode ends (terminated, reward 0) where it was, as when its state is not finite.
+``reset(seed=[s0, s1, ...])`` gives each airplane its own seed (one per environment).
 
 Tasks (observations are ``Box`` float32, clipped to their bounds; angles in deg,
 rates in rad/s, speeds m/s, distances m):
@@ -260,11 +263,15 @@ class _Lanes:
                 f"physics_hz {physics_hz!r}, control_hz {control_hz!r}: expected "
                 "10 <= physics_hz <= 1000 and 0 < control_hz <= physics_hz"
             )
+        if episode_s is not None and not (
+            isinstance(episode_s, (int, float)) and 0.0 < episode_s < math.inf
+        ):
+            raise ValueError(f"episode_s {episode_s!r}: expected None (the task's) or s > 0")
         self.task = TASKS[task](vehicle, physics_hz)
         self.b = batch_mod.Batch.tiled(self.task.start_row, int(num_envs))
         self.n = len(self.b)
         self.physics_per_action = max(1, round(1.0 / (control_hz * self.b.dt_s)))
-        self.episode_s = float(episode_s or self.task.episode_s)
+        self.episode_s = float(self.task.episode_s if episode_s is None else episode_s)
         self.task.setup(self.b, self.b.outputs().copy())
         self.rngs = [np.random.default_rng() for _ in range(self.n)]
         self.t0 = np.zeros(self.n)
@@ -286,11 +293,16 @@ class _Lanes:
 
     def step(self, actions, moving):
         """Apply actions (N, 4) to the lanes ``moving`` (N,) bool, advance them one
-        action period; (obs, reward, terminated, truncated) for every lane."""
+        action period; (obs, reward, terminated, truncated) for every lane. A lane whose
+        action is not finite is neither changed nor stepped: it ends (terminated, reward
+        0) as a lane whose state is not finite does."""
         b = self.b
-        a = np.clip(
-            np.asarray(actions, dtype=np.float64).reshape(self.n, 4), ACTION_LOW, ACTION_HIGH
-        )
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (self.n, 4):
+            raise ValueError(f"actions of shape {a.shape}: expected ({self.n}, 4)")
+        unfit = ~np.isfinite(a).all(axis=1)
+        moving = moving & ~unfit
+        a = np.clip(np.where(unfit[:, None], 0.0, a), ACTION_LOW, ACTION_HIGH)
         a[:, 3] = 0.5 * (a[:, 3] + 1.0)  # the throttle's -1..1 to 0..1
         for k, j in enumerate(ACTION_CONTROLS):
             b.u[moving, j] = a[moving, k]
@@ -300,7 +312,7 @@ class _Lanes:
         out = b.outputs()
         obs = self.task.observe(b, out)
         reward, terminated = self.task.reward(b, out, obs)
-        bad = ~np.isfinite(obs).all(axis=1) | S.flagged(b.x, S.STATUS_NONFINITE)
+        bad = ~np.isfinite(obs).all(axis=1) | S.flagged(b.x, S.STATUS_NONFINITE) | unfit
         terminated = terminated | bad
         reward = np.where(bad, 0.0, reward)
         truncated = ~terminated & (b.x[:, S.TIME] - self.t0 >= self.episode_s - 1e-9)
@@ -326,7 +338,10 @@ class SitlEnv(gymnasium.Env):
         return self.lanes.task.clip(self.lanes.observe())[0], {}
 
     def step(self, action):
-        obs, r, term, trunc = self.lanes.step(np.asarray(action)[None, :], np.ones(1, dtype=bool))
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (4,):
+            raise ValueError(f"action of shape {action.shape}: expected (4,)")
+        obs, r, term, trunc = self.lanes.step(action[None, :], np.ones(1, dtype=bool))
         return obs[0], float(r[0]), bool(term[0]), bool(trunc[0]), {}
 
 
@@ -357,12 +372,17 @@ class SitlVectorEnv(VectorEnv):
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
 
     def reset(self, *, seed=None, options=None):
-        if isinstance(seed, int):
-            seeds = [seed + i for i in range(self.num_envs)]
+        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(self.num_envs)]
         elif seed is None:
             seeds = None
         else:
             seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(
+                    f"seed: {len(seeds)} seeds for {self.num_envs} environments "
+                    "(give an int, None, or one seed (int or None) per environment)"
+                )
         self.lanes.reset(list(range(self.num_envs)), seeds)
         self._autoreset[:] = False
         return self.lanes.task.clip(self.lanes.observe()), {}
