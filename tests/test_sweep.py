@@ -389,6 +389,61 @@ def test_a_bad_sweep_file_names_the_file_key_and_value(tmp_path, old, new, key):
     assert str(tmp_path) in str(e.value)
 
 
+@pytest.mark.parametrize(
+    ("vary", "key", "words"),
+    [
+        (  # run 0 draws a good height; the low end of the range is under the ground
+            'dist = "uniform"\nlow = -50.0\nhigh = 2000.0',
+            "vary[0] (key 'vehicle.initial.h_msl_m') = -50.0",
+            "its uniform distribution gives is refused",
+        ),
+        ('dist = "grid"\nvalues = [1000.0, "high"]', "= 'high'", "expected a number"),
+        (
+            'dist = "normal"\nmean = 1000.0\nstd = 10.0\nmin = 2000.0',
+            "vary[0].min = 2000.0",
+            "keeps 0 of the normal's draws",
+        ),
+    ],
+)
+def test_a_value_a_distribution_can_give_is_checked_before_anything_flies(
+    tmp_path, vary, key, words
+):
+    text = DROP_SWEEP.replace('dist = "grid"\nvalues = [1000.0, 500.0, 2000.0]', vary)
+    with pytest.raises(ConfigError) as e:
+        sweep.load(_write(tmp_path, text))
+    assert key in str(e.value) and words in str(e.value), str(e.value)
+
+
+def test_a_metric_may_not_take_a_varied_keys_column(tmp_path):
+    text = DROP_SWEEP.replace('name = "h_end"', 'name = "vehicle.initial.h_msl_m"')
+    with pytest.raises(ConfigError, match="a varied key has that name"):
+        sweep.load(_write(tmp_path, text))
+
+
+def test_output_places_are_checked_before_flying_and_plot_names_are_files(tmp_path):
+    """--out in a missing folder is refused at once; a metric named with a '/' makes a
+    plot file of its own (the '/' as '_')."""
+    f = _write(tmp_path, DROP_SWEEP.replace('name = "h_end"', 'name = "h/end"'))
+    cmd = [sys.executable, "-m", "sitl.cli", "sweep", str(f), "--quiet"]
+    bad = subprocess.run(
+        [*cmd, "--out", str(tmp_path / "missing" / "r.parquet")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert (
+        bad.returncode == 2 and "no writable folder" in bad.stderr and "runs in" not in bad.stdout
+    )
+    ok = subprocess.run(
+        [*cmd, "--out", str(tmp_path / "r.parquet"), "--png", str(tmp_path / "png" / "deep")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert ok.returncode == 0, ok.stderr
+    assert (tmp_path / "png" / "deep" / "hist_h_end.png").is_file()
+
+
 def test_an_unknown_variable_in_a_condition_is_named(tmp_path):
     f = _write(tmp_path, DROP_SWEEP.replace('event = "t_s > 1.005"', 'event = "hagl > 17"'))
     with pytest.raises(ConfigError, match="unknown variable 'hagl'; known: "):

@@ -72,6 +72,8 @@ import argparse
 import dataclasses
 import functools
 import math
+import os
+import re
 import sys
 import time
 from dataclasses import dataclass, field
@@ -220,6 +222,21 @@ def _variable(sec, name):
     return var
 
 
+NORMAL_MASS_MIN = 0.01
+"""A truncated normal must keep at least this share of its draws (they are redrawn)."""
+
+
+def _normal_mass(mean, std, lo, hi):
+    """Probability that a normal (mean, std) draw lies in lo..hi (std 0: the mean's)."""
+    if std == 0.0:
+        return 1.0 if lo <= mean <= hi else 0.0
+
+    def cdf(x):
+        return 0.5 * (1.0 + math.erf((x - mean) / (std * math.sqrt(2.0))))
+
+    return cdf(hi) - cdf(lo)
+
+
 def _vary(sec):
     key = sec.string("key")
     dist = sec.choice("dist", DISTRIBUTIONS)
@@ -233,6 +250,14 @@ def _vary(sec):
         args["max"] = sec.number("max") if sec.has("max") else math.inf
         if not args["min"] < args["max"]:
             raise sec.error("max", args["max"], f"not above min = {args['min']}")
+        kept = _normal_mass(args["mean"], args["std"], args["min"], args["max"])
+        if kept < NORMAL_MASS_MIN:
+            raise sec.error(
+                "min" if args["min"] > args["mean"] else "max",
+                args["min"] if args["min"] > args["mean"] else args["max"],
+                f"min..max keeps {kept:.2g} of the normal's draws (mean {args['mean']:g}, "
+                f"std {args['std']:g}): widen min..max or move the mean",
+            )
     else:
         values = sec.raw("values")
         if not isinstance(values, list) or not values:
@@ -259,10 +284,12 @@ def _pilot(sec):
     return p
 
 
-def _metric(sec, names):
+def _metric(sec, names, varied):
     name = sec.string("name")
     if name in names or name in ("run", "seed", "status", "t_end_s"):
         raise sec.error("name", name, "a metric of that name (or a result column) exists")
+    if name in varied:
+        raise sec.error("name", name, "a varied key has that name: its inputs' column")
     kind = sec.exclusive("event", "max", "min", "end")
     if kind == "event":
         m = Metric(name, "event", "t_s", _condition(sec, "event"))
@@ -331,7 +358,7 @@ def load(path):
         _check_own_key(sw, v.key, v.args)
     names = {}
     for s in top.sections("metric"):
-        m = _metric(s, names)
+        m = _metric(s, names, {v.key for v in sw.vary})
         names[m.name] = m.kind
         sw.metrics.append(m)
     if not sw.metrics:
@@ -341,15 +368,62 @@ def load(path):
         if not any(v.dist == "grid" for v in sw.vary):
             raise ConfigError(path, "runs", 0, "give runs (or grid axes to count them)")
         sw.runs = sw.grid_size
-    # The first run's scenario, to find a bad key, vehicle or scenario now, not per run.
+    # The first run's scenario, to find a bad key, vehicle or scenario now, not per run;
+    # then each varied key at its distribution's extremes (every value of a list), so
+    # that a value the scenario or vehicle refuses is found before anything flies.
     first = inputs(sw, 0)
+    cache = _VehicleCache()
     try:
-        _scenario_of(sw, first, _VehicleCache())
+        _scenario_of(sw, first, cache)
     except ConfigError as e:
         if e.file == str(path):
             raise
         raise ConfigError(path, "(run 0)", first, f"its scenario is refused: {e}") from None
+    for i, v in enumerate(sw.vary):
+        for value in _extremes(v):
+            try:
+                _check_value(sw, v.key, value)
+                _scenario_of(sw, {**first, v.key: value}, cache)
+            except ConfigError as e:
+                raise ConfigError(
+                    path,
+                    f"vary[{i}] (key {v.key!r})",
+                    value,
+                    f"a value its {v.dist} distribution gives is refused: {e.problem}",
+                ) from None
     return sw
+
+
+EXTREME_STD = 6.0
+"""An unbounded normal's extremes checked at load: mean +- this many std."""
+
+
+def _extremes(v):
+    """The values of a varied key checked before a sweep flies: a list's every value,
+    a uniform's ends, a normal's bounds (or mean +- EXTREME_STD std where unbounded)."""
+    a = v.args
+    if v.dist in ("grid", "choice"):
+        return list(a["values"])
+    if v.dist == "uniform":
+        return [a["low"], a["high"]]
+    lo = max(a["min"], a["mean"] - EXTREME_STD * a["std"])
+    hi = min(a["max"], a["mean"] + EXTREME_STD * a["std"])
+    return [lo, hi]
+
+
+def _check_value(sweep, key, value):
+    """ConfigError for a value of one of the sweep's own keys that is not a number (or
+    a control's beyond its range)."""
+    if not key.startswith(("controls.", "fail.", *INDEXED_PREFIXES)):
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(sweep.file, key, value, "expected a finite number")
+    if key.startswith("controls."):
+        lo, hi = controls.RANGES[controls.NAMES[key[len("controls.") :]]]
+        if not lo <= value <= hi:
+            raise ConfigError(sweep.file, key, value, f"outside {lo:g}..{hi:g}")
+    elif key == "fail.engine_s" and value < 0.0:
+        raise ConfigError(sweep.file, key, value, "must be >= 0")
 
 
 def run_seed(sweep_seed, k):
@@ -539,7 +613,12 @@ def fly_batch(sweep, ks, progress=None):
     plans = [plan(sweep, k) for k in ks]
     starts = []
     for p in plans:
-        sc = _scenario_of(sweep, p.values, cache, p.seed)
+        try:
+            sc = _scenario_of(sweep, p.values, cache, p.seed)
+        except ConfigError as e:
+            raise ConfigError(
+                sweep.file, f"(run {p.k})", p.values, f"its scenario is refused: {e}"
+            ) from None
         spec = sc.vehicles[0]
         spec.initial.controls = {**spec.initial.controls, **p.controls}
         st = batch_mod.Start(sc)
@@ -749,6 +828,12 @@ def _finish(plt, fig, ax, path):
     return path
 
 
+def _file_part(name):
+    """A metric's or key's name as part of a file name (what is not a letter, digit,
+    '.', '-' or '_' becomes '_')."""
+    return re.sub(r"[^\w.-]", "_", name)
+
+
 def plot(sweep, rows, folder):
     """PNGs in ``folder``: a histogram of each metric (hist_<metric>.png) and a scatter
     of each metric against each numeric varied input (<metric>_vs_<key>.png). Returns
@@ -775,7 +860,7 @@ def plot(sweep, rows, folder):
         ax.set_xlabel(m.name)
         ax.set_ylabel("runs")
         ax.set_title(f"{sweep.name}: {m.name}", fontsize=10)
-        paths.append(_finish(plt, fig, ax, folder / f"hist_{m.name}.png"))
+        paths.append(_finish(plt, fig, ax, folder / f"hist_{_file_part(m.name)}.png"))
         for key in numeric:
             x = np.array([r[key] for r in rows], dtype=float)
             fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
@@ -783,7 +868,7 @@ def plot(sweep, rows, folder):
             ax.set_xlabel(key)
             ax.set_ylabel(m.name)
             ax.set_title(f"{sweep.name}:\n{m.name} against {key}", fontsize=10)
-            path = folder / f"{m.name}_vs_{key.replace('/', '_')}.png"
+            path = folder / f"{_file_part(m.name)}_vs_{_file_part(key)}.png"
             paths.append(_finish(plt, fig, ax, path))
     return paths
 
@@ -864,7 +949,12 @@ def run_ray(sweep, address, runs=None, progress=None, max_retries=3):
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
-                rows.extend(ray.get(ref))
+                try:
+                    rows.extend(ray.get(ref))
+                except ray.exceptions.RayTaskError as e:
+                    if isinstance(e.cause, ConfigError):  # a run's scenario refused
+                        raise e.cause from None
+                    raise
                 n = pending.pop(ref)
                 if progress is not None:
                     progress(n)
@@ -919,6 +1009,15 @@ def cmd_sweep(args):
     if n < 1:
         print(f"sitl sweep: --runs {n}: expected 1 or more", file=sys.stderr)
         return 2
+    for option, target, made in (("--out", args.out, False), ("--png", args.png, True)):
+        if target is None:
+            continue
+        where = Path(target) if made else Path(target).parent
+        while made and not where.exists() and where != where.parent:  # made with parents
+            where = where.parent
+        if not (where.is_dir() and os.access(where, os.W_OK)):
+            print(f"sitl sweep: {option} {target}: no writable folder {where}", file=sys.stderr)
+            return 2
     progress = None if args.quiet else Progress(n)
     t0 = time.monotonic()
     try:
