@@ -208,9 +208,9 @@ def test_report_plots_and_vehicle_file(tmp_path):
         img = Image.open(tmp_path / "plots" / f"fit_{o}.png")
         assert img.size == (900, 420)
         # Both curves drawn: grey measured and red fitted pixels.
-        px = np.asarray(img.convert("RGB")).reshape(-1, 3)
-        assert np.any(np.all(px == (200, 30, 30), axis=1))
-        assert np.any(np.all(px == (140, 140, 140), axis=1))
+        px = np.asarray(img.convert("RGB")).reshape(-1, 3).astype(int)
+        for rgb in (fit.FITTED_RGB, fit.MEASURED_RGB):
+            assert np.any(np.abs(px - rgb).max(axis=1) <= 2), rgb
     v = vehicle_file.load(out)
     assert v.name == "Cessna 172P (identified)"
     text = out.read_text()

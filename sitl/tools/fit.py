@@ -157,6 +157,12 @@ variance (about its mean) is left after orthogonalisation against them."""
 CONDITION_WARN = 1e4
 """Condition number of the chosen (unit-scaled) regressors above which a warning names
 the two most correlated columns."""
+CONDITION_FAIL = 1e10
+"""Above this condition number the chosen regressors are dependent in double precision:
+the fit is refused (the flight did not excite them)."""
+CONSTANT_FRACTION = 1e-12
+"""A column whose variance about its mean is below this fraction of its mean square is
+constant in the data (to about 1e-6 of its size)."""
 MIN_SAMPLES = 50
 SAMPLES_PER_CANDIDATE = 5
 """Too few samples: fewer than max(MIN_SAMPLES, this times the candidates)."""
@@ -797,7 +803,10 @@ def select_terms(columns, z, forced=1, max_terms=None):
     chosen = []
     warnings = []
     work = [x.astype(float).copy() for _, x in columns]
-    var0 = [float(np.sum((x - x.mean()) ** 2)) for _, x in columns]
+    var0 = []
+    for _, x in columns:
+        v = float(np.sum((x - x.mean()) ** 2))
+        var0.append(v if v > CONSTANT_FRACTION * float(x @ x) else 0.0)
     remaining = list(range(len(columns)))
     entry = []
     best_pse, best_len = math.inf, 0
@@ -877,8 +886,12 @@ def _coloured_covariance(x, resid, segment, xtx_inv):
     s = np.zeros((x.shape[1], x.shape[1]))
     for idx in segs:
         xs = x[idx]
+        # the kernel centred on each sample, however short the segment
         kx = np.column_stack(
-            [np.convolve(xs[:, c], kernel, mode="same") for c in range(x.shape[1])]
+            [
+                np.convolve(xs[:, c], kernel, mode="full")[lag : lag + len(idx)]
+                for c in range(x.shape[1])
+            ]
         )
         s += xs.T @ kx
     cov = xtx_inv @ s @ xtx_inv
@@ -907,6 +920,11 @@ def fit_output(samples, output, candidates=None, max_terms=None):
             f"{', '.join(samples.files)}: {samples.n} usable samples for {output}, need at "
             f"least {need} ({len(terms)} candidate terms)"
         )
+    if float(np.sum((z - z.mean()) ** 2)) <= CONSTANT_FRACTION * float(z @ z):
+        raise FitError(
+            f"{', '.join(samples.files)}: {output} is constant in the data ({z[0]:.6g}): "
+            "nothing to identify; fly manoeuvres (sitl run --manoeuvre) that move it"
+        )
     cols = [(term_name(t), regressor(t, samples.variables)) for t in terms]
     chosen, entry, w = select_terms(cols, z, forced=1, max_terms=max_terms)
     warnings += w
@@ -917,6 +935,12 @@ def fit_output(samples, output, candidates=None, max_terms=None):
     xs = x / scale
     sv = np.linalg.svd(xs, compute_uv=False)
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0.0 else math.inf
+    if cond > CONDITION_FAIL:
+        names = ", ".join(term_name(t) for t in sel)
+        raise FitError(
+            f"{', '.join(samples.files)}: {output}: the regressors {names} are dependent in "
+            f"the data (condition number {cond:.3g}): the flight does not excite them"
+        )
     coef_s, *_ = np.linalg.lstsq(xs, z, rcond=None)
     coef = coef_s / scale
     fitted = x @ coef
@@ -1211,59 +1235,51 @@ def report_text(result, held_out=None):
     return "\n".join(lines)
 
 
-def plot_png(result, directory, width=900, height=420):
-    """One PNG per output in ``directory``: measured (grey) and fitted (red) against
-    sample number on the left, fitted against measured on the right. Pillow only.
-    Returns the paths."""
-    from PIL import Image, ImageDraw
+MEASURED_RGB = (140, 140, 140)
+FITTED_RGB = (200, 30, 30)
+"""Colours of the measured and fitted curves in :func:`plot_png`."""
 
+
+def plot_png(result, directory, width=900, height=420):
+    """One PNG per output in ``directory`` (``fit_<output>.png``, width x height px,
+    matplotlib): the measured and fitted coefficient against the sample number (the
+    logs' samples in order) on the left, fitted against measured with the line of
+    equality on the right. Returns the paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    grey, red = (tuple(c / 255 for c in rgb) for rgb in (MEASURED_RGB, FITTED_RGB))
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     paths = []
+    dpi = 100
     for o, fo in result.fits.items():
-        img = Image.new("RGB", (width, height), "white")
-        d = ImageDraw.Draw(img)
         z, y = fo.measured, fo.fitted
-        lo, hi = float(min(z.min(), y.min())), float(max(z.max(), y.max()))
-        if hi <= lo:
-            hi = lo + 1.0
-        pad = 40
-        split = int(width * 0.62)
-        # Time history.
-        box = (pad, pad, split - 10, height - pad)
-        d.rectangle(box, outline="black")
-        n = len(z)
-
-        def to_xy(i, v, box=box, n=n, lo=lo, hi=hi):
-            x0, y0, x1, y1 = box
-            return (
-                x0 + (x1 - x0) * i / max(n - 1, 1),
-                y1 - (y1 - y0) * (v - lo) / (hi - lo),
-            )
-
-        step = max(1, n // 2000)
-        idx = range(0, n, step)
-        d.line([to_xy(i, z[i]) for i in idx], fill=(140, 140, 140), width=1)
-        d.line([to_xy(i, y[i]) for i in idx], fill=(200, 30, 30), width=1)
-        d.text((pad, 8), f"{o}: measured (grey), fitted (red); R^2 {fo.r2:.4f}", fill="black")
-        d.text(
-            (pad, height - pad + 6), f"sample 0..{n - 1}   range {lo:.4g}..{hi:.4g}", fill="black"
+        n = np.arange(len(z))
+        fig, (ax, sx) = plt.subplots(
+            1, 2, figsize=(width / dpi, height / dpi), dpi=dpi, width_ratios=(1.7, 1.0)
         )
-        # Scatter.
-        sbox = (split + 10, pad, width - pad // 2, height - pad)
-        d.rectangle(sbox, outline="black")
-
-        def to_s(a, b, sbox=sbox, lo=lo, hi=hi):
-            x0, y0, x1, y1 = sbox
-            return (x0 + (x1 - x0) * (a - lo) / (hi - lo), y1 - (y1 - y0) * (b - lo) / (hi - lo))
-
-        d.line([to_s(lo, lo), to_s(hi, hi)], fill=(60, 60, 200), width=1)
-        for i in idx:
-            x_, y_ = to_s(z[i], y[i])
-            d.point((x_, y_), fill=(200, 30, 30))
-        d.text((split + 10, 8), "fitted vs measured", fill="black")
+        ax.plot(n, z, color=grey, lw=1.2, label="measured")
+        ax.plot(n, y, color=red, lw=1.2, label=f"fitted ({len(fo.terms)} terms)")
+        ax.set_xlabel("sample (the logs' samples in order)")
+        ax.set_ylabel(f"{o} (dimensionless)")
+        ax.set_title(f"{o}: R^2 {fo.r2:.4f}, rms {fo.rms:.3g}, {fo.n} samples", fontsize=10)
+        ax.legend(fontsize=8, loc="best")
+        ax.grid(alpha=0.3)
+        lo, hi = float(min(z.min(), y.min())), float(max(z.max(), y.max()))
+        sx.plot([lo, hi], [lo, hi], color="tab:blue", lw=1.0, label="fitted = measured")
+        sx.scatter(z, y, s=3, color=red, alpha=0.5, label="samples")
+        sx.set_xlabel(f"measured {o}")
+        sx.set_ylabel(f"fitted {o}")
+        sx.set_title("fitted against measured", fontsize=10)
+        sx.legend(fontsize=8, loc="upper left")
+        sx.grid(alpha=0.3)
+        fig.tight_layout()
         path = directory / f"fit_{o}.png"
-        img.save(path)
+        fig.savefig(path)
+        plt.close(fig)
         paths.append(path)
     return paths
 
