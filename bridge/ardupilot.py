@@ -488,6 +488,7 @@ class ArduPilotBridge:
         self._fds = np.zeros(n_inst, dtype=np.int64)
         self._serve = None  # serve_frames compiled for these arguments (open)
         self._fast = False  # the last frame came within SPIN_S: serve_frames may wait
+        self._why = None  # why the last serve_frames returned (SERVE_*; None: not called)
         # The compiled frame serves one fleet flown with one servo table.
         first = self.instances[0].outputs
         if one_fleet(sim, self.instances) and all(i.outputs == first for i in self.instances):
