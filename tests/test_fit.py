@@ -262,6 +262,36 @@ def test_too_few_samples(tmp_path):
         fit.fit_logs([tmp_path / "a.csv"], "c172", outputs=("C_Z",))
 
 
+def test_a_flight_that_excites_nothing_is_refused_not_written(tmp_path):
+    """Every row the same but the time: nothing to identify; the fit says so instead of
+    writing a vehicle file of noise."""
+    cols = _write_synthetic(tmp_path / "a.csv", n=400)
+    flat = {k: (v if k == "t_s" else np.full_like(v, v[0])) for k, v in cols.items()}
+    _write_csv(tmp_path / "flat.csv", flat)
+    with pytest.raises(fit.FitError, match=r"C_Z is constant in the data"):
+        fit.fit_logs([tmp_path / "flat.csv"], "c172", outputs=("C_Z",))
+
+
+def test_a_repeated_timestamp_breaks_the_log_into_segments_and_fits(tmp_path):
+    """A row's time repeated (a logger's glitch) splits the log there; the fit goes on
+    (its coloured-residual covariance once failed on the short segment)."""
+    cols = _write_synthetic(tmp_path / "a.csv", n=600)
+    cols["t_s"][301] = cols["t_s"][300]
+    _write_csv(tmp_path / "dup.csv", cols)
+    r = fit.fit_logs([tmp_path / "dup.csv"], "c172", outputs=("C_Z",))
+    assert r.fits["C_Z"].r2 > 0.9 and np.isfinite(r.fits["C_Z"].se_coloured).all()
+
+
+def test_a_smoothing_window_longer_than_the_log_is_named(tmp_path):
+    cols = _write_synthetic(tmp_path / "a.csv", n=400)
+    del cols["pdot_radps2"], cols["qdot_radps2"], cols["rdot_radps2"]
+    _write_csv(tmp_path / "b.csv", cols)
+    with pytest.raises(fit.FitError, match=r"window 100 s \(--smooth-s\) is not shorter"):
+        fit.load_samples([tmp_path / "b.csv"], "c172", smooth_s=100.0)
+    with pytest.raises(SystemExit):
+        cli.main(["fit", "--data", str(tmp_path / "b.csv"), "--vehicle", "c172", "--smooth-s=-1"])
+
+
 def test_collinear_and_constant_regressors_warn_by_name(tmp_path):
     # aileron_deg is a copy of elevator_deg; flap_deg absent (0), beta always 0.
     _write_synthetic(tmp_path / "a.csv", n=600, dup=True)

@@ -495,6 +495,13 @@ def samples_from_log(log, frame, smooth_s=SMOOTH_S):
     seg = _segments(t, path)
     have_dots = all(f"{c}dot_radps2" in log.columns for c in "pqr")
     numeric = not have_dots or "alpha_dot_radps" not in log.columns
+    if numeric:
+        longest_s = max(float(np.ptp(t[seg == sg])) for sg in np.unique(seg))
+        if smooth_s >= longest_s:
+            raise FitError(
+                f"{path}: the derivative window {smooth_s:g} s (--smooth-s) is not shorter "
+                f"than the log's longest stretch of uniform time steps ({longest_s:g} s)"
+            )
     dots = [None, None, None]
     alpha_dot = log.columns.get("alpha_dot_radps")
     if numeric:
@@ -1597,6 +1604,13 @@ def _replace_key(text, surface, key, value, after=None):
 
 
 # ----------------------------------------------------------------------------- CLI
+def _window_s(text):
+    value = float(text)
+    if not 0.0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
+    return value
+
+
 def add_command(sub):
     """``sitl fit`` on the ``sitl`` command's subparsers."""
     f = sub.add_parser(
@@ -1626,7 +1640,12 @@ def add_command(sub):
         help="candidate terms of one output, e.g. C_m=alpha,q,elevator (repeatable)",
     )
     f.add_argument("--max-terms", type=int, help="at most this many terms per output")
-    f.add_argument("--smooth-s", type=float, default=SMOOTH_S, help="derivative window, s")
+    f.add_argument(
+        "--smooth-s",
+        type=_window_s,
+        default=SMOOTH_S,
+        help=f"derivative window, s (> 0; default {SMOOTH_S:g})",
+    )
     f.add_argument("--vehicle-name", help="the vehicle column's value to use")
     f.add_argument("--report", metavar="FILE.json", help="write the report as JSON")
     f.add_argument("--plots", metavar="DIR", help="write measured-vs-fitted PNGs here")
