@@ -21,6 +21,7 @@ from sitl.physics import gear as G
 from sitl.physics import mass as M
 from sitl.physics import state as S
 from sitl.runtime import scenario, vehicle_file
+from sitl.runtime.config import ConfigError
 from sitl.runtime.sim import Simulation
 
 DT_S = 1.0 / 120.0
@@ -189,6 +190,34 @@ def test_parked_on_2_deg_slope_with_brakes_stays(tmp_path, downhill_deg):
     assert drift < 0.01
     assert max(ptp) < 0.001
     assert_healthy(sim)
+
+
+@pytest.mark.parametrize("slope_deg", [5.0, 10.0])
+def test_a_steep_slope_is_settled_on_with_the_wheels_and_stood_on(tmp_path, slope_deg):
+    """Facing straight up a 5 and a 10 deg slope (the steepest a scenario takes): it
+    lands on its three wheels (it is dropped tilted with the plane; dropped level, the
+    10 deg slope put its tail on the ground) and stands on its brakes, pitched the slope
+    plus its parked 2.4 deg plus the struts' give to the weight moved aft."""
+    sim = make_sim(
+        tmp_path,
+        "uphill",
+        ON_GROUND,
+        "throttle = 0.0\nparking_brake = 1.0",
+        f"ground_slope_deg = {slope_deg}\nground_downhill_deg = 180.0",
+    )
+    rows = run_for(sim, 10.0)
+    drift, _ = parked_drift(rows)
+    pitch = rows[:, D.O_PITCH_DEG]
+    print(f"\n{slope_deg:g} deg uphill: pitch {pitch[-1]:.2f} deg, drift {drift * 1000:.2f} mm")
+    assert (rows[:, D.O_WOW].astype(int) == WHEELS).all(), "a wheel off, or the tail on"
+    assert slope_deg + 2.4 < pitch.min() and pitch.max() < slope_deg * 1.3 + 2.5
+    assert drift < 0.01
+    assert_healthy(sim)
+
+
+def test_a_slope_steeper_than_the_gear_stands_is_refused(tmp_path):
+    with pytest.raises(ConfigError, match="ground_slope_deg = 15.0"):
+        make_sim(tmp_path, "cliff", ON_GROUND, "throttle = 0.0", "ground_slope_deg = 15.0")
 
 
 def test_brakes_off_at_idle_creeps_forward(tmp_path):

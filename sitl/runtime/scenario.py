@@ -20,7 +20,7 @@ conditions. See ``sitl/scenarios/*.toml`` for examples; the format::
     [origin]                         # flat-Earth origin; reference of local positions
     lat_deg, lon_deg, h_m            # h_m above the ellipsoid (= MSL here)
     ground_h_m = 0.0                 # ground height above MSL at the origin
-    ground_slope_deg = 0.0           # the ground plane's slope, falling toward
+    ground_slope_deg = 0.0           # the ground plane's slope (0..10 deg), falling toward
     ground_downhill_deg = 0.0        #   this direction (deg true)
     [atmosphere]
     model = "us1976"                 # us1976 | seed_fit
@@ -236,6 +236,12 @@ def _initial(sec, ground_h_m):
     )
 
 
+MAX_SLOPE_DEG = 10.0
+"""Steepest ground plane: a C172 settles on its gear and stands on its brakes to here,
+pitched slope + 2.4 deg plus its struts' give facing uphill (runways slope 2 % at
+most); much steeper, it rests on its tail or slides."""
+
+
 def _check_above_ground(sec, vehicle, initial, env):
     """ConfigError (naming initial.h_msl_m) when a start in the air has its reference
     point or one of its ground contacts (at the initial attitude; level for a trimmed
@@ -386,7 +392,7 @@ def load(name_or_path, vehicle=None, start=None, vehicles=None, overrides=None, 
     )
     params[environment.E_H0_M] = origin.number("h_m", 0.0)
     params[environment.E_GROUND_H_M] = origin.number("ground_h_m", 0.0)
-    slope = math.radians(origin.number("ground_slope_deg", 0.0, lo=0.0, hi=30.0))
+    slope = math.radians(origin.number("ground_slope_deg", 0.0, lo=0.0, hi=MAX_SLOPE_DEG))
     downhill = math.radians(origin.number("ground_downhill_deg", 0.0, lo=-360.0, hi=360.0))
     origin.close()
     atm_model = _atmosphere(top.section("atmosphere", {}), params)

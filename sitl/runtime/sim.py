@@ -11,7 +11,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl.physics import controls, dynamics, environment, frames, integrators, jit, mass, propulsion
+from sitl.physics import (
+    controls,
+    dynamics,
+    environment,
+    frames,
+    gear,
+    integrators,
+    jit,
+    mass,
+    propulsion,
+)
 from sitl.physics import state as S
 from sitl.physics.environment import (
     E_A_M,
@@ -189,12 +199,20 @@ def settle_drop(x, u, model, env):
         raise ValueError("on_ground needs a vehicle with [[gear]] contacts")
     keep = x.copy()
     dropped = x.copy()
-    # Lowest point of the gear at the attitude given, 2 cm above the ground.
     _, c_b2n, n0, e0, d0, *_ = dynamics.kinematics(dropped, env)
+    # Tilted with the ground plane (turned as the local vertical is to its normal), so
+    # that it lands on a slope as on level ground, its lowest contact 2 cm above it.
+    up = env.ground[0, gear.GR_NORMAL_N : gear.GR_NORMAL_N + 3]
+    tilted = frames.mat_mul(_vertical_to(up), c_b2n)
+    _set_attitude_ned(dropped, env, tilted)
     cg = model.params[dynamics.VP_CG_B_M : dynamics.VP_CG_B_M + 3]
-    lowest = max(frames.mat_vec(c_b2n, *(model.contacts[k, :3] - cg))[2] for k in range(n_contacts))
     ground_d = env.params[environment.E_H0_M] - env.params[environment.E_GROUND_H_M]
-    _shift_down(dropped, env, ground_d - lowest - 0.02 - d0)
+    clearance = math.inf  # of the lowest contact, along the plane's normal
+    for k in range(n_contacts):
+        pn, pe, pd = frames.mat_vec(tilted, *(model.contacts[k, :3] - cg))
+        above = up[0] * (n0 + pn) + up[1] * (e0 + pe) + up[2] * (d0 + pd - ground_d)
+        clearance = min(clearance, above)
+    _shift_down(dropped, env, (clearance - 0.02) / -up[2])
     dropped[S.STATUS] = float(int(dropped[S.STATUS]) | S.STATUS_SETTLING)
     braked = np.array(u, dtype=np.float64)
     braked[controls.U_PARKING_BRAKE] = 1.0
@@ -214,10 +232,7 @@ def settle_finish(out, drop, env):
     c_p2n = frames.mat_mul(c_b2n1, frames.mat_transpose(c_b2p1))
     rz = (math.cos(dpsi), -math.sin(dpsi), 0.0, math.sin(dpsi), math.cos(dpsi), 0.0, 0, 0, 1.0)
     c_new = frames.mat_mul(frames.mat_transpose(c_p2n), frames.mat_mul(rz, c_b2n1))
-    if env.params[environment.E_ATTITUDE] == environment.ATTITUDE_EULER:
-        out[S.ATT : S.ATT + 4] = (*frames.dcm_to_euler(c_new), 0.0)
-    else:
-        out[S.ATT : S.ATT + 4] = frames.dcm_to_quat(c_new)
+    _write_attitude(out, env, c_new)
     out[S.VEL : S.VEL + 3] = 0.0
     out[S.OMEGA : S.OMEGA + 3] = keep[S.OMEGA : S.OMEGA + 3]
     out[S.FUEL : S.FUEL + mass.MAX_TANKS] = keep[S.FUEL : S.FUEL + mass.MAX_TANKS]
@@ -230,6 +245,38 @@ def settle_finish(out, drop, env):
         out[S.GEAR + k] += n0 - n1
         out[S.GEAR + k + 1] += e0 - e1
     return out
+
+
+def _write_attitude(x, env, c_b2p):
+    """Write the body -> P rotation c_b2p into the state row in env's attitude layout."""
+    if env.params[environment.E_ATTITUDE] == environment.ATTITUDE_EULER:
+        x[S.ATT : S.ATT + 4] = (*frames.dcm_to_euler(c_b2p), 0.0)
+    else:
+        x[S.ATT : S.ATT + 4] = frames.dcm_to_quat(c_b2p)
+
+
+def _set_attitude_ned(x, env, c_b2n):
+    """Turn the state row to the body -> local NED rotation c_b2n (its position kept)."""
+    c_b2p, c_b2n_now, *_ = dynamics.kinematics(x, env)
+    c_p2n = frames.mat_mul(c_b2n_now, frames.mat_transpose(c_b2p))
+    _write_attitude(x, env, frames.mat_mul(frames.mat_transpose(c_p2n), c_b2n))
+
+
+def _vertical_to(up):
+    """The rotation (NED, 9-tuple) that turns the local vertical (0, 0, -1) to the unit
+    vector ``up`` (NED) about their common perpendicular (Rodrigues)."""
+    ax, ay = up[1], -up[0]  # (0, 0, -1) x up
+    s = math.hypot(ax, ay)
+    c = -up[2]
+    if s < 1e-15:
+        return (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+    kx, ky = ax / s, ay / s
+    t = 1.0 - c
+    return (
+        c + kx * kx * t, kx * ky * t, ky * s,
+        kx * ky * t, c + ky * ky * t, -kx * s,
+        -ky * s, kx * s, c,
+    )  # fmt: skip
 
 
 def _shift_down(x, env, dd_m):
