@@ -35,8 +35,10 @@ Schema (version ``SCHEMA_VERSION``; ``info`` gives it with every field list and 
 Encodings are chosen through Zenoh's encoding field: ``application/json;sitl/1`` (the
 default; ``--zenoh-encoding json``) or ``application/octet-stream;sitl/1`` (``binary``).
 A payload received as ``zenoh/bytes`` (no encoding given) is binary when it starts with
-``MAGIC``, JSON otherwise; another encoding, or a ``sitl/N`` schema suffix with another
-N, is refused. JSON messages are objects with ``"schema": 1``; values are SI with the
+``MAGIC``, JSON otherwise; the JSON and text encodings (``application/json``,
+``text/json``, ``text/json5``, ``text/plain``, ``zenoh/string``) are read as JSON with
+or without the ``;sitl/1`` suffix; any other encoding, or a ``sitl/N`` schema suffix
+with another N, is refused. JSON messages are objects with ``"schema": 1``; values are SI with the
 unit in the name (NaN is sent as ``null``).
 
 - ``state``: ``sim``, ``vehicle`` and ``STATE_FIELDS``: ``t_s`` (simulated time),
@@ -481,8 +483,14 @@ def decode_cmd_controls(data, encoding):
         unknown = sorted(set(obj) - {"schema", "seq", "time", "controls", "client"})
         if unknown:
             raise BadInput("malformed", f"unknown field(s) {', '.join(unknown)}")
+    if t is not None and not 0.0 <= t <= MAX_UNIX_S:
+        raise BadInput("out_of_range", f'"time" = {t!r}: expected Unix time, s, in 0..2**32')
     values = check_controls(raw)
     return values, seq, t, client
+
+
+MAX_UNIX_S = float(2**32)
+"""Latest sender time a control message may carry (2106): the latency it gives is kept."""
 
 
 def check_controls(raw):

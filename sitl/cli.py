@@ -13,28 +13,49 @@ from sitl.runtime.log import CsvLog
 from sitl.runtime.sim import Simulation
 
 DEFAULT_SCENARIO = "default"
+MAVLINK_UDP_LISTEN = 5763
+MAVLINK_TCP_LISTEN = 5762
+"""The ground-station endpoint's default listening ports (ArduPilot SITL's SERIAL2/1)."""
 TRIM_ALT_FT = 4000.0
 """`sitl trim`'s altitude (ft MSL) for a vehicle file without an [initial] alt_ft."""
+
+
+def _number(text):
+    """float(text), NaN when it is no number (the caller's range check then says so:
+    argparse would print its own 'invalid _name value')."""
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
 
 
 def _speedup(text):
     if text == "max":
         return float("inf")
-    value = float(text)
+    value = _number(text)
     if not value > 0.0:
-        raise argparse.ArgumentTypeError(f"--speedup must be > 0 or 'max', got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be a number > 0 or 'max', got {text!r}")
     return value
 
 
 def _positive(text):
-    value = float(text)
+    value = _number(text)
     if not 0.0 < value < math.inf:
         raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
     return value
 
 
+def _frame_rate(text):
+    """The loop's frame rate, Hz: at least 1, so that a stop, a pause or a ground
+    station's input waits a second at the most."""
+    value = _number(text)
+    if not 1.0 <= value <= 1000.0:
+        raise argparse.ArgumentTypeError(f"must lie in 1..1000 Hz, got {text!r}")
+    return value
+
+
 def _finite(text):
-    value = float(text)
+    value = _number(text)
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
     return value
@@ -46,7 +67,7 @@ def _file_error(e):
 
 
 def _unit_interval(text):
-    value = float(text)
+    value = _number(text)
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"must lie in 0..1, got {text!r}")
     return value
@@ -179,7 +200,21 @@ def cmd_run(args):
                     opened.close()
             return 2
         made, warnings = bridge.open()
+        # A listening port given on the command line must open; the defaults (ArduPilot's
+        # SERIAL ports when it runs here) may be taken, and their endpoint is then off.
+        asked = {
+            f"udp-listen {bridge.host}:{args.mavlink_udp_listen}": MAVLINK_UDP_LISTEN,
+            f"tcp-listen {bridge.host}:{args.mavlink_tcp_listen}": MAVLINK_TCP_LISTEN,
+        }
         for w in warnings:
+            given = [k for k, default in asked.items() if k in w and not k.endswith(f":{default}")]
+            if given:
+                print(f"sitl: error: {w.replace('; endpoint off', '')}", file=sys.stderr)
+                bridge.close()
+                for opened in (log, recorder, tlog):
+                    if opened:
+                        opened.close()
+                return 2
             print(f"sitl: warning: {w}", file=sys.stderr, flush=True)
         names = ", ".join(
             f"{s} ({name})" for s, (name, _, _) in zip(bridge.sysids, bridge.vehicles, strict=True)
@@ -239,7 +274,13 @@ def cmd_run(args):
             tlog.close()
     wall = time.monotonic() - wall0
     achieved = sim.t_s / wall if wall > 0.0 else math.inf
-    print(f"sitl: simulated {sim.t_s:.3f} s in {wall:.3f} s wall (x{achieved:.2f})", flush=True)
+    since = " since the last reset" if stats.get("resets") else ""
+    print(
+        f"sitl: simulated {sim.t_s:.3f} s{since} in {wall:.3f} s wall (x{achieved:.2f})",
+        flush=True,
+    )
+    if stats.get("speedup") == math.inf:
+        stats["speedup"] = "max"  # JSON has no infinity
     print(f"sitl: loop {json.dumps(stats, default=str)}", flush=True)
     if bridge:
         print(f"sitl: mavlink {json.dumps(bridge.stats())}", flush=True)
@@ -394,10 +435,10 @@ def build_parser():
     )
     r.add_argument(
         "--rate",
-        type=_positive,
+        type=_frame_rate,
         default=50.0,
-        help="output frame rate, Hz of wall time (default 50); telemetry and view are "
-        "decimated from it, the physics step is the scenario's",
+        help="output frame rate, Hz of wall time (1..1000, default 50); telemetry and view "
+        "are decimated from it, the physics step is the scenario's",
     )
     r.add_argument("--log", help="write a CSV log to this file")
     r.add_argument(
@@ -468,14 +509,14 @@ def build_parser():
     m.add_argument(
         "--mavlink-udp-listen",
         type=port_or_off,
-        default=5763,
+        default=MAVLINK_UDP_LISTEN,
         metavar="PORT",
         help="listening UDP port (default 5763; 0 any free port; 'off')",
     )
     m.add_argument(
         "--mavlink-tcp-listen",
         type=port_or_off,
-        default=5762,
+        default=MAVLINK_TCP_LISTEN,
         metavar="PORT",
         help="listening TCP port (default 5762; 0 any free port; 'off')",
     )

@@ -123,6 +123,9 @@ def test_a_replay_that_cannot_be_read_is_one_line_naming_the_file(sitl, tmp_path
         ("--control", "throttle=2", "throttle = 2: must lie in 0..1"),
         ("--control", "magnetos=4", "magnetos = 4: must lie in 0..3"),
         ("--control", "pitch=up", "expected a number, got 'up'"),
+        ("--duration", "inf", "must be a finite number > 0"),
+        ("--speedup", "fast", "must be a number > 0 or 'max', got 'fast'"),
+        ("--rate", "0.01", "must lie in 1..1000 Hz"),
     ],
 )
 def test_a_bad_run_option_is_refused_before_anything_starts(sitl, option, value, said):
@@ -137,3 +140,35 @@ def test_trim_beyond_the_envelope_with_no_control_on_a_stop_says_so(sitl):
     proc = sitl("trim", "--vehicle", "c172", "--kcas", 200, "--alt-ft", 4000, check=False)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     assert "200 KCAS" in proc.stderr and "no steady flight found" in proc.stderr
+
+
+def test_trim_at_the_default_height_and_where_it_cannot_be(sitl):
+    """Without --alt-ft the vehicle file's [initial] altitude (at 0 ft the C172's wheels
+    were in the ground and every speed failed on the elevator); outside the atmosphere
+    model, or with the gear in the ground, the error says so."""
+    ok = sitl("trim", "--vehicle", "c172", "--kcas", 100, "--json")
+    assert '"alt_ft": 4000.0' in ok.stdout
+    for alt, words in ((0, "in the ground"), (300000, "outside the atmosphere model")):
+        proc = sitl("trim", "--vehicle", "c172", "--kcas", 100, "--alt-ft", alt, check=False)
+        assert proc.returncode == 1 and words in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize("kind", ["udp", "tcp"])
+def test_a_mavlink_port_given_and_taken_is_an_error(sitl, kind):
+    """An explicitly asked listening port in use ends the start (two simulators would
+    talk as one system to one ground station); the default ports only warn."""
+    import socket
+
+    with socket.socket(
+        socket.AF_INET, socket.SOCK_DGRAM if kind == "udp" else socket.SOCK_STREAM
+    ) as s:
+        s.bind(("127.0.0.1", 0))
+        if kind == "tcp":
+            s.listen()
+        port = s.getsockname()[1]
+        args = ("run", "--duration", 1, "--no-view", "--no-zenoh", "--gcs", "off")
+        other = "tcp" if kind == "udp" else "udp"
+        args += (f"--mavlink-{kind}-listen", port, f"--mavlink-{other}-listen", "off")
+        proc = sitl(*args, check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert f"sitl: error: MAVLink {kind}-listen 127.0.0.1:{port}:" in proc.stderr

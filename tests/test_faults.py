@@ -121,6 +121,40 @@ def test_the_view_process_killed_leaves_physics_and_mavlink_flying(sitl_process)
     assert "Traceback" not in err and summary["loop"]["finite"]
 
 
+def test_the_simulator_killed_leaves_no_view_folder_behind(sitl_process):
+    """SIGKILL to sitl run: its view process ends (its stdin closes) and removes the
+    shared folder of its spec and snapshot, which the killed simulator could not."""
+    sim = sitl_process(
+        "--start", "air", "--no-zenoh", "--no-mavlink", "--view-port", "0",
+        name="simkill", stop_signal=signal.SIGINT,
+    )  # fmt: skip
+    sim.wait_for("http://127.0.0.1:")
+    out = subprocess.run(
+        ["pgrep", "-a", "-f", "-P", str(sim.proc.pid), "bridge.view --serve"],
+        capture_output=True,
+        text=True,
+    )
+    [line] = out.stdout.splitlines()
+    view_pid, spec = int(line.split()[0]), line.split()[-1]
+    folder = os.path.dirname(spec)
+    assert os.path.basename(folder).startswith("sitl-view-") and os.path.isdir(folder)
+    os.kill(sim.proc.pid, signal.SIGKILL)
+    sim.proc.wait(30)
+    deadline = time.monotonic() + 30.0
+    while (os.path.isdir(folder) or _alive(view_pid)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(view_pid), "the view process outlived the simulator"
+    assert not os.path.isdir(folder), f"{folder} left behind"
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
 GCS_SCRIPT = """
 import sys, time
 from pymavlink import mavutil

@@ -96,6 +96,26 @@ CASES = {
         "vehicle[0].initial.quaternion",
         "[1.0, 0.1, 0.0, 0.0]",
     ),
+    "wind_shear_beyond_any_microburst": (
+        "scenario",
+        [("[origin]\n", "[wind]\nshear_per_m = [2.0, 0.0, 0.0]\n[origin]\n")],
+        "s",
+        "wind.shear_per_m",
+        "[2.0, 0.0, 0.0]",
+    ),
+    "thermal_ending_before_it_starts": (
+        "scenario",
+        [
+            (
+                "[origin]\n",
+                "[[wind.thermals]]\nnorth_m = 0.0\neast_m = 0.0\nradius_m = 100.0\n"
+                "core_up_mps = 3.0\nt_start_s = 100.0\nt_end_s = 10.0\n[origin]\n",
+            )
+        ],
+        "s",
+        "wind.thermals[0].t_end_s",
+        "10.0",
+    ),
     "start_below_the_ground": (
         "scenario",
         [("h_msl_m = 5000.0", "h_msl_m = -10.0")],

@@ -223,6 +223,11 @@ def test_serves_page_script_state_and_panel(live):
 
     img = Image.open(io.BytesIO(png))
     assert img.size == (320, 240)
+    for path in ("", "state.json"):  # a HEAD (link checkers, monitors): headers, no body
+        with urllib.request.urlopen(
+            urllib.request.Request(view.url + path, method="HEAD"), timeout=10
+        ) as r:
+            assert r.status == 200 and r.read() == b""
 
 
 def test_frames_at_30_hz_and_browsers_that_misbehave_do_not_disturb_the_loop(live):

@@ -11,6 +11,7 @@ import re
 import shutil
 import signal
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -163,6 +164,8 @@ def test_codec_round_trips_and_refuses_bad_payloads():
         (b'{"schema": 1, "seq": 1, "controls": {"pitch": "up"}}', zb.ENC_JSON, "bad_value"),
         (b'{"schema": 1, "seq": -1, "controls": {}}', zb.ENC_JSON, "malformed"),
         (b'{"schema": 1, "seq": 9223372036854775808, "controls": {}}', zb.ENC_JSON, "malformed"),
+        (b'{"schema": 1, "seq": 1, "time": 1e300, "controls": {}}', zb.ENC_JSON, "out_of_range"),
+        (b'{"schema": 1, "seq": 1, "time": -5, "controls": {}}', zb.ENC_JSON, "out_of_range"),
         (payload[:-3], zb.ENC_BINARY, "malformed"),
         (b"{}", "image/png", "encoding"),
         (b"{}", "application/json;sitl/9", "schema"),
@@ -173,6 +176,8 @@ def test_codec_round_trips_and_refuses_bad_payloads():
     bad.append((bytes(nan), zb.ENC_BINARY, "bad_value"))
     long_id = b'{"schema": 1, "seq": 1, "controls": {}, "client": "' + b"x" * 65 + b'"}'
     bad.append((long_id, zb.ENC_JSON, "bad_value"))
+    far, _ = zb.encode_cmd_controls({"pitch": 0.0}, 1, 1e300, encoding="binary")
+    bad.append((far, zb.ENC_BINARY, "out_of_range"))
     for data, encoding, reason in bad:
         with pytest.raises(zb.BadInput) as e:
             zb.decode_cmd_controls(data, encoding)
@@ -600,3 +605,24 @@ def test_the_remote_refuses_a_value_that_is_not_finite_before_sending_it(text):
     with pytest.raises(RemoteError, match=re.escape(f"{text!r}: {text.split('=')[1]!r}")):
         _pairs([text], "params")
     assert _pairs(["SIM_WIND_SPD=5"], "params") == {"SIM_WIND_SPD": 5}
+
+
+def test_remote_watch_into_a_pipe_that_closes_stops_quietly(net):
+    """``sitl remote watch ... | head``: when the reader goes the watcher ends, without a
+    traceback per sample."""
+    sim = net.start("pipe")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sitl.cli", "remote", "--connect", sim.endpoint, "watch", "c172"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        assert proc.stdout.read(200)  # a few samples, then the reader goes away
+        proc.stdout.close()
+        rc = proc.wait(30)
+        err = proc.stderr.read().decode()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert rc == 0 and "Traceback" not in err and "BrokenPipe" not in err, err

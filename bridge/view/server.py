@@ -7,6 +7,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import signal
 import socket
 import sys
@@ -562,6 +563,8 @@ class Server:
                 self.set_header("Cache-Control", "no-store")
                 self.write(PAGE)
 
+            head = get  # tornado sends a HEAD's headers without the body
+
         class State(tornado.web.RequestHandler):
             def get(self):
                 self.set_header("Content-Type", "application/json")
@@ -569,6 +572,8 @@ class Server:
                     self.write("{}")
                 else:
                     self.write(server.hud_message(*server.last))
+
+            head = get
 
         class Panel(tornado.web.RequestHandler):
             def get(self):
@@ -743,8 +748,10 @@ class Server:
 def serve(spec_path):
     """Entry point of the view process. It ends when the simulation closes its stdin, so
     a Ctrl-C in the terminal (SIGINT to the whole process group) is the simulation's to
-    act on, not the view's."""
+    act on, not the view's. A simulation that was killed cannot remove the shared
+    folder of the spec and snapshot: then the view does, as it ends."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = os.getppid()
     with open(spec_path) as f:
         spec = json.load(f)
     try:
@@ -752,7 +759,12 @@ def serve(spec_path):
     except Exception as e:  # noqa: BLE001 - tell the parent why, in one line
         print(f"error {type(e).__name__}: {e}".replace("\n", " "), flush=True)
         return 2
-    return server.run()
+    try:
+        return server.run()
+    finally:
+        folder = os.path.dirname(os.path.abspath(spec_path))
+        if os.getppid() != parent and os.path.basename(folder).startswith("sitl-view-"):
+            shutil.rmtree(folder, ignore_errors=True)  # orphaned: the simulation is gone
 
 
 def main(argv=None):

@@ -19,7 +19,7 @@ MAX_TIME_S = 86400.0
 
 
 def _pixels(text):
-    n = int(text)
+    n = int(text) if text.strip().lstrip("+-").isdigit() else 0
     if not 1 <= n <= MAX_PIXELS:
         raise argparse.ArgumentTypeError(f"must lie in 1..{MAX_PIXELS}, got {text!r}")
     return n
@@ -29,7 +29,10 @@ def _number(lo, hi, open_ends=False):
     """An argparse type: a float in lo..hi (exclusive ends when ``open_ends``)."""
 
     def parse(text):
-        v = float(text)
+        try:
+            v = float(text)
+        except ValueError:
+            v = math.nan
         inside = lo < v < hi if open_ends else lo <= v <= hi
         if not inside:
             ends = f"({lo:g}, {hi:g})" if open_ends else f"{lo:g}..{hi:g}"

@@ -244,10 +244,10 @@ class SimParams:
                 0.1,
                 60.0,
             ),
-            Param("SIM_DT", "physics time step, s (read-only)", lambda: self.sim.dt_s),
+            Param("SIM_DT", "physics time step, s", lambda: self.sim.dt_s),
             Param(
                 "SIM_RATE_HZ",
-                "output frame rate, Hz (read-only)",
+                "output frame rate, Hz",
                 lambda: loop.rate_hz if has_loop else 0.0,
             ),
         ]

@@ -163,6 +163,11 @@ def _atmosphere(sec, params):
     return model
 
 
+MAX_SHEAR_PER_S = 0.5
+"""Largest wind shear component, m/s of wind per m of height (0.5: 15 m/s over 30 m,
+beyond any microburst's)."""
+
+
 def _wind(sec):
     wn, we, wd = wind.wind_from_to_ned(
         sec.number("speed_mps", 0.0, lo=0.0, hi=100.0),
@@ -170,21 +175,28 @@ def _wind(sec):
         sec.number("up_mps", 0.0, lo=-50.0, hi=50.0),
     )
     shear = sec.vector("shear_per_m", 3, [0.0, 0.0, 0.0])
+    if max(abs(v) for v in shear) > MAX_SHEAR_PER_S:
+        raise sec.error(
+            "shear_per_m", list(shear), f"each component within +-{MAX_SHEAR_PER_S:g} (m/s per m)"
+        )
     h_ref = sec.number("shear_reference_h_m", 0.0)
     rows = []
     for t in sec.sections("thermals"):
-        rows.append(
-            (
-                t.number("north_m"),
-                t.number("east_m"),
-                t.number("radius_m", lo=0.0, lo_open=True),
-                t.number("core_up_mps", lo=-30.0, hi=30.0),
-                t.number("t_start_s", 0.0),
-                t.number("t_end_s", 1e12),
-                t.number("base_m", 0.0),
-                t.number("top_m", 3000.0),
-            )
+        row = (
+            t.number("north_m"),
+            t.number("east_m"),
+            t.number("radius_m", lo=0.0, lo_open=True),
+            t.number("core_up_mps", lo=-30.0, hi=30.0),
+            t.number("t_start_s", 0.0),
+            t.number("t_end_s", 1e12),
+            t.number("base_m", 0.0),
+            t.number("top_m", 3000.0),
         )
+        if not row[4] < row[5]:
+            raise t.error("t_end_s", row[5], f"not after t_start_s = {row[4]:g}")
+        if not row[6] < row[7]:
+            raise t.error("top_m", row[7], f"not above base_m = {row[6]:g}")
+        rows.append(row)
         t.close()
     sec.close()
     return (wn, we, wd), shear, h_ref, rows

@@ -1605,7 +1605,10 @@ def _replace_key(text, surface, key, value, after=None):
 
 # ----------------------------------------------------------------------------- CLI
 def _window_s(text):
-    value = float(text)
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
     if not 0.0 < value < math.inf:
         raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
     return value
