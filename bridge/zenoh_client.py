@@ -441,17 +441,24 @@ def _command_args(name, words):
     [VALUE] | sensor NAME [MODE]; clear [KIND]; then NAME=VALUE pairs."""
     pos = [w for w in words if "=" not in w]
     args = _pairs([w for w in words if "=" in w], name)
+
+    def number(text):  # JSON sends NaN as null: the simulator would see None
+        v = _value(text)
+        if isinstance(v, float) and not math.isfinite(v):
+            raise RemoteError(f"cmd {name}: {text!r} is not a finite number")
+        return v
+
     if name == "step" and pos:
-        args["n"] = _value(pos[0])
+        args["n"] = number(pos[0])
     elif name == "wind":
         for key, v in zip(("speed_mps", "from_deg", "up_mps"), pos, strict=False):
-            args[key] = _value(v)
+            args[key] = number(v)
     elif name == "fail" and pos:
         args["failure"] = pos[0]
         if pos[0] == "surface" and len(pos) > 1:
             args["surface"] = pos[1]
             if len(pos) > 2:
-                args["value"] = _value(pos[2])
+                args["value"] = number(pos[2])
         elif pos[0] == "sensor" and len(pos) > 1:
             args["sensor"] = pos[1]
             if len(pos) > 2:

@@ -30,11 +30,13 @@ def _number(text):
 
 
 def _speedup(text):
-    if text == "max":
-        return float("inf")
-    value = _number(text)
+    """K times real time; 'max' or 0 (as SIM_SPEEDUP = 0 over MAVLink and Zenoh) for as
+    fast as possible."""
+    value = math.inf if text == "max" else _number(text)
+    if value == 0.0:
+        return math.inf
     if not value > 0.0:
-        raise argparse.ArgumentTypeError(f"must be a number > 0 or 'max', got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be a number > 0, or 0 or 'max', got {text!r}")
     return value
 
 
@@ -431,7 +433,7 @@ def build_parser():
         "--speedup",
         type=_speedup,
         default=1.0,
-        help="K times real time, or 'max' for as fast as possible (default 1)",
+        help="K times real time, or 'max' (or 0) for as fast as possible (default 1)",
     )
     r.add_argument(
         "--rate",

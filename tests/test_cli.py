@@ -124,7 +124,8 @@ def test_a_replay_that_cannot_be_read_is_one_line_naming_the_file(sitl, tmp_path
         ("--control", "magnetos=4", "magnetos = 4: must lie in 0..3"),
         ("--control", "pitch=up", "expected a number, got 'up'"),
         ("--duration", "inf", "must be a finite number > 0"),
-        ("--speedup", "fast", "must be a number > 0 or 'max', got 'fast'"),
+        ("--speedup", "fast", "must be a number > 0, or 0 or 'max', got 'fast'"),
+        ("--speedup", "-2", "got '-2'"),
         ("--rate", "0.01", "must lie in 1..1000 Hz"),
     ],
 )

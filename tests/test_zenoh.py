@@ -626,3 +626,11 @@ def test_remote_watch_into_a_pipe_that_closes_stops_quietly(net):
             proc.kill()
             proc.wait()
     assert rc == 0 and "Traceback" not in err and "BrokenPipe" not in err, err
+
+
+@pytest.mark.parametrize("words", [["step", "nan"], ["wind", "5", "inf"]])
+def test_the_remote_refuses_a_command_number_that_is_not_finite(words):
+    from bridge.zenoh_client import _command_args
+
+    with pytest.raises(RemoteError, match="is not a finite number"):
+        _command_args(words[0], words[1:])
