@@ -38,6 +38,7 @@ import time
 import zenoh
 
 from bridge import zenoh_bridge as zb
+from sitl.runtime import options
 
 DEFAULT_TIMEOUT_S = 3.0
 WATCH_FIELDS = {
@@ -314,17 +315,6 @@ def _target(c, text):
     return c.resolve(text)
 
 
-def _seconds(text):
-    """A duration option: a finite number of seconds > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not 0.0 < value < math.inf:
-        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
-    return value
-
-
 def cmd_watch(args):
     fields = args.fields.split(",") if args.fields else WATCH_FIELDS.get(args.key)
     count = [0]
@@ -519,7 +509,9 @@ def add_remote_command(sub):
     p = rs.add_parser("list", help="list the vehicles on the network")
     p.add_argument("--info", action="store_true", help="also show each vehicle's model")
     p.add_argument("--watch", action="store_true", help="show vehicles appear and vanish")
-    p.add_argument("--duration", type=_seconds, help="with --watch: seconds (default: until ^C)")
+    p.add_argument(
+        "--duration", type=options.positive, help="with --watch: seconds (default: until ^C)"
+    )
     p.set_defaults(func=_run(cmd_list))
     p = rs.add_parser("watch", help="print a vehicle's state (or another stream)")
     p.add_argument("target", help="VEHICLE, SIM/VEHICLE, or '*' for every vehicle")
@@ -531,14 +523,14 @@ def add_remote_command(sub):
     p.add_argument("--fields", help="comma-separated fields to print")
     p.add_argument("--json", action="store_true", help="print whole messages as JSON lines")
     p.add_argument("--count", type=int, help="stop after this many messages")
-    p.add_argument("--duration", type=_seconds, help="stop after this many seconds")
+    p.add_argument("--duration", type=options.positive, help="stop after this many seconds")
     p.set_defaults(func=_run(cmd_watch))
     p = rs.add_parser("send", help="send controls (NAME=VALUE ...) or fly with the keyboard")
     p.add_argument("target")
     p.add_argument("controls", nargs="*", metavar="NAME=VALUE")
     p.add_argument("--rate", type=float, default=10.0, help="sends per second (default 10)")
     p.add_argument(
-        "--duration", type=_seconds, default=3.0, help="seconds to keep sending (default 3)"
+        "--duration", type=options.positive, default=3.0, help="seconds to keep sending (default 3)"
     )
     p.add_argument("--once", action="store_true", help="send once")
     p.add_argument("--binary", action="store_true", help="binary encoding instead of JSON")

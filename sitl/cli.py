@@ -6,8 +6,8 @@ import sys
 import time
 
 from sitl.physics import units
+from sitl.runtime import options, vehicle_file
 from sitl.runtime import scenario as scenario_mod
-from sitl.runtime import vehicle_file
 from sitl.runtime.config import ConfigError
 from sitl.runtime.log import CsvLog
 from sitl.runtime.sim import Simulation
@@ -20,19 +20,10 @@ TRIM_ALT_FT = 4000.0
 """`sitl trim`'s altitude (ft MSL) for a vehicle file without an [initial] alt_ft."""
 
 
-def _number(text):
-    """float(text), NaN when it is no number (the caller's range check then says so:
-    argparse would print its own 'invalid _name value')."""
-    try:
-        return float(text)
-    except ValueError:
-        return math.nan
-
-
 def _speedup(text):
     """K times real time; 'max' or 0 (as SIM_SPEEDUP = 0 over MAVLink and Zenoh) for as
     fast as possible."""
-    value = math.inf if text == "max" else _number(text)
+    value = math.inf if text == "max" else options.number(text)
     if value == 0.0:
         return math.inf
     if not value > 0.0:
@@ -40,39 +31,14 @@ def _speedup(text):
     return value
 
 
-def _positive(text):
-    value = _number(text)
-    if not 0.0 < value < math.inf:
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return value
-
-
-def _frame_rate(text):
-    """The loop's frame rate, Hz: at least 1, so that a stop, a pause or a ground
-    station's input waits a second at the most."""
-    value = _number(text)
-    if not 1.0 <= value <= 1000.0:
-        raise argparse.ArgumentTypeError(f"must lie in 1..1000 Hz, got {text!r}")
-    return value
-
-
-def _finite(text):
-    value = _number(text)
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
-    return value
+_frame_rate = options.within(1.0, 1000.0, " Hz")
+"""The loop's frame rate, Hz: at least 1, so that a stop, a pause or a ground station's
+input waits a second at the most."""
 
 
 def _file_error(e):
     """An OSError of a file as 'FILE: reason'."""
     return f"{e.filename}: {e.strerror or e}" if e.filename else str(e)
-
-
-def _unit_interval(text):
-    value = _number(text)
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"must lie in 0..1, got {text!r}")
-    return value
 
 
 def cmd_run(args):
@@ -426,7 +392,7 @@ def build_parser():
     )
     r.add_argument(
         "--duration",
-        type=_positive,
+        type=options.positive,
         help="simulated seconds (default: the scenario's, else until interrupted)",
     )
     r.add_argument(
@@ -450,7 +416,7 @@ def build_parser():
     )
     r.add_argument(
         "--log-rate",
-        type=_positive,
+        type=options.positive,
         default=10.0,
         help="log rows per simulated second (default 10)",
     )
@@ -494,7 +460,7 @@ def build_parser():
     )
     r.add_argument(
         "--control-timeout",
-        type=_positive,
+        type=options.positive,
         default=1.0,
         help="seconds without input after which a control source is lost (default 1)",
     )
@@ -542,18 +508,18 @@ def build_parser():
     r.set_defaults(func=cmd_run)
     t = sub.add_parser("trim", help="trim a vehicle and print its linear modes")
     t.add_argument("--vehicle", required=True)
-    t.add_argument("--kcas", type=_positive, required=True, help="calibrated airspeed, kt")
+    t.add_argument("--kcas", type=options.positive, required=True, help="calibrated airspeed, kt")
     t.add_argument(
         "--alt-ft",
-        type=_finite,
+        type=options.finite,
         default=None,
         help=f"altitude MSL, ft (default: the vehicle file's [initial] alt_ft, or {TRIM_ALT_FT:g})",
     )
-    t.add_argument("--gamma-deg", type=_finite, default=0.0, help="flight-path angle, deg")
-    t.add_argument("--turn-rate-dps", type=_finite, default=0.0, help="turn rate, deg/s")
+    t.add_argument("--gamma-deg", type=options.finite, default=0.0, help="flight-path angle, deg")
+    t.add_argument("--turn-rate-dps", type=options.finite, default=0.0, help="turn rate, deg/s")
     t.add_argument(
         "--propeller",
-        type=_unit_interval,
+        type=options.within(0.0, 1.0),
         default=1.0,
         help="propeller lever 0..1 (a constant-speed propeller's governed rpm; default 1)",
     )
@@ -561,7 +527,7 @@ def build_parser():
     t.set_defaults(func=cmd_trim)
     b = sub.add_parser("bench", help="print the physics' speed figures (and JSBSim's)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
-    b.add_argument("--budget-s", type=_positive, default=1.0, help="seconds per figure")
+    b.add_argument("--budget-s", type=options.positive, default=1.0, help="seconds per figure")
     b.add_argument(
         "--skip-cold",
         action="store_true",
@@ -573,7 +539,7 @@ def build_parser():
     rp.add_argument("--log", help="write the replayed run's CSV log to this file")
     rp.add_argument(
         "--log-rate",
-        type=_positive,
+        type=options.positive,
         help="log rows per simulated second (default: the recorded run's)",
     )
     rp.set_defaults(func=cmd_replay)

@@ -11,6 +11,7 @@ import numpy as np
 from bridge.view import _scenery_arg
 from bridge.view.scene import _vehicle_specs, _vehicle_world_polygons, pilot_eye, scenery_for
 from bridge.view.shm import FIELDS
+from sitl.runtime import options
 
 MAX_PIXELS = 8192
 FOV_DEG = (0.0, 180.0)
@@ -23,23 +24,6 @@ def _pixels(text):
     if not 1 <= n <= MAX_PIXELS:
         raise argparse.ArgumentTypeError(f"must lie in 1..{MAX_PIXELS}, got {text!r}")
     return n
-
-
-def _number(lo, hi, open_ends=False):
-    """An argparse type: a float in lo..hi (exclusive ends when ``open_ends``)."""
-
-    def parse(text):
-        try:
-            v = float(text)
-        except ValueError:
-            v = math.nan
-        inside = lo < v < hi if open_ends else lo <= v <= hi
-        if not inside:
-            ends = f"({lo:g}, {hi:g})" if open_ends else f"{lo:g}..{hi:g}"
-            raise argparse.ArgumentTypeError(f"must lie in {ends}, got {text!r}")
-        return v
-
-    return parse
 
 
 def _eye(text):
@@ -64,13 +48,16 @@ def add_snapshot_command(subparsers):
     s.add_argument("--out", default="view.png", help="PNG file (default view.png)")
     s.add_argument("--index", type=int, default=0, help="whose view: vehicle index (default 0)")
     s.add_argument(
-        "--time-s", type=_number(0.0, MAX_TIME_S), default=0.0, help="simulate this long first, s"
+        "--time-s",
+        type=options.within(0.0, MAX_TIME_S),
+        default=0.0,
+        help="simulate this long first, s",
     )
     s.add_argument("--width", type=_pixels, default=800, help=f"pixels, 1..{MAX_PIXELS}")
     s.add_argument("--height", type=_pixels, default=500, help=f"pixels, 1..{MAX_PIXELS}")
     s.add_argument(
         "--fov-deg",
-        type=_number(FOV_DEG[0], FOV_DEG[1], open_ends=True),
+        type=options.within(*FOV_DEG, open_ends=True),
         default=70.0,
         help=f"horizontal field of view, deg ({FOV_DEG[0]:g}..{FOV_DEG[1]:g}, open)",
     )

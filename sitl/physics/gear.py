@@ -794,6 +794,17 @@ def slope_normal(slope_rad, downhill_azimuth_rad):
     )
 
 
+def lowest_contact_m(contacts, n_contacts, cg_b_m, c_b2n):
+    """How far (m, down) the lowest of the first n_contacts ground contacts (rows of
+    ``contacts``, positions about the body reference) is below the CG ``cg_b_m`` (body
+    FRD, m) at the body -> NED rotation c_b2n (row-major 9-tuple); 0 with none."""
+    depth = 0.0
+    for k in range(n_contacts):
+        x, y, z = contacts[k, G_POS_B_M : G_POS_B_M + 3] - cg_b_m
+        depth = max(depth, c_b2n[6] * x + c_b2n[7] * y + c_b2n[8] * z)
+    return depth
+
+
 def plane_ground(n_contacts, h_msl_m, normal_up_n=(0.0, 0.0, -1.0), point_ne_m=(0.0, 0.0)):
     """Ground rows (n_contacts, N_GROUND_FIELDS) for one plane through the point
     (north, east) = point_ne_m (local NED, m) at height h_msl_m, with upward normal

@@ -255,8 +255,8 @@ most); much steeper, it rests on its tail or slides."""
 
 
 def _check_above_ground(sec, vehicle, initial, env):
-    """ConfigError (naming initial.h_msl_m) when a start in the air has its reference
-    point or one of its ground contacts (at the initial attitude; level for a trimmed
+    """ConfigError (naming initial.h_msl_m) when a start in the air has its CG or one
+    of its ground contacts (at the initial attitude; level for a trimmed
     start) below the ground plane: the gear would start compressed by that depth."""
     kind, a, b, h_m = initial.position
     p = env.params
@@ -272,11 +272,10 @@ def _check_above_ground(sec, vehicle, initial, env):
         dcm = frames.quat_to_dcm(*initial.attitude[1:])
     else:
         dcm = frames.euler_to_dcm(0.0, 0.0, 0.0)
-    m = vehicle.model
-    lowest_m = h_m
-    for c in m.contacts[: int(m.params[dynamics.VP_N_CONTACTS])]:
-        x, y, z = c[gear.G_POS_B_M : gear.G_POS_B_M + 3]
-        lowest_m = min(lowest_m, h_m - (dcm[6] * x + dcm[7] * y + dcm[8] * z))
+    vp = vehicle.model.params
+    cg = vp[dynamics.VP_CG_B_M : dynamics.VP_CG_B_M + 3]
+    n = int(vp[dynamics.VP_N_CONTACTS])
+    lowest_m = h_m - gear.lowest_contact_m(vehicle.model.contacts, n, cg, dcm)
     if lowest_m < ground_h_m:
         raise sec.error(
             "initial.h_msl_m",

@@ -158,7 +158,9 @@ def _check_where(model, env, h_msl_m, gamma_rad, turn_rate_radps):
             f"({lo / FT_M:.0f} to {hi / FT_M:.0f} ft)"
         )
     n = int(model.params[dynamics.VP_N_CONTACTS])
-    lowest_m = min((h_msl_m - c[gear.G_POS_B_M + 2] for c in model.contacts[:n]), default=h_msl_m)
+    cg = model.params[dynamics.VP_CG_B_M : dynamics.VP_CG_B_M + 3]
+    level = frames.euler_to_dcm(0.0, 0.0, 0.0)
+    lowest_m = h_msl_m - gear.lowest_contact_m(model.contacts, n, cg, level)
     ground_m = p[environment.E_GROUND_H_M]
     if lowest_m < ground_m:
         raise RuntimeError(

@@ -92,6 +92,7 @@ import numpy as np
 from sitl.physics import dynamics, propulsion
 from sitl.physics import mass as mass_mod
 from sitl.physics.aero import polynomial as aero
+from sitl.runtime import options
 
 OUTPUTS = ("C_X", "C_Y", "C_Z", "C_l", "C_m", "C_n")
 """The body-axis coefficients identified (``sitl.physics.aero.polynomial.OUTPUTS`` names)."""
@@ -1604,16 +1605,6 @@ def _replace_key(text, surface, key, value, after=None):
 
 
 # ----------------------------------------------------------------------------- CLI
-def _window_s(text):
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not 0.0 < value < math.inf:
-        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
-    return value
-
-
 def add_command(sub):
     """``sitl fit`` on the ``sitl`` command's subparsers."""
     f = sub.add_parser(
@@ -1645,7 +1636,7 @@ def add_command(sub):
     f.add_argument("--max-terms", type=int, help="at most this many terms per output")
     f.add_argument(
         "--smooth-s",
-        type=_window_s,
+        type=options.positive,
         default=SMOOTH_S,
         help=f"derivative window, s (> 0; default {SMOOTH_S:g})",
     )
